@@ -1,0 +1,1 @@
+"""agents: controllers that close the co-phasing loop, their comparison and training."""

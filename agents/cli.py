@@ -1,0 +1,48 @@
+"""``piston``: the project's command line.
+
+Sub-commands are registered by the layer that owns them (``odnn`` for optics and the sensor,
+``agents`` for controllers and training). User errors print one line and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from odnn import __version__
+from odnn.cli import UserError, add_psf_command
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The full ``piston`` argument parser."""
+    parser = argparse.ArgumentParser(
+        prog="piston",
+        description="All-optical ODNN piston sensing and closed-loop co-phasing of a two-aperture telescope.",
+    )
+    parser.add_argument("--version", action="version", version=f"piston {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    add_psf_command(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        args.func(args)
+    except (UserError, ValueError, TypeError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
+        print(f"piston {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"piston {args.command}: interrupted", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

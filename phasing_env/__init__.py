@@ -1,0 +1,1 @@
+"""phasing_env: the Piston-v0 Gymnasium environment."""
