@@ -11,7 +11,7 @@ import sys
 from collections.abc import Sequence
 
 from odnn import __version__
-from odnn.cli import UserError, add_psf_command
+from odnn.cli import UserError, add_psf_command, add_reproduce_command, add_sensor_commands
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -23,6 +23,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"piston {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     add_psf_command(sub)
+    add_sensor_commands(sub)
+    add_reproduce_command(sub)
     return parser
 
 

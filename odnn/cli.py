@@ -67,3 +67,199 @@ def run_psf(args: argparse.Namespace) -> None:
     fig = focal_plane_figure(field, cfg.focal_pitch_m, title, zoom_pixels=args.zoom or None)
     save_figure(fig, args.out)
     print(f"wrote {args.out}")
+
+
+def add_sensor_commands(sub: argparse._SubParsersAction) -> None:
+    """Register ``piston train-odnn``, ``piston evaluate-odnn`` and ``piston export-masks``."""
+    t = sub.add_parser("train-odnn", help="train a diffractive piston sensor (8-level phases in the loop)",
+                       description="Train the ODNN piston sensor with the paper's recipe and the "
+                                   "quantiser in the loop; writes a sensor file atomically.")
+    t.add_argument("--out", type=Path, required=True, help="sensor file to write (.pt)")
+    t.add_argument("--checkpoint", type=Path, default=None,
+                   help="checkpoint written atomically every epoch (default: OUT with .ckpt)")
+    t.add_argument("--resume", action="store_true", help="continue from the checkpoint")
+    t.add_argument("--epochs", type=int, default=12)
+    t.add_argument("--batch-size", type=int, default=64)
+    t.add_argument("--lr", type=float, default=0.01, help="initial AMSGrad learning rate")
+    t.add_argument("--no-cosine", action="store_true", help="keep the learning rate constant")
+    t.add_argument("--loss", choices=("ce", "mse"), default="ce",
+                   help="ce: region cross-entropy (default); mse: the paper's eq. (7)")
+    t.add_argument("--ce-temperature", type=float, default=20.0)
+    t.add_argument("--aberration-waves", type=float, default=0.0,
+                   help="RMS Zernike aberration drawn during training (waves)")
+    t.add_argument("--aberration-groups", type=int, default=4,
+                   help="distinct aberration realisations per batch")
+    t.add_argument("--samples-per-subrange", type=int, default=1000)
+    t.add_argument("--grid", type=int, default=400, help="neurons per side (paper: 400)")
+    t.add_argument("--layers", type=int, default=3)
+    t.add_argument("--layer-spacing-m", type=float, default=0.11)
+    t.add_argument("--region-size", type=int, default=None, help="region side in neurons")
+    t.add_argument("--region-radius", type=int, default=None, help="region ring radius in neurons")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--device", default="auto", help="auto (CUDA when available), cpu or cuda")
+    t.add_argument("--eval-samples", type=int, default=2000,
+                   help="fresh test pistons for the metrics stored in the file (0: skip)")
+    t.add_argument("--no-progress", action="store_true")
+    t.set_defaults(func=run_train)
+
+    e = sub.add_parser("evaluate-odnn", help="evaluate a trained sensor (accuracy, RMSE/MAE, continuous readout)",
+                       description="Accuracy, confusion matrix, bin-centre RMSE and MAE (plain and wrapped), "
+                                   "continuous readout under photon noise, figures.")
+    e.add_argument("--sensor", type=Path, default=None, help="sensor file (default: the shipped one)")
+    e.add_argument("--samples", type=int, default=2000)
+    e.add_argument("--seed", type=int, default=1)
+    e.add_argument("--aberration-waves", type=float, default=0.0)
+    e.add_argument("--shift-neurons", type=int, default=0, help="lateral shift of one layer along x")
+    e.add_argument("--shift-layer", type=int, default=1, help="which layer is shifted (0 = first)")
+    e.add_argument("--axial-shift-m", type=float, default=0.0, help="change of each inter-layer gap (m)")
+    e.add_argument("--figures", type=Path, default=None, help="directory for the figures")
+    e.add_argument("--json", type=Path, default=None, help="write the metrics as JSON")
+    e.add_argument("--device", default="auto")
+    e.set_defaults(func=run_evaluate)
+
+    x = sub.add_parser("export-masks", help="export the fabricated masks (level maps, PNG, height maps)")
+    x.add_argument("--sensor", type=Path, default=None, help="sensor file (default: the shipped one)")
+    x.add_argument("--out", type=Path, required=True, help="output directory")
+    x.add_argument("--refractive-index", type=float, default=1.46,
+                   help="index of the mask material at the design wavelength (default 1.46, fused silica)")
+    x.set_defaults(func=run_export)
+
+
+def _parse_device(name: str) -> torch.device:
+    from .training import pick_device
+
+    if name not in ("auto", "cpu", "cuda") and not name.startswith("cuda:"):
+        raise UserError(f"--device must be auto, cpu or cuda, got {name!r}")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise UserError("--device cuda was asked for but CUDA is not available; use --device cpu")
+    return pick_device(name)
+
+
+def run_train(args: argparse.Namespace) -> None:
+    """``piston train-odnn``."""
+    import json
+    import shlex
+    import sys
+
+    from .evaluation import EvalConfig, evaluate
+    from .network import NetworkConfig
+    from .propagation import minimum_pad_factor
+    from .regions import RegionLayout
+    from .sensor import PistonSensor
+    from .sensor_io import save_network
+    from .telescope import TelescopeConfig
+    from .training import TrainConfig, machine_description, train
+
+    if args.out.suffix != ".pt":
+        raise UserError(f"--out must end in .pt, got {args.out}")
+    if args.grid < 32:
+        raise UserError(f"--grid must be >= 32, got {args.grid}")
+    device = _parse_device(args.device)
+    # A smaller grid keeps the 15 um neurons and shrinks the pupil grid with it (lambda f / (N dx)).
+    telescope = TelescopeConfig(grid_n=args.grid) if args.grid != 400 else TelescopeConfig()
+    default_regions = RegionLayout()
+    scale = args.grid / 400
+    regions = RegionLayout(
+        size_px=args.region_size if args.region_size is not None else max(2, round(default_regions.size_px * scale)),
+        radius_px=(args.region_radius if args.region_radius is not None
+                   else max(2, round(default_regions.radius_px * scale))),
+    )
+    if args.layer_spacing_m <= 0:
+        raise UserError(f"--layer-spacing-m must be > 0, got {args.layer_spacing_m}")
+    pad = minimum_pad_factor(telescope.grid_n, telescope.focal_pitch_m, telescope.wavelength_m, args.layer_spacing_m)
+    net_cfg = NetworkConfig(n_layers=args.layers, layer_spacing_m=args.layer_spacing_m, regions=regions,
+                            pad_factor=pad)
+    cfg = TrainConfig(
+        epochs=args.epochs, batch_size=args.batch_size, learning_rate=args.lr, cosine_decay=not args.no_cosine,
+        loss=args.loss, ce_temperature=args.ce_temperature, aberration_waves=args.aberration_waves,
+        aberration_groups=args.aberration_groups, samples_per_subrange=args.samples_per_subrange, seed=args.seed,
+    )
+    checkpoint = args.checkpoint or args.out.with_suffix(".ckpt")
+    if args.resume and not checkpoint.exists():
+        raise UserError(f"--resume: checkpoint {checkpoint} does not exist")
+    result = train(telescope, net_cfg, cfg, device=device, checkpoint=checkpoint, resume=args.resume,
+                   progress=not args.no_progress)
+    metrics: dict = {"history": result.history}
+    if args.eval_samples:
+        sensor = PistonSensor(result.network)
+        clean = evaluate(sensor, EvalConfig(samples=args.eval_samples, seed=cfg.seed + 1))
+        metrics["evaluation"] = {k: v for k, v in clean.metrics.items() if k != "config"}
+    training = {
+        "command": "piston " + " ".join(shlex.quote(a) for a in sys.argv[2:]) if sys.argv[1:2] == ["train-odnn"]
+        else "piston train-odnn (called from Python)",
+        "config": {k: v for k, v in vars(args).items() if k != "func" and not isinstance(v, Path)}
+        | {"out": str(args.out)},
+        "train_config": cfg.__dict__,
+        "seconds": result.seconds,
+        "machine": machine_description(),
+        "device": str(device),
+    }
+    digest = save_network(result.network, args.out, metrics=metrics, training=training)
+    summary = {"out": str(args.out), "sha256": digest, "seconds": round(result.seconds, 1)}
+    if "evaluation" in metrics:
+        summary |= {k: metrics["evaluation"][k] for k in ("accuracy", "rmse_waves", "mae_waves",
+                                                            "continuous_rmse_waves")}
+    print(json.dumps(summary))
+
+
+def run_evaluate(args: argparse.Namespace) -> None:
+    """``piston evaluate-odnn``."""
+    import json
+
+    from ._io import atomic_write_text
+    from .evaluation import EvalConfig, evaluate
+    from .report import write_evaluation_figures
+    from .sensor_io import load_sensor
+
+    device = _parse_device(args.device)
+    config = EvalConfig(samples=args.samples, seed=args.seed, aberration_waves=args.aberration_waves,
+                        shift_neurons=args.shift_neurons, shift_layer=args.shift_layer,
+                        axial_shift_m=args.axial_shift_m)
+    sensor = load_sensor(args.sensor, device=device)
+    result = evaluate(sensor, config)
+    m = result.metrics
+    print(f"accuracy {m['accuracy']:.4f}  RMSE {m['rmse_waves']:.4f} (wrapped {m['rmse_wrapped_waves']:.4f})  "
+          f"MAE {m['mae_waves']:.4f} (wrapped {m['mae_wrapped_waves']:.4f})  waves")
+    print(f"continuous readout RMSE {m['continuous_rmse_waves']:.2e} waves without noise; "
+          f"bin-centre floor {m['bin_floor_rmse_waves']:.4f}")
+    for row in m["photon_noise"]:
+        print(f"  {row['photons']:>9.0f} photons: continuous RMSE {row['continuous_rmse_waves']:.2e}  "
+              f"Cramer-Rao {row['cramer_rao_rms_waves']:.2e}  accuracy {row['accuracy']:.4f}")
+    if args.figures is not None:
+        for path in write_evaluation_figures(result, args.figures):
+            print(f"wrote {path}")
+    if args.json is not None:
+        atomic_write_text(args.json, json.dumps(m, indent=2))
+        print(f"wrote {args.json}")
+
+
+def run_export(args: argparse.Namespace) -> None:
+    """``piston export-masks``."""
+    from .export import export_masks
+    from .sensor_io import load_network
+
+    for path in export_masks(load_network(args.sensor), args.out, args.refractive_index):
+        print(f"wrote {path}")
+
+
+def add_reproduce_command(sub: argparse._SubParsersAction) -> None:
+    """Register ``piston reproduce``."""
+    r = sub.add_parser("reproduce", help="regenerate the paper-reproduction report",
+                       description="Table of the paper's values against ours, with figures, written to --out.")
+    r.add_argument("--out", type=Path, default=Path("docs/reproduction"))
+    r.add_argument("--quick", action="store_true", help="small grid and budget: checks the pipeline (CI)")
+    r.add_argument("--sensor", type=Path, default=None, help="sensor for the 11 cm rows (default: shipped)")
+    r.add_argument("--device", default="auto")
+    r.add_argument("--no-progress", action="store_true")
+    r.set_defaults(func=run_reproduce)
+
+
+def run_reproduce(args: argparse.Namespace) -> None:
+    """``piston reproduce``."""
+    from .report import reproduce
+
+    results = reproduce(args.out, quick=args.quick, device=_parse_device(args.device),
+                        progress=not args.no_progress, sensor_path=args.sensor)
+    for row in results["rows"]:
+        print(f"{row['quantity']:<48} paper {row['paper']:<22} ours {row['ours']}")
+    print(f"wrote {args.out / 'README.md'} ({results['seconds']:.0f} s)")

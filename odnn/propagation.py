@@ -37,6 +37,13 @@ def max_diffraction_spread_m(pitch_m: float, wavelength_m: float, distance_m: fl
     return abs(distance_m) * sin_theta / math.sqrt(1 - sin_theta**2)
 
 
+def minimum_pad_factor(n: int, pitch_m: float, wavelength_m: float, distance_m: float, *,
+                       at_least: float = 2.0) -> float:
+    """Smallest pad factor (a multiple of 0.25, at least ``at_least``) that passes :func:`check_padding`."""
+    spread_m = max_diffraction_spread_m(pitch_m, wavelength_m, distance_m)
+    return max(at_least, math.ceil((1 + 2 * spread_m / (n * pitch_m)) * 4) / 4)
+
+
 def check_padding(n: int, pitch_m: float, wavelength_m: float, distance_m: float, pad_factor: float) -> None:
     """Raise ``ValueError`` if zero padding cannot hold the light spreading over ``distance_m``.
 
@@ -295,6 +302,7 @@ __all__ = [
     "crop_to",
     "fourier_upsample",
     "max_diffraction_spread_m",
+    "minimum_pad_factor",
     "pad_to",
     "rayleigh_sommerfeld",
     "rayleigh_sommerfeld_kernel",

@@ -1,0 +1,193 @@
+"""Trained-sensor files: save atomically with a checksum, load with clear errors.
+
+A sensor file is a ``torch.save`` dictionary holding only tensors and plain values (loaded
+with ``weights_only=True``):
+
+* ``format`` = ``"odnn-sensor"``, ``format_version`` = 1;
+* ``telescope`` and ``network``: the full configurations (dicts of SI values);
+* ``levels``: ``(M, N, N)`` uint8 fabrication levels (the phases are ``2 pi q / L``);
+* ``amplitude``: ``(M, N, N)`` float32 transmissions, or ``None`` for phase-only networks;
+* ``metrics``, ``training``: what the training command measured and how it was run;
+* ``sha256``: checksum of the configurations, levels and amplitude, verified on load.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+from dataclasses import asdict
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from ._io import atomic_path
+from .network import DiffractiveNetwork, NetworkConfig
+from .regions import RegionLayout
+from .sensor import PistonSensor
+from .telescope import TelescopeConfig
+
+FORMAT = "odnn-sensor"
+FORMAT_VERSION = 1
+SHIPPED_SENSOR = "sensor_paper.pt"
+
+
+class SensorFileError(ValueError):
+    """A sensor file that is missing, corrupt, truncated, of another format or mismatched."""
+
+
+def shipped_sensor_path() -> Path:
+    """Path of the trained sensor shipped with the package."""
+    return Path(str(resources.files("odnn") / "data" / SHIPPED_SENSOR))
+
+
+def _checksum(telescope: dict, network: dict, levels: torch.Tensor, amplitude: torch.Tensor | None) -> str:
+    h = hashlib.sha256()
+    h.update(json.dumps({"telescope": telescope, "network": network}, sort_keys=True).encode())
+    h.update(levels.contiguous().numpy().tobytes())
+    if amplitude is not None:
+        h.update(amplitude.contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+def _plain(obj: Any) -> Any:
+    """Tuples to lists recursively (JSON-stable form of a dataclass dict)."""
+    if isinstance(obj, dict):
+        return {k: _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    return obj
+
+
+def save_network(
+    network: DiffractiveNetwork,
+    path: str | os.PathLike[str],
+    metrics: dict | None = None,
+    training: dict | None = None,
+) -> str:
+    """Write a trained network atomically; returns the checksum."""
+    telescope = _plain(asdict(network.telescope))
+    net_cfg = _plain(asdict(network.config))
+    levels = network.level_maps().cpu()
+    amplitude = (torch.sigmoid(network.amplitude_logit.detach()).cpu().float()
+                 if network.amplitude_logit is not None else None)
+    digest = _checksum(telescope, net_cfg, levels, amplitude)
+    payload = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "telescope": telescope,
+        "network": net_cfg,
+        "levels": levels,
+        "amplitude": amplitude,
+        "metrics": metrics or {},
+        "training": training or {},
+        "sha256": digest,
+    }
+    with atomic_path(path) as tmp:
+        torch.save(payload, tmp)
+    return digest
+
+
+def _telescope_from_dict(d: dict) -> TelescopeConfig:
+    d = dict(d)
+    d["aperture_diameters_m"] = tuple(d["aperture_diameters_m"])
+    d["aperture_centers_m"] = tuple(tuple(c) for c in d["aperture_centers_m"])
+    d["noll_indices"] = tuple(d["noll_indices"])
+    return TelescopeConfig(**d)
+
+
+def _network_from_dict(d: dict) -> NetworkConfig:
+    d = dict(d)
+    d["regions"] = RegionLayout(**d["regions"])
+    return NetworkConfig(**d)
+
+
+def read_sensor_file(path: str | os.PathLike[str]) -> dict:
+    """Load and verify a sensor file's dictionary; raise :class:`SensorFileError` if bad."""
+    path = Path(path)
+    if not path.exists():
+        raise SensorFileError(f"sensor file {path} does not exist; train one with `piston train-odnn`")
+    if path.is_dir():
+        raise SensorFileError(f"sensor path {path} is a directory; pass the .pt file")
+    if path.stat().st_size == 0:
+        raise SensorFileError(f"sensor file {path} is empty (0 bytes); retrain or restore it")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many types for corrupt zips and pickles
+        raise SensorFileError(
+            f"sensor file {path} is corrupt, truncated or not a torch file ({type(exc).__name__}: "
+            f"{str(exc).splitlines()[0] if str(exc) else ''}); retrain or restore it"
+        ) from None
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise SensorFileError(f"{path} is not an odnn sensor file (format {FORMAT!r} missing)")
+    if payload.get("format_version") != FORMAT_VERSION:
+        raise SensorFileError(
+            f"{path} has sensor format version {payload.get('format_version')!r}; this odnn reads "
+            f"version {FORMAT_VERSION}"
+        )
+    for key in ("telescope", "network", "levels", "sha256"):
+        if key not in payload:
+            raise SensorFileError(f"sensor file {path} lacks {key!r}; it is incomplete")
+    digest = _checksum(payload["telescope"], payload["network"], payload["levels"], payload.get("amplitude"))
+    if digest != payload["sha256"]:
+        raise SensorFileError(f"sensor file {path} fails its checksum: its contents were altered or damaged")
+    return payload
+
+
+def load_network(path: str | os.PathLike[str] | None = None, device: torch.device | str | None = None
+                 ) -> DiffractiveNetwork:
+    """Rebuild the network stored in a sensor file (default: the shipped sensor)."""
+    payload = read_sensor_file(path if path is not None else shipped_sensor_path())
+    try:
+        telescope = _telescope_from_dict(payload["telescope"])
+        config = _network_from_dict(payload["network"])
+    except (TypeError, KeyError, ValueError) as exc:
+        raise SensorFileError(f"sensor file {path} holds an invalid configuration: {exc}") from None
+    n = telescope.grid_n
+    levels = payload["levels"]
+    if tuple(levels.shape) != (config.n_layers, n, n):
+        raise SensorFileError(
+            f"sensor file {path}: levels have shape {tuple(levels.shape)}, expected "
+            f"{(config.n_layers, n, n)} from its configuration"
+        )
+    network = DiffractiveNetwork(telescope, config)
+    with torch.no_grad():
+        network.phase.copy_(levels.to(torch.float32) * (2 * math.pi / config.phase_levels))
+        if payload.get("amplitude") is not None:
+            amp = payload["amplitude"].clamp(1e-6, 1 - 1e-6)
+            network.amplitude_logit.copy_(torch.log(amp / (1 - amp)))
+    return network.to(device) if device is not None else network
+
+
+def load_sensor(
+    path: str | os.PathLike[str] | None = None,
+    device: torch.device | str | None = None,
+    dtype: torch.dtype = torch.complex64,
+    expect_telescope: TelescopeConfig | None = None,
+) -> PistonSensor:
+    """Load a trained sensor (default: the one shipped with the package).
+
+    Args:
+        path: A sensor file written by :func:`save_network` (``piston train-odnn``).
+        device: Torch device.
+        dtype: Complex dtype of the optics.
+        expect_telescope: If given, raise :class:`SensorFileError` unless the file was trained
+            for exactly this telescope geometry.
+    """
+    network = load_network(path, device)
+    if expect_telescope is not None and network.telescope != expect_telescope:
+        raise SensorFileError(
+            f"sensor file {path} was trained for another telescope geometry ({network.telescope}) "
+            f"than the one expected ({expect_telescope})"
+        )
+    return PistonSensor(network, device=device, dtype=dtype)
+
+
+def sensor_metadata(path: str | os.PathLike[str] | None = None) -> dict:
+    """The ``metrics`` and ``training`` records of a sensor file (default: the shipped one)."""
+    payload = read_sensor_file(path if path is not None else shipped_sensor_path())
+    return {"metrics": payload.get("metrics", {}), "training": payload.get("training", {}),
+            "sha256": payload["sha256"]}

@@ -1,0 +1,317 @@
+"""Training the diffractive piston sensor with the quantiser in the loop.
+
+The recipe is the paper's (AMSGrad, learning rate 0.01, batch 64, 8000 training pistons) with
+two changes that PHYSICS.md's trial measured to matter: the 8-level quantiser sits in the
+forward pass (straight-through gradient), and the learning rate decays on a cosine.
+
+Every step uses the linearity theorem: the network sees only the sub-aperture fields of the
+step's distinct aberration realisations (two passes each), and the region energies, or the
+output intensities for the eq. (7) loss, of every piston in the batch follow exactly.
+
+Losses:
+
+* ``"ce"`` (default): cross-entropy over the ten regions with logits ``T * E_k / sum_j E_j``,
+  plus ``efficiency_weight * -log(sum_k E_k)`` to keep light on the photodiodes.
+* ``"mse"``: the paper's eq. (7), the mean squared error between the output intensity and the
+  ideal pattern (uniform light on the target region), both normalised to unit sum so that the
+  loss is of order one (raw intensities of ~1e-6 per pixel train nothing under Adam).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import torch
+from tqdm.auto import tqdm
+
+from ._checks import require_in_range, require_int, require_non_negative, require_positive
+from ._io import atomic_path
+from .data import PistonDataset, make_dataset
+from .network import DiffractiveNetwork, NetworkConfig
+from .sensor import PistonSensor, SensorResponse
+from .telescope import TelescopeConfig
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """How to train a sensor.
+
+    Attributes:
+        epochs: Passes over the training pistons.
+        batch_size: Pistons per step (paper: 64).
+        learning_rate: Initial AMSGrad learning rate (paper: 0.01).
+        cosine_decay: Decay the learning rate to zero on a cosine over the run.
+        loss: ``"ce"`` (region cross-entropy) or ``"mse"`` (paper's eq. (7)).
+        ce_temperature: Scale of the region-fraction logits of the ``"ce"`` loss.
+        efficiency_weight: Weight of the light-on-detectors term of the ``"ce"`` loss.
+        aberration_waves: RMS Zernike aberration per sub-aperture drawn during training.
+        aberration_groups: Distinct aberration realisations per batch (each shared by
+            ``batch_size / aberration_groups`` pistons; costs two passes each).
+        samples_per_subrange: Pistons per subrange before the split (paper: 1000).
+        train_fraction: Training share of each subrange (paper: 0.8).
+        seed: Seed of initial phases, data, batch order and aberrations.
+    """
+
+    epochs: int = 12
+    batch_size: int = 64
+    learning_rate: float = 0.01
+    cosine_decay: bool = True
+    loss: str = "ce"
+    ce_temperature: float = 20.0
+    efficiency_weight: float = 0.1
+    aberration_waves: float = 0.0
+    aberration_groups: int = 4
+    samples_per_subrange: int = 1000
+    train_fraction: float = 0.8
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        require_int("epochs", self.epochs, minimum=1)
+        require_int("batch_size", self.batch_size, minimum=1)
+        require_positive("learning_rate", self.learning_rate)
+        if self.loss not in ("ce", "mse"):
+            raise ValueError(f"loss must be 'ce' or 'mse', got {self.loss!r}")
+        require_positive("ce_temperature", self.ce_temperature)
+        require_non_negative("efficiency_weight", self.efficiency_weight)
+        require_in_range("aberration_waves", self.aberration_waves, 0.0, 0.5)
+        require_int("aberration_groups", self.aberration_groups, minimum=1)
+        if self.batch_size % self.aberration_groups:
+            raise ValueError(
+                f"batch_size {self.batch_size} must be a multiple of aberration_groups "
+                f"{self.aberration_groups}"
+            )
+        require_int("samples_per_subrange", self.samples_per_subrange, minimum=2)
+
+
+@dataclass
+class TrainResult:
+    """What :func:`train` returns."""
+
+    network: DiffractiveNetwork
+    history: list[dict] = field(default_factory=list)
+    seconds: float = 0.0
+
+
+def pick_device(device: str | torch.device | None = "auto") -> torch.device:
+    """``"auto"`` picks CUDA when available, else the CPU."""
+    if device is None or device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(device)
+
+
+def machine_description() -> str:
+    """One line naming the machine a result came from."""
+    cpu = platform.processor() or platform.machine()
+    gpu = f", CUDA {torch.cuda.get_device_name(0)}" if torch.cuda.is_available() else ""
+    return (f"{platform.system()} {platform.machine()} ({cpu}), {os.cpu_count()} CPUs, torch "
+            f"{torch.__version__}, {torch.get_num_threads()} threads{gpu}")
+
+
+def region_logits(energies: torch.Tensor, temperature: float) -> torch.Tensor:
+    """Logits of the ``"ce"`` loss from region energies ``(..., K)``."""
+    return temperature * energies / energies.sum(-1, keepdim=True).clamp_min(1e-12)
+
+
+def batch_loss(
+    sensor: PistonSensor,
+    outputs: torch.Tensor,
+    phi_rad: torch.Tensor,
+    labels: torch.Tensor,
+    group: torch.Tensor,
+    config: TrainConfig,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Loss and region energies of a batch from the sub-aperture outputs (linearity theorem).
+
+    Args:
+        sensor: The sensor being trained.
+        outputs: ``(G, 2, N, N)`` outputs of each group's sub-aperture fields.
+        phi_rad: ``(B,)`` piston phases.
+        labels: ``(B,)`` target regions.
+        group: ``(B,)`` index of each sample's aberration realisation in ``outputs``.
+        config: Loss settings.
+    """
+    response = sensor.response_from_outputs(outputs)
+    a, b, c = response.a[group], response.b[group], response.c[group]  # (B, K)
+    cos, sin = torch.cos(phi_rad)[:, None], torch.sin(phi_rad)[:, None]
+    energies = a + b * cos + c * sin  # (B, K), exact
+    if config.loss == "ce":
+        logits = region_logits(energies, config.ce_temperature)
+        loss = torch.nn.functional.cross_entropy(logits.float(), labels)
+        loss = loss - config.efficiency_weight * torch.log(energies.sum(-1).clamp_min(1e-12)).mean()
+        return loss, energies
+    # eq. (7): per-pixel intensity of every sample from the two outputs of its group.
+    o0, o1 = outputs[:, 0], outputs[:, 1]
+    base = (o0.abs() ** 2 + o1.abs() ** 2)[group]  # (B, N, N)
+    cross = (o0.conj() * o1)[group]
+    intensity = base + 2 * (cross.real * cos[..., None] - cross.imag * sin[..., None])
+    intensity = intensity / intensity.sum(dim=(-2, -1), keepdim=True)
+    masks = sensor.network.region_masks
+    target = masks[labels] / masks[labels].sum(dim=(-2, -1), keepdim=True)
+    loss = ((intensity - target) ** 2).sum(dim=(-2, -1)) / (target**2).sum(dim=(-2, -1))
+    return loss.mean(), energies
+
+
+@torch.no_grad()
+def accuracy_no_aberration(sensor: PistonSensor, waves: torch.Tensor, labels: torch.Tensor) -> float:
+    """Argmax accuracy on pistons without aberration (exact, two network passes)."""
+    response: SensorResponse = sensor.calibrate()
+    energies = response.energies(2 * math.pi * waves.to(sensor.device))
+    return (energies.argmax(-1).cpu() == labels).double().mean().item()
+
+
+def _save_checkpoint(path: Path, network: DiffractiveNetwork, optimizer: torch.optim.Optimizer,
+                     scheduler: torch.optim.lr_scheduler.LRScheduler | None, epoch: int, history: list[dict],
+                     telescope: TelescopeConfig, net_cfg: NetworkConfig, train_cfg: TrainConfig,
+                     seconds: float) -> None:
+    payload = {
+        "format": "odnn-checkpoint",
+        "epoch": epoch,
+        "network_state": network.state_dict(),
+        "optimizer_state": optimizer.state_dict(),
+        "scheduler_state": scheduler.state_dict() if scheduler is not None else None,
+        "history": history,
+        "telescope": asdict(telescope),
+        "network_config": asdict(net_cfg),
+        "train_config": asdict(train_cfg),
+        "seconds": seconds,
+    }
+    with atomic_path(path) as tmp:
+        torch.save(payload, tmp)
+
+
+def load_checkpoint(path: str | os.PathLike[str]) -> dict:
+    """Read a training checkpoint written by :func:`train`; clear errors when it is bad."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint {path} does not exist; start without --resume")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:
+        raise ValueError(f"checkpoint {path} is corrupt or truncated ({type(exc).__name__}); "
+                         "delete it and start again") from None
+    if not isinstance(payload, dict) or payload.get("format") != "odnn-checkpoint":
+        raise ValueError(f"{path} is not an odnn training checkpoint")
+    return payload
+
+
+def train(
+    telescope: TelescopeConfig | None = None,
+    net_config: NetworkConfig | None = None,
+    config: TrainConfig | None = None,
+    device: str | torch.device | None = "auto",
+    checkpoint: str | os.PathLike[str] | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    dataset: PistonDataset | None = None,
+    on_epoch: Callable[[dict], None] | None = None,
+) -> TrainResult:
+    """Train a diffractive piston sensor.
+
+    Args:
+        telescope: Telescope geometry (the paper's by default).
+        net_config: Network geometry (the paper's by default).
+        config: Training settings.
+        device: ``"auto"`` (CUDA when available), ``"cpu"`` or ``"cuda"``.
+        checkpoint: File written atomically after every epoch (needed for ``resume``).
+        resume: Continue from ``checkpoint``; its configurations must match.
+        progress: Show a progress bar.
+        dataset: Pistons to train on (the paper's 8000 / 2000 split by default).
+        on_epoch: Called with each epoch's record, after its checkpoint is written.
+
+    Returns:
+        The trained network (quantised forward pass), the per-epoch history and the time.
+    """
+    telescope = telescope or TelescopeConfig()
+    net_config = net_config or NetworkConfig()
+    config = config or TrainConfig()
+    dev = pick_device(device)
+    if resume and checkpoint is None:
+        raise ValueError("resume=True needs a checkpoint path")
+    data = dataset or make_dataset(config.samples_per_subrange, config.train_fraction,
+                                   net_config.regions.n_regions, config.seed)
+    if data.train_labels.max() >= net_config.regions.n_regions:
+        raise ValueError("dataset labels exceed the number of regions")
+    torch.manual_seed(config.seed)  # entry point: also seeds any library-internal randomness
+    network = DiffractiveNetwork(telescope, net_config, torch.Generator().manual_seed(config.seed)).to(dev)
+    sensor = PistonSensor(network, device=dev)
+    optimizer = torch.optim.Adam(network.parameters(), lr=config.learning_rate, amsgrad=True)
+    n_train = data.train_waves.numel()
+    steps_per_epoch = math.ceil(n_train / config.batch_size)
+    total_steps = steps_per_epoch * config.epochs
+    scheduler = (torch.optim.lr_scheduler.LambdaLR(
+        optimizer, lambda s: 0.5 * (1 + math.cos(math.pi * min(s, total_steps) / total_steps)))
+        if config.cosine_decay else None)
+    history: list[dict] = []
+    start_epoch = 0
+    seconds_before = 0.0
+    if resume and checkpoint is not None and Path(checkpoint).exists():
+        state = load_checkpoint(checkpoint)
+        if (state["telescope"] != asdict(telescope) or state["network_config"] != asdict(net_config)
+                or state["train_config"] != asdict(config)):
+            raise ValueError(f"checkpoint {checkpoint} was written with other settings; "
+                             "resume with the same options or start afresh")
+        network.load_state_dict(state["network_state"])
+        optimizer.load_state_dict(state["optimizer_state"])
+        if scheduler is not None and state["scheduler_state"] is not None:
+            scheduler.load_state_dict(state["scheduler_state"])
+        history = list(state["history"])
+        start_epoch = int(state["epoch"]) + 1
+        seconds_before = float(state["seconds"])
+    t0 = time.perf_counter()
+    bar = tqdm(total=total_steps, initial=start_epoch * steps_per_epoch, disable=not progress,
+               desc="train-odnn", unit="step", file=sys.stderr, dynamic_ncols=True)
+    fixed_fields = sensor.telescope.subaperture_fields() if config.aberration_waves == 0 else None
+    for epoch in range(start_epoch, config.epochs):
+        # Per-epoch generators: resuming at an epoch reproduces the same batches and aberrations.
+        gen = torch.Generator().manual_seed(config.seed * 100_003 + epoch)
+        order = torch.randperm(n_train, generator=gen)
+        epoch_loss, epoch_correct = 0.0, 0
+        network.train()
+        for step in range(steps_per_epoch):
+            idx = order[step * config.batch_size:(step + 1) * config.batch_size]
+            waves = data.train_waves[idx]
+            labels = data.train_labels[idx].to(dev)
+            if fixed_fields is None:
+                groups = min(config.aberration_groups, idx.numel())
+                aberr = sensor.telescope.random_aberrations(groups, config.aberration_waves, gen)
+                fields = sensor.telescope.subaperture_fields(aberr)
+                group = (torch.arange(idx.numel()) % groups).to(dev)
+            else:
+                fields = fixed_fields
+                group = torch.zeros(idx.numel(), dtype=torch.long, device=dev)
+            outputs = network(fields)
+            loss, energies = batch_loss(sensor, outputs, (2 * math.pi * waves).to(dev), labels, group, config)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            if scheduler is not None:
+                scheduler.step()
+            epoch_loss += loss.item() * idx.numel()
+            epoch_correct += int((energies.argmax(-1) == labels).sum())
+            bar.update(1)
+        network.eval()
+        record = {
+            "epoch": epoch,
+            "loss": epoch_loss / n_train,
+            "train_accuracy": epoch_correct / n_train,
+            "test_accuracy_no_aberration": accuracy_no_aberration(sensor, data.test_waves, data.test_labels),
+            "learning_rate": optimizer.param_groups[0]["lr"],
+            "seconds": seconds_before + time.perf_counter() - t0,
+        }
+        history.append(record)
+        bar.set_postfix(loss=f"{record['loss']:.4f}", test=f"{record['test_accuracy_no_aberration']:.4f}")
+        if checkpoint is not None:
+            _save_checkpoint(Path(checkpoint), network, optimizer, scheduler, epoch, history, telescope,
+                             net_config, config, record["seconds"])
+        if on_epoch is not None:
+            on_epoch(record)
+    bar.close()
+    seconds = seconds_before + time.perf_counter() - t0
+    return TrainResult(network=network.cpu(), history=history, seconds=seconds)

@@ -1,0 +1,73 @@
+"""The optics and sensor commands of ``piston``, end to end on tiny settings."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from agents.cli import main
+
+
+def test_version_from_the_console_script() -> None:
+    out = subprocess.run([sys.executable, "-m", "agents.cli", "--version"], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.startswith("piston ")
+
+
+def test_psf_writes_a_png(tmp_path: Path) -> None:
+    out = tmp_path / "psf.png"
+    assert main(["psf", "--piston-waves", "0.25", "--aberration-waves", "0.05", "--out", str(out)]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["psf", "--piston-waves", "1", "2", "3"], "--piston-waves takes 1 or 2 values"),
+    (["psf", "--aberration-waves", "-1"], "--aberration-waves must be >= 0"),
+    (["psf", "--out", "x.jpg"], "must name a .png"),
+    (["evaluate-odnn", "--sensor", "/nonexistent/s.pt"], "does not exist"),
+    (["evaluate-odnn", "--samples", "3"], "samples must be >= 10"),
+    (["evaluate-odnn", "--device", "tpu"], "--device must be auto, cpu or cuda"),
+    (["train-odnn", "--out", "x.txt"], "--out must end in .pt"),
+    (["train-odnn", "--out", "x.pt", "--grid", "8"], "--grid must be >= 32"),
+    (["train-odnn", "--out", "x.pt", "--epochs", "0"], "epochs must be >= 1"),
+    (["train-odnn", "--out", "x.pt", "--resume", "--checkpoint", "/nonexistent.ckpt"], "does not exist"),
+])
+def test_user_errors_print_one_line_and_exit_2(argv: list[str], message: str, capsys: pytest.CaptureFixture) -> None:
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+
+
+@pytest.fixture(scope="module")
+def tiny_sensor(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("sensor") / "tiny.pt"
+    argv = ["train-odnn", "--out", str(out), "--grid", "64", "--epochs", "1", "--samples-per-subrange", "20",
+            "--eval-samples", "100", "--no-progress", "--device", "cpu"]
+    assert main(argv) == 0
+    assert out.with_suffix(".ckpt").exists()
+    return out
+
+
+def test_train_then_evaluate_then_export(tiny_sensor: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    report = tmp_path / "eval.json"
+    figures = tmp_path / "figs"
+    argv = ["evaluate-odnn", "--sensor", str(tiny_sensor), "--samples", "100", "--aberration-waves", "0.05",
+            "--shift-neurons", "1", "--axial-shift-m", "0.001", "--figures", str(figures), "--json", str(report)]
+    assert main(argv) == 0
+    metrics = json.loads(report.read_text())
+    for key in ("accuracy", "rmse_waves", "mae_waves", "rmse_wrapped_waves", "continuous_rmse_waves",
+                "confusion_matrix"):
+        assert key in metrics
+    assert sum(map(sum, metrics["confusion_matrix"])) == 100
+    assert {p.name for p in figures.iterdir()} >= {"confusion.png", "energy_fractions.png", "output_plane.png",
+                                                    "layers.png", "photon_noise.png"}
+    masks = tmp_path / "masks"
+    assert main(["export-masks", "--sensor", str(tiny_sensor), "--out", str(masks)]) == 0
+    meta = json.loads((masks / "masks.json").read_text())
+    assert meta["phase_levels"] == 8
+    assert meta["depth_per_level_m"] == pytest.approx(600e-9 / (8 * 0.46))

@@ -1,0 +1,90 @@
+"""Continuous readout: exact without noise, efficient under photon noise, metrics arithmetic."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from odnn.data import bin_center_waves, label_of, make_dataset, wrap_waves
+from odnn.evaluation import BIN_FLOOR_RMSE_WAVES, classification_metrics
+from odnn.readout import cramer_rao_rms_waves, fisher_information, fit_phase, poisson_weights
+from odnn.sensor import SensorResponse
+
+
+def symmetric_response(modulation: float = 1.0, efficiency: float = 0.8) -> SensorResponse:
+    """The ideal 10-step phase-shifting sensor of PHYSICS.md."""
+    theta = 2 * math.pi * (-0.45 + 0.1 * torch.arange(10, dtype=torch.float64))
+    a = torch.full((1, 10), efficiency / 10, dtype=torch.float64)
+    return SensorResponse(a, a * modulation * torch.cos(theta), a * modulation * torch.sin(theta))
+
+
+def test_symmetric_design_classifies_every_piston_and_has_the_stated_contrast() -> None:
+    r = symmetric_response()
+    waves = torch.linspace(-0.4999, 0.4999, 2001, dtype=torch.float64)
+    e = r.energies(2 * math.pi * waves)
+    assert (e.argmax(-1) == label_of(waves)).all()
+    centre = r.energies(torch.tensor([2 * math.pi * 0.05], dtype=torch.float64))[0] / 0.8
+    assert centre.max().item() == pytest.approx(0.2)
+    assert sorted(centre.tolist())[-2] == pytest.approx(0.1 * (1 + math.cos(math.radians(36))))
+
+
+def test_fit_is_exact_without_noise() -> None:
+    gen = torch.Generator().manual_seed(0)
+    r = SensorResponse(torch.rand(1, 10, generator=gen, dtype=torch.float64) + 0.5,
+                       torch.randn(1, 10, generator=gen, dtype=torch.float64) * 0.3,
+                       torch.randn(1, 10, generator=gen, dtype=torch.float64) * 0.3)
+    phi = torch.linspace(-3.1, 3.1, 50, dtype=torch.float64)
+    energies = r.energies(phi) * 1234.5  # any flux scale
+    torch.testing.assert_close(fit_phase(energies, r), phi, atol=1e-10, rtol=0)
+
+
+def test_fit_reaches_the_cramer_rao_bound_under_photon_noise() -> None:
+    r = symmetric_response(modulation=0.8)
+    photons = 1e5
+    gen = torch.Generator().manual_seed(1)
+    phi = (torch.rand(20000, generator=gen, dtype=torch.float64) - 0.5) * 2 * math.pi
+    counts = torch.poisson(r.energies(phi) * photons, generator=gen)
+    est = fit_phase(counts, r, poisson_weights(counts))
+    rms_waves = (wrap_waves((est - phi) / (2 * math.pi))).pow(2).mean().sqrt().item()
+    bound = cramer_rao_rms_waves(r, photons)
+    # Efficient to within 10 %; the lower slack is the Monte Carlo error of 20000 draws (~0.5 %).
+    assert 0.98 * bound <= rms_waves < 1.1 * bound
+    # Small-modulation limit of the bound: sqrt(2) / (m sqrt(N_detected)) rad (PHYSICS.md's ~1 / (m sqrt N)).
+    low = symmetric_response(modulation=0.05)
+    expected = math.sqrt(2) / (0.05 * math.sqrt(0.8 * photons)) / (2 * math.pi)
+    assert cramer_rao_rms_waves(low, photons) == pytest.approx(expected, rel=0.01)
+
+
+def test_fisher_information_scales_with_photons() -> None:
+    r = symmetric_response()
+    phi = torch.tensor([0.3], dtype=torch.float64)
+    assert fisher_information(r, phi, 2e4).item() == pytest.approx(2 * fisher_information(r, phi, 1e4).item())
+
+
+def test_bin_centre_metrics_and_the_rmse_floor() -> None:
+    waves = torch.linspace(-0.5, 0.5, 100001, dtype=torch.float64)[:-1]
+    k = label_of(waves)
+    perfect = torch.nn.functional.one_hot(k, 10).double()
+    m = classification_metrics(waves, perfect)
+    assert m["accuracy"] == 1.0
+    assert m["rmse_waves"] == pytest.approx(BIN_FLOOR_RMSE_WAVES, rel=1e-3)
+    assert m["mae_waves"] == pytest.approx(0.025, rel=1e-3)
+    # A P9 piston read as P0: 0.9 wave plain, 0.1 wave wrapped.
+    one = classification_metrics(torch.tensor([0.45], dtype=torch.float64),
+                                 torch.nn.functional.one_hot(torch.tensor([0]), 10).double())
+    assert one["mae_waves"] == pytest.approx(0.9)
+    assert one["mae_wrapped_waves"] == pytest.approx(0.1)
+    assert one["confusion_matrix"][9][0] == 1
+
+
+def test_labels_bins_and_dataset() -> None:
+    assert label_of(torch.tensor([-0.5, -0.41, -0.05, 0.0, 0.45, 0.5, 0.95])).tolist() == [0, 0, 4, 5, 9, 0, 4]
+    assert bin_center_waves(torch.tensor([9, 0])).tolist() == pytest.approx([0.45, -0.45])
+    d = make_dataset()
+    assert d.train_waves.numel() == 8000 and d.test_waves.numel() == 2000
+    assert (torch.bincount(d.train_labels) == 800).all() and (torch.bincount(d.test_labels) == 200).all()
+    assert (label_of(d.train_waves) == d.train_labels).all()
+    again = make_dataset()
+    assert torch.equal(d.train_waves, again.train_waves)

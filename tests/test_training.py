@@ -1,0 +1,81 @@
+"""Training: the linearity-theorem batch equals brute force, it learns, it resumes exactly."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+import torch
+
+from odnn.network import DiffractiveNetwork, NetworkConfig
+from odnn.regions import RegionLayout
+from odnn.sensor import PistonSensor
+from odnn.telescope import TelescopeConfig
+from odnn.training import TrainConfig, batch_loss, load_checkpoint, train
+
+SMALL_TEL = TelescopeConfig(grid_n=100)
+SMALL_NET = NetworkConfig(pad_factor=4.0, regions=RegionLayout(size_px=6, radius_px=20))
+
+
+@pytest.mark.parametrize("loss", ["ce", "mse"])
+def test_linearity_batch_equals_brute_force_per_sample(loss: str) -> None:
+    net = DiffractiveNetwork(SMALL_TEL, SMALL_NET, torch.Generator().manual_seed(0))
+    sensor = PistonSensor(net, dtype=torch.complex128)
+    gen = torch.Generator().manual_seed(1)
+    groups = 3
+    aberr = sensor.telescope.random_aberrations(groups, 0.05, gen)
+    waves = torch.rand(12, generator=gen, dtype=torch.float64) - 0.5
+    labels = torch.randint(0, 10, (12,), generator=gen)
+    group = torch.arange(12) % groups
+    outputs = net(sensor.telescope.subaperture_fields(aberr))
+    cfg = TrainConfig(loss=loss)
+    value, energies = batch_loss(sensor, outputs, 2 * math.pi * waves, labels, group, cfg)
+    brute = sensor.region_energies(waves * sensor.wavelength_m, aberr[group])
+    assert ((energies - brute).norm() / brute.norm()).item() < 1e-5
+    # The loss itself from brute-force per-sample fields.
+    out = sensor.output_field(waves * sensor.wavelength_m, aberr[group])
+    if loss == "mse":
+        intensity = out.abs() ** 2
+        intensity = intensity / intensity.sum(dim=(-2, -1), keepdim=True)
+        masks = net.region_masks.double()
+        target = masks[labels] / masks[labels].sum(dim=(-2, -1), keepdim=True)
+        expected = (((intensity - target) ** 2).sum(dim=(-2, -1)) / (target**2).sum(dim=(-2, -1))).mean()
+    else:
+        e = net.region_energies(out)
+        logits = cfg.ce_temperature * e / e.sum(-1, keepdim=True)
+        expected = torch.nn.functional.cross_entropy(logits, labels) - cfg.efficiency_weight * torch.log(
+            e.sum(-1)).mean()
+    assert abs(value.item() - expected.item()) < 1e-5 * abs(expected.item())
+
+
+@pytest.mark.slow
+def test_small_network_trains_past_90_percent() -> None:
+    result = train(SMALL_TEL, SMALL_NET, TrainConfig(epochs=4, samples_per_subrange=300, ce_temperature=50),
+                   device="cpu", progress=False)
+    assert result.history[-1]["test_accuracy_no_aberration"] > 0.90
+    assert result.history[-1]["loss"] < result.history[0]["loss"]
+
+
+def test_resume_continues_to_the_identical_network(tmp_path: Path) -> None:
+    cfg = TrainConfig(epochs=2, samples_per_subrange=40, batch_size=32, aberration_waves=0.05,
+                      aberration_groups=2)
+    full = train(SMALL_TEL, SMALL_NET, cfg, device="cpu", progress=False)
+    ckpt = tmp_path / "run.ckpt"
+    with pytest.raises(_Stop):  # interrupted after the first epoch's checkpoint
+        train(SMALL_TEL, SMALL_NET, cfg, device="cpu", progress=False, checkpoint=ckpt,
+              on_epoch=lambda r: _stop_after(r, 0))
+    state = load_checkpoint(ckpt)
+    assert state["epoch"] == 0
+    resumed = train(SMALL_TEL, SMALL_NET, cfg, device="cpu", progress=False, checkpoint=ckpt, resume=True)
+    assert torch.equal(resumed.network.phase, full.network.phase)
+    assert [h["epoch"] for h in resumed.history] == [0, 1]
+
+
+class _Stop(Exception):
+    pass
+
+
+def _stop_after(record: dict, epoch: int) -> None:
+    if record["epoch"] == epoch:
+        raise _Stop
