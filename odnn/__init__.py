@@ -5,14 +5,27 @@ Layers of the package (none imports gymnasium):
 * :mod:`odnn.telescope`, :mod:`odnn.zernike`, :mod:`odnn.fourier`: pupil, piston, aberrations
   and the complex focal field.
 * :mod:`odnn.propagation`: angular spectrum (exact ``kz``) and direct Rayleigh-Sommerfeld.
+* :mod:`odnn.network`, :mod:`odnn.regions`: the diffractive network and its photodiode regions.
+* :mod:`odnn.sensor`, :mod:`odnn.readout`: the sensor, its exact response (linearity theorem)
+  and the continuous piston readout.
+* :mod:`odnn.training`, :mod:`odnn.evaluation`, :mod:`odnn.report`: training, evaluation and
+  the paper reproduction.
+* :mod:`odnn.sensor_io`: trained-sensor files; :func:`load_sensor` loads the shipped one.
 """
 
 from __future__ import annotations
 
 from importlib.metadata import PackageNotFoundError, version
 
+from .evaluation import EvalConfig, evaluate
+from .network import DiffractiveNetwork, NetworkConfig
 from .propagation import angular_spectrum, rayleigh_sommerfeld, transfer_function
+from .readout import cramer_rao_rms_waves, fit_phase
+from .regions import RegionLayout
+from .sensor import PistonSensor, SensorResponse
+from .sensor_io import SensorFileError, load_network, load_sensor, save_network, shipped_sensor_path
 from .telescope import Telescope, TelescopeConfig, circular_aperture, m_to_waves, waves_to_m
+from .training import TrainConfig, train
 from .zernike import noll_to_nm, random_zernike_coefficients, zernike, zernike_basis
 
 try:
@@ -21,15 +34,31 @@ except PackageNotFoundError:  # running from a source tree without installation
     __version__ = "0.0.0"
 
 __all__ = [
+    "DiffractiveNetwork",
+    "EvalConfig",
+    "NetworkConfig",
+    "PistonSensor",
+    "RegionLayout",
+    "SensorFileError",
+    "SensorResponse",
     "Telescope",
     "TelescopeConfig",
+    "TrainConfig",
     "__version__",
     "angular_spectrum",
     "circular_aperture",
+    "cramer_rao_rms_waves",
+    "evaluate",
+    "fit_phase",
+    "load_network",
+    "load_sensor",
     "m_to_waves",
     "noll_to_nm",
     "random_zernike_coefficients",
     "rayleigh_sommerfeld",
+    "save_network",
+    "shipped_sensor_path",
+    "train",
     "transfer_function",
     "waves_to_m",
     "zernike",

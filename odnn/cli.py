@@ -82,9 +82,16 @@ def add_sensor_commands(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--batch-size", type=int, default=64)
     t.add_argument("--lr", type=float, default=0.01, help="initial AMSGrad learning rate")
     t.add_argument("--no-cosine", action="store_true", help="keep the learning rate constant")
-    t.add_argument("--loss", choices=("ce", "mse"), default="ce",
-                   help="ce: region cross-entropy (default); mse: the paper's eq. (7)")
-    t.add_argument("--ce-temperature", type=float, default=20.0)
+    t.add_argument("--loss", choices=("ce", "template", "mse"), default="ce",
+                   help="ce: region cross-entropy (default); template: ideal ten-step response; "
+                        "mse: the paper's eq. (7)")
+    t.add_argument("--ce-temperature", type=float, default=150.0)
+    t.add_argument("--edge-weight", type=float, default=100.0,
+                   help="weight of the subrange-edge placement term (0: off)")
+    t.add_argument("--efficiency-weight", type=float, default=0.1,
+                   help="weight of the light-on-photodiodes term")
+    t.add_argument("--init-phase-range", type=float, default=1.0,
+                   help="initial phases uniform in [0, R * 2 pi); 0 starts from flat layers")
     t.add_argument("--aberration-waves", type=float, default=0.0,
                    help="RMS Zernike aberration drawn during training (waves)")
     t.add_argument("--aberration-groups", type=int, default=4,
@@ -171,7 +178,9 @@ def run_train(args: argparse.Namespace) -> None:
                             pad_factor=pad)
     cfg = TrainConfig(
         epochs=args.epochs, batch_size=args.batch_size, learning_rate=args.lr, cosine_decay=not args.no_cosine,
-        loss=args.loss, ce_temperature=args.ce_temperature, aberration_waves=args.aberration_waves,
+        loss=args.loss, ce_temperature=args.ce_temperature, edge_weight=args.edge_weight,
+        efficiency_weight=args.efficiency_weight, init_phase_range=args.init_phase_range,
+        aberration_waves=args.aberration_waves,
         aberration_groups=args.aberration_groups, samples_per_subrange=args.samples_per_subrange, seed=args.seed,
     )
     checkpoint = args.checkpoint or args.out.with_suffix(".ckpt")

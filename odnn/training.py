@@ -10,11 +10,18 @@ output intensities for the eq. (7) loss, of every piston in the batch follow exa
 
 Losses:
 
-* ``"ce"`` (default): cross-entropy over the ten regions with logits ``T * E_k / sum_j E_j``,
-  plus ``efficiency_weight * -log(sum_k E_k)`` to keep light on the photodiodes.
+* ``"ce"`` (default): cross-entropy over the ten regions with logits ``T * E_k / sum_j E_j``
+  (``T = 150``: the fractions differ by a few per cent between neighbours, and a cooler softmax
+  trains to a lower accuracy: 98.6 % at T = 150 against 88 % at T = 20 in a trial here).
+* ``"template"``: squared distance of the region fractions from the ideal ten-step
+  interferometer ``(1 + cos(phi - theta_k)) / K``, ``theta_k`` at the bin centres.
 * ``"mse"``: the paper's eq. (7), the mean squared error between the output intensity and the
   ideal pattern (uniform light on the target region), both normalised to unit sum so that the
   loss is of order one (raw intensities of ~1e-6 per pixel train nothing under Adam).
+
+Every loss adds ``efficiency_weight * -log(sum_k E_k)``, which keeps light on the photodiodes,
+and ``edge_weight * edge_offset_loss``, which places each subrange edge where its two regions'
+responses cross (it took a 3-epoch run from 98.6 % to 99.9 % here).
 """
 
 from __future__ import annotations
@@ -50,12 +57,16 @@ class TrainConfig:
         cosine_decay: Decay the learning rate to zero on a cosine over the run.
         loss: ``"ce"`` (region cross-entropy) or ``"mse"`` (paper's eq. (7)).
         ce_temperature: Scale of the region-fraction logits of the ``"ce"`` loss.
-        efficiency_weight: Weight of the light-on-detectors term of the ``"ce"`` loss.
+        efficiency_weight: Weight of the light-on-detectors term.
+        edge_weight: Weight of :func:`edge_offset_loss`, the squared distance of each subrange
+            edge from the crossing of its two regions' responses.
         aberration_waves: RMS Zernike aberration per sub-aperture drawn during training.
         aberration_groups: Distinct aberration realisations per batch (each shared by
             ``batch_size / aberration_groups`` pistons; costs two passes each).
         samples_per_subrange: Pistons per subrange before the split (paper: 1000).
         train_fraction: Training share of each subrange (paper: 0.8).
+        init_phase_range: Initial phases are uniform in ``[0, init_phase_range * 2 pi)``: 1 is
+            fully random (light scattered over the whole window), 0 starts from flat layers.
         seed: Seed of initial phases, data, batch order and aberrations.
     """
 
@@ -64,22 +75,25 @@ class TrainConfig:
     learning_rate: float = 0.01
     cosine_decay: bool = True
     loss: str = "ce"
-    ce_temperature: float = 20.0
+    ce_temperature: float = 150.0
     efficiency_weight: float = 0.1
+    edge_weight: float = 100.0
     aberration_waves: float = 0.0
     aberration_groups: int = 4
     samples_per_subrange: int = 1000
     train_fraction: float = 0.8
+    init_phase_range: float = 1.0
     seed: int = 0
 
     def __post_init__(self) -> None:
         require_int("epochs", self.epochs, minimum=1)
         require_int("batch_size", self.batch_size, minimum=1)
         require_positive("learning_rate", self.learning_rate)
-        if self.loss not in ("ce", "mse"):
-            raise ValueError(f"loss must be 'ce' or 'mse', got {self.loss!r}")
+        if self.loss not in ("ce", "template", "mse"):
+            raise ValueError(f"loss must be 'ce', 'template' or 'mse', got {self.loss!r}")
         require_positive("ce_temperature", self.ce_temperature)
         require_non_negative("efficiency_weight", self.efficiency_weight)
+        require_non_negative("edge_weight", self.edge_weight)
         require_in_range("aberration_waves", self.aberration_waves, 0.0, 0.5)
         require_int("aberration_groups", self.aberration_groups, minimum=1)
         if self.batch_size % self.aberration_groups:
@@ -88,6 +102,7 @@ class TrainConfig:
                 f"{self.aberration_groups}"
             )
         require_int("samples_per_subrange", self.samples_per_subrange, minimum=2)
+        require_in_range("init_phase_range", self.init_phase_range, 0.0, 1.0)
 
 
 @dataclass
@@ -126,6 +141,7 @@ def batch_loss(
     labels: torch.Tensor,
     group: torch.Tensor,
     config: TrainConfig,
+    progress: float = 1.0,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Loss and region energies of a batch from the sub-aperture outputs (linearity theorem).
 
@@ -136,16 +152,26 @@ def batch_loss(
         labels: ``(B,)`` target regions.
         group: ``(B,)`` index of each sample's aberration realisation in ``outputs``.
         config: Loss settings.
+        progress: Fraction of the run done, in [0, 1] (ramps the edge term).
     """
     response = sensor.response_from_outputs(outputs)
     a, b, c = response.a[group], response.b[group], response.c[group]  # (B, K)
     cos, sin = torch.cos(phi_rad)[:, None], torch.sin(phi_rad)[:, None]
     energies = a + b * cos + c * sin  # (B, K), exact
+    efficiency = -config.efficiency_weight * torch.log(energies.sum(-1).clamp_min(1e-12)).mean()
+    if config.edge_weight:
+        efficiency = efficiency + config.edge_weight * progress * edge_offset_loss(response)
     if config.loss == "ce":
         logits = region_logits(energies, config.ce_temperature)
         loss = torch.nn.functional.cross_entropy(logits.float(), labels)
-        loss = loss - config.efficiency_weight * torch.log(energies.sum(-1).clamp_min(1e-12)).mean()
-        return loss, energies
+        return loss + efficiency, energies
+    if config.loss == "template":
+        k = energies.shape[-1]
+        fractions = energies / energies.sum(-1, keepdim=True).clamp_min(1e-12)
+        theta = 2 * math.pi * (-0.5 + (torch.arange(k, device=energies.device, dtype=energies.dtype) + 0.5) / k)
+        target = (1 + torch.cos(phi_rad[:, None].to(energies.dtype) - theta)) / k
+        loss = (k * (fractions - target)).pow(2).mean(-1).mean()
+        return loss + efficiency, energies
     # eq. (7): per-pixel intensity of every sample from the two outputs of its group.
     o0, o1 = outputs[:, 0], outputs[:, 1]
     base = (o0.abs() ** 2 + o1.abs() ** 2)[group]  # (B, N, N)
@@ -156,6 +182,31 @@ def batch_loss(
     target = masks[labels] / masks[labels].sum(dim=(-2, -1), keepdim=True)
     loss = ((intensity - target) ** 2).sum(dim=(-2, -1)) / (target**2).sum(dim=(-2, -1))
     return loss.mean(), energies
+
+
+def edge_offset_loss(response: SensorResponse) -> torch.Tensor:
+    """Mean squared distance, in bin widths, of each subrange edge from where its two regions cross.
+
+    With the exact response, the energies of regions ``k`` and ``k + 1`` differ by
+    ``f(phi) = da + db cos(phi) + dc sin(phi)``; to first order they cross ``f(phi_e) / f'(phi_e)``
+    away from the edge ``phi_e`` between subranges ``k`` and ``k + 1``. Every piston between an
+    edge and its crossing is misclassified, so this is the loss that argmax accuracy feels
+    once the layout of the regions is right (the cross-entropy finds that layout).
+    """
+    k = response.a.shape[-1]
+    width = 2 * math.pi / k
+    edges = -math.pi + width * torch.arange(1, k + 1, device=response.a.device, dtype=response.a.dtype)
+    nxt = torch.remainder(torch.arange(k, device=response.a.device) + 1, k)  # edge k lies between k, k+1
+    da = response.a - response.a[:, nxt]
+    db = response.b - response.b[:, nxt]
+    dc = response.c - response.c[:, nxt]
+    f = da + db * torch.cos(edges) + dc * torch.sin(edges)
+    df = -db * torch.sin(edges) + dc * torch.cos(edges)
+    offset = f / (df.abs() + 1e-3 * response.a.mean(-1, keepdim=True)) / width  # bin widths
+    # Cauchy-saturated at a tenth of a bin: a misplaced layout (offsets of bins, which the
+    # cross-entropy fixes) neither dominates nor sends huge gradients.
+    scale = 0.1
+    return (scale**2 * torch.log1p((offset / scale) ** 2)).mean()
 
 
 @torch.no_grad()
@@ -239,7 +290,10 @@ def train(
     if data.train_labels.max() >= net_config.regions.n_regions:
         raise ValueError("dataset labels exceed the number of regions")
     torch.manual_seed(config.seed)  # entry point: also seeds any library-internal randomness
-    network = DiffractiveNetwork(telescope, net_config, torch.Generator().manual_seed(config.seed)).to(dev)
+    network = DiffractiveNetwork(telescope, net_config, torch.Generator().manual_seed(config.seed))
+    with torch.no_grad():
+        network.phase.mul_(config.init_phase_range)
+    network = network.to(dev)
     sensor = PistonSensor(network, device=dev)
     optimizer = torch.optim.Adam(network.parameters(), lr=config.learning_rate, amsgrad=True)
     n_train = data.train_waves.numel()
@@ -287,7 +341,9 @@ def train(
                 fields = fixed_fields
                 group = torch.zeros(idx.numel(), dtype=torch.long, device=dev)
             outputs = network(fields)
-            loss, energies = batch_loss(sensor, outputs, (2 * math.pi * waves).to(dev), labels, group, config)
+            progress_fraction = (epoch * steps_per_epoch + step) / total_steps
+            loss, energies = batch_loss(sensor, outputs, (2 * math.pi * waves).to(dev), labels, group, config,
+                                        progress_fraction)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()

@@ -51,7 +51,7 @@ def test_linearity_batch_equals_brute_force_per_sample(loss: str) -> None:
 
 @pytest.mark.slow
 def test_small_network_trains_past_90_percent() -> None:
-    result = train(SMALL_TEL, SMALL_NET, TrainConfig(epochs=4, samples_per_subrange=300, ce_temperature=50),
+    result = train(SMALL_TEL, SMALL_NET, TrainConfig(epochs=4, samples_per_subrange=300),
                    device="cpu", progress=False)
     assert result.history[-1]["test_accuracy_no_aberration"] > 0.90
     assert result.history[-1]["loss"] < result.history[0]["loss"]
@@ -79,3 +79,18 @@ class _Stop(Exception):
 def _stop_after(record: dict, epoch: int) -> None:
     if record["epoch"] == epoch:
         raise _Stop
+
+
+def test_edge_offset_loss_vanishes_for_the_ideal_sensor_and_measures_a_shift() -> None:
+    from odnn.sensor import SensorResponse
+    from odnn.training import edge_offset_loss
+
+    def response(shift_waves: float) -> SensorResponse:
+        theta = 2 * math.pi * (-0.45 + 0.1 * torch.arange(10, dtype=torch.float64) + shift_waves)
+        a = torch.full((1, 10), 0.05, dtype=torch.float64)
+        return SensorResponse(a, 0.8 * a * torch.cos(theta), 0.8 * a * torch.sin(theta))
+
+    assert edge_offset_loss(response(0.0)).item() < 1e-20
+    # Every crossing moves by 0.004 wave = 0.04 bin; the loss is Cauchy-saturated at 0.1 bin.
+    expected = 0.1**2 * math.log1p((0.04 / 0.1) ** 2)
+    assert edge_offset_loss(response(0.004)).item() == pytest.approx(expected, rel=0.02)
