@@ -13,6 +13,8 @@ from collections.abc import Sequence
 from odnn import __version__
 from odnn.cli import UserError, add_psf_command, add_reproduce_command, add_sensor_commands
 
+from .commands import add_compare_command, add_train_rl_command
+
 
 def build_parser() -> argparse.ArgumentParser:
     """The full ``piston`` argument parser."""
@@ -25,13 +27,17 @@ def build_parser() -> argparse.ArgumentParser:
     add_psf_command(sub)
     add_sensor_commands(sub)
     add_reproduce_command(sub)
+    add_compare_command(sub)
+    add_train_rl_command(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit status."""
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
+    args.argv = argv  # the command as typed, recorded beside what it writes
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

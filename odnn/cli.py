@@ -106,6 +106,8 @@ def add_sensor_commands(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--device", default="auto", help="auto (CUDA when available), cpu or cuda")
     t.add_argument("--eval-samples", type=int, default=2000,
                    help="fresh test pistons for the metrics stored in the file (0: skip)")
+    t.add_argument("--eval-aberrated-samples", type=int, default=0,
+                   help="also store metrics with 0.05 waves RMS aberration on this many pistons")
     t.add_argument("--no-progress", action="store_true")
     t.set_defaults(func=run_train)
 
@@ -146,7 +148,6 @@ def run_train(args: argparse.Namespace) -> None:
     """``piston train-odnn``."""
     import json
     import shlex
-    import sys
 
     from .evaluation import EvalConfig, evaluate
     from .network import NetworkConfig
@@ -193,9 +194,12 @@ def run_train(args: argparse.Namespace) -> None:
         sensor = PistonSensor(result.network)
         clean = evaluate(sensor, EvalConfig(samples=args.eval_samples, seed=cfg.seed + 1))
         metrics["evaluation"] = {k: v for k, v in clean.metrics.items() if k != "config"}
+    if args.eval_aberrated_samples:
+        dirty = evaluate(PistonSensor(result.network),
+                         EvalConfig(samples=args.eval_aberrated_samples, seed=cfg.seed + 2, aberration_waves=0.05))
+        metrics["evaluation_aberrated_0.05"] = {k: v for k, v in dirty.metrics.items() if k != "config"}
     training = {
-        "command": "piston " + " ".join(shlex.quote(a) for a in sys.argv[2:]) if sys.argv[1:2] == ["train-odnn"]
-        else "piston train-odnn (called from Python)",
+        "command": "piston " + shlex.join(args.argv),
         "config": {k: v for k, v in vars(args).items() if k != "func" and not isinstance(v, Path)}
         | {"out": str(args.out)},
         "train_config": cfg.__dict__,

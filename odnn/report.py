@@ -91,8 +91,8 @@ def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, device: str 
               progress: bool = True, sensor_path: str | os.PathLike[str] | None = None) -> dict:
     """Regenerate the reproduction report: a table of paper value versus ours, and figures.
 
-    Full run: the shipped sensor (11 cm) for every row, and two more networks trained with the
-    same recipe at 4 and 8 cm spacing for the axial-tolerance row (Fig. 6). ``quick`` trains
+    Full run: the shipped sensor (11 cm) for every row, and two more networks trained with its
+    recorded recipe at 4 and 8 cm spacing for the axial-tolerance row (Fig. 6). ``quick`` trains
     all three on a 100-neuron grid for two epochs and evaluates 500 pistons: it checks the
     pipeline end to end (CI), not the paper's numbers.
     """
@@ -103,11 +103,17 @@ def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, device: str 
     rows: list[dict] = []
     spacing_results: dict[str, dict] = {}
 
+    if quick:
+        recipe = TrainConfig(epochs=2, samples_per_subrange=200)
+    else:
+        meta = sensor_metadata(sensor_path)
+        # The 4 and 8 cm networks use the recipe the 11 cm sensor was trained with.
+        recipe = TrainConfig(**meta["training"]["train_config"])
+
     def trained(spacing_m: float) -> PistonSensor:
         grid = 100 if quick else 400
         telescope, net_cfg = _scaled_configs(grid, spacing_m)
-        cfg = TrainConfig(epochs=2 if quick else 12, samples_per_subrange=200 if quick else 1000)
-        result = train(telescope, net_cfg, cfg, device=device, progress=progress)
+        result = train(telescope, net_cfg, recipe, device=device, progress=progress)
         return PistonSensor(result.network)
 
     if quick:
@@ -115,7 +121,6 @@ def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, device: str 
         source = "trained here (quick: 100 x 100 neurons, 2 epochs)"
     else:
         sensor = load_sensor(sensor_path)
-        meta = sensor_metadata(sensor_path)
         source = f"shipped sensor ({(sensor_path or shipped_sensor_path())}, sha256 {meta['sha256'][:12]})"
 
     def run(name: str, s: PistonSensor, **kw: float) -> dict:
