@@ -1,0 +1,103 @@
+"""Model-free baselines on the paper's bin-centre readout: bang-bang and the integrator (PI).
+
+Both read the residual as the centre of the brightest region's subrange (0.1-wave bins), as the
+paper's sensor is meant to be used; the integrator can also run on the calibrated
+least-squares phase (``readout="fit"``) to show what the continuous readout alone buys.
+
+Sign convention: the residual is ``disturbance - mirror``, so a positive residual asks for a
+positive increment of the mirror.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+
+from .base import Controller
+from .readout import PhaseReadout, bin_centre_waves, bin_index
+
+
+class BangBang(Controller):
+    """Step the mirror by a fixed amount toward zero unless the brightest region is a centre bin.
+
+    Args:
+        env: The environment.
+        step_waves: The fixed correction per frame, waves (default 0.02: a fifth of a bin, so
+            that the two frames in flight cannot carry the residual across the dead band).
+        dead_band_waves: No correction while the bin-centre estimate is within this of zero
+            (default 0.05: the two bins next to zero, ``P_4`` and ``P_5``).
+    """
+
+    name = "bang-bang"
+
+    def __init__(self, env: gym.Env, step_waves: float = 0.02, dead_band_waves: float = 0.05) -> None:
+        if not step_waves > 0:
+            raise ValueError(f"step_waves = {step_waves!r} is out of range: allowed > 0 waves")
+        if not dead_band_waves >= 0:
+            raise ValueError(f"dead_band_waves = {dead_band_waves!r} is out of range: allowed >= 0 waves")
+        self.step_waves = float(step_waves)
+        self.dead_band_waves = float(dead_band_waves)
+        super().__init__(env)
+
+    def _act(self, readings: np.ndarray) -> float:
+        est = float(bin_centre_waves(bin_index(readings), self.plant.n_regions))
+        self.estimate_waves = est
+        if abs(est) <= self.dead_band_waves + 1e-12:
+            return 0.0
+        return float(np.sign(est)) * self.step_waves / self.plant.max_step_waves
+
+    def __repr__(self) -> str:
+        return f"BangBang(step_waves={self.step_waves}, dead_band_waves={self.dead_band_waves})"
+
+
+class Integrator(Controller):
+    """The adaptive-optics integrator with an optional proportional term, on the bin centre.
+
+    The mirror command follows ``c += ki e_t + kp (e_t - e_{t-1})`` (a PI controller on the
+    position, in the increment form the actuator takes), ``e`` the residual estimate.
+
+    Args:
+        env: The environment.
+        ki: Integral gain per frame (default 0.2, the best of 0.1 to 0.5 on the presets with the
+            bin-centre readout; with two frames of delay the loop rings above about 0.4).
+        kp: Proportional gain (default 0: the classic pure integrator).
+        readout: ``"bins"`` (the paper's bin centre) or ``"fit"`` (calibrated least squares).
+    """
+
+    name = "integrator"
+
+    def __init__(self, env: gym.Env, ki: float = 0.2, kp: float = 0.0, readout: str = "bins") -> None:
+        if readout not in ("bins", "fit"):
+            raise ValueError(f"readout = {readout!r} is not supported: allowed 'bins' or 'fit'")
+        if not 0 < ki <= 2:
+            raise ValueError(f"ki = {ki!r} is out of range: allowed (0, 2]; the loop is unstable above")
+        self.ki, self.kp, self.readout = float(ki), float(kp), readout
+        super().__init__(env)
+
+    def _setup(self) -> None:
+        self._fit = PhaseReadout(self.plant) if self.readout == "fit" else None
+
+    def reset(self) -> None:
+        super().reset()
+        self._previous = 0.0
+
+    def _estimate(self, readings: np.ndarray) -> float:
+        if self._fit is not None:
+            return float(self._fit.phase_waves(readings))
+        return float(bin_centre_waves(bin_index(readings), self.plant.n_regions))
+
+    def _start(self, readings: np.ndarray) -> float:
+        self._previous = self._estimate(readings)
+        return self._act_on(self._previous)
+
+    def _act(self, readings: np.ndarray) -> float:
+        return self._act_on(self._estimate(readings))
+
+    def _act_on(self, est: float) -> float:
+        self.estimate_waves = est
+        increment = self.ki * est + self.kp * (est - self._previous)
+        self._previous = est
+        return increment / self.plant.max_step_waves
+
+    def __repr__(self) -> str:
+        return f"Integrator(ki={self.ki}, kp={self.kp}, readout={self.readout!r})"

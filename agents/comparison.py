@@ -1,0 +1,177 @@
+"""The comparison harness behind ``piston compare``: controllers x scenarios x seeded episodes.
+
+Every controller meets the same episodes (seeds ``seed .. seed + episodes - 1`` of one environment
+per scenario), so the table compares controllers on identical disturbances and noise. The JSON
+written by :func:`write_json` is ``{"results": {controller: {scenario: {metric: value}}},
+"settings": {...}}`` with the metrics of :data:`agents.evaluation.METRIC_KEYS`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+
+import phasing_env
+
+from .evaluation import METRIC_KEYS, Episode, metrics, rollouts
+from .registry import CONTROLLER_NAMES, make
+
+#: Episodes per controller and scenario of a plain ``piston compare`` (fits its two-minute budget).
+DEFAULT_EPISODES = 8
+
+
+@dataclass
+class CompareResult:
+    """Results of :func:`compare`.
+
+    Attributes:
+        results: ``{controller: {scenario: metrics}}``.
+        traces: ``{controller: {scenario: first episode}}`` when traces were kept.
+        settings: Episodes, seed, flux, sensor, policy, wavelength.
+        seconds: Wall time of the comparison.
+    """
+
+    results: dict[str, dict[str, dict[str, Any]]]
+    traces: dict[str, dict[str, Episode]] = field(default_factory=dict)
+    settings: dict[str, Any] = field(default_factory=dict)
+    seconds: float = 0.0
+
+    def to_json(self) -> dict:
+        """The JSON document of ``--json``."""
+        return {"results": self.results, "settings": self.settings}
+
+
+def compare(
+    controllers: Sequence[str] = CONTROLLER_NAMES,
+    scenarios: Sequence[str] = tuple(phasing_env.PRESETS),
+    episodes: int = DEFAULT_EPISODES,
+    seed: int = 0,
+    photon_flux: float | None = None,
+    sensor: str | os.PathLike[str] | None = None,
+    policy: str | os.PathLike[str] | None = None,
+    rerun_path: str | os.PathLike[str] | None = None,
+    rerun_image_every: int = 250,
+    keep_traces: bool = False,
+    progress: bool = False,
+) -> CompareResult:
+    """Evaluate every controller on every scenario.
+
+    Args:
+        controllers: Names for :func:`agents.make`.
+        scenarios: Preset names.
+        episodes: Episodes per controller and scenario.
+        seed: Seed of the first episode.
+        photon_flux: Photons per frame (None: the environment's default).
+        sensor: Sensor file (None: the shipped sensor).
+        policy: Policy file for ``ppo`` (None: the shipped policy).
+        rerun_path: Write a rerun recording of every run's first episode to this ``.rrd``.
+        rerun_image_every: Output-plane image every K steps in the recording (0: never).
+        keep_traces: Keep the first episode of every run (for :func:`write_plot`).
+        progress: Print a line per run to stderr.
+    """
+    import sys
+
+    for name in controllers:
+        if name not in CONTROLLER_NAMES:
+            raise ValueError(f"unknown controller {name!r}: allowed {list(CONTROLLER_NAMES)}")
+    for s in scenarios:
+        phasing_env.resolve_scenario(s)
+    start = time.perf_counter()
+    env_kwargs: dict[str, Any] = {"sensor": None if sensor is None else str(sensor)}
+    if photon_flux is not None:
+        env_kwargs["photon_flux"] = float(photon_flux)
+    trained = None
+    if "ppo" in controllers:
+        from .policy import load_policy
+
+        trained = load_policy(policy)
+    recorder = None
+    if rerun_path is not None:
+        from .rerun_logger import RerunRecorder
+
+        recorder = RerunRecorder(path=rerun_path, runs=[f"{c}/{s}" for c in controllers for s in scenarios])
+    results: dict[str, dict[str, dict[str, Any]]] = {c: {} for c in controllers}
+    traces: dict[str, dict[str, Episode]] = {c: {} for c in controllers}
+    wavelength = math.nan
+    flux = math.nan
+    for scenario in scenarios:
+        base_env = gym.make(phasing_env.ENV_ID, scenario=scenario, **env_kwargs)
+        wavelength = base_env.unwrapped.wavelength_m
+        flux = base_env.unwrapped.photon_flux
+        for name in controllers:
+            controller = trained.controller(base_env) if name == "ppo" else make(name, base_env)
+            eps = rollouts(controller, base_env, episodes, seed)
+            if recorder is not None:
+                recorder.record(f"{name}/{scenario}", controller, base_env, seed, image_every=rerun_image_every)
+            results[name][scenario] = metrics(eps)
+            if keep_traces:
+                traces[name][scenario] = eps[0]
+            if progress:
+                m = results[name][scenario]
+                print(f"  {name:<11} {scenario:<11} residual RMS {m['residual_rms_waves']:.4f} waves "
+                      f"({time.perf_counter() - start:.0f} s)", file=sys.stderr)
+        base_env.close()
+    if recorder is not None:
+        recorder.close()
+    settings = {
+        "episodes": int(episodes), "seed": int(seed), "photon_flux": flux, "wavelength_m": wavelength,
+        "sensor": "shipped" if sensor is None else str(sensor),
+        "policy": None if trained is None else str(trained.path),
+        "lock_threshold_waves": 0.05, "loss_of_lock_threshold_waves": 0.5,
+    }
+    return CompareResult(results, traces if keep_traces else {}, settings, time.perf_counter() - start)
+
+
+def format_table(result: CompareResult) -> str:
+    """The results as a plain-text table, one block per scenario."""
+    header = (f"{'controller':<11} {'RMS waves':>10} {'RMS nm':>8} {'Strehl':>7} {'t_lock ms':>9} "
+              f"{'locked':>7} {'LoL':>4} {'us/step':>8}")
+    lines = []
+    scenarios = list(next(iter(result.results.values())).keys()) if result.results else []
+    for scenario in scenarios:
+        lines.append(f"scenario {scenario}")
+        lines.append(header)
+        for name, per in result.results.items():
+            m = per[scenario]
+            lines.append(f"{name:<11} {m['residual_rms_waves']:>10.4f} {m['residual_rms_nm']:>8.2f} "
+                         f"{m['strehl_mean']:>7.4f} {m['time_to_lock_s'] * 1e3:>9.1f} "
+                         f"{m['locked_fraction']:>7.3f} {m['loss_of_lock_events']:>4d} "
+                         f"{m['compute_us_per_step']:>8.1f}")
+        lines.append("")
+    s = result.settings
+    lines.append(f"{s.get('episodes')} episodes per cell from seed {s.get('seed')}, photon flux "
+                 f"{s.get('photon_flux'):.3g}/frame, sensor {s.get('sensor')}; {result.seconds:.0f} s")
+    return "\n".join(lines)
+
+
+def write_json(result: CompareResult, path: str | os.PathLike[str], command: str | None = None) -> None:
+    """Write the results atomically as JSON."""
+    from odnn._io import atomic_write_text
+
+    doc = result.to_json()
+    if command is not None:
+        doc["settings"] = {**doc["settings"], "command": command}
+    atomic_write_text(path, json.dumps(doc, indent=2))
+
+
+def write_plot(result: CompareResult, path: str | os.PathLike[str]) -> None:
+    """Write the residual traces and the RMS table (needs ``keep_traces``)."""
+    from odnn.plotting import save_figure
+
+    from .plotting import comparison_figure
+
+    if not result.traces:
+        raise ValueError("the comparison kept no traces: call compare(..., keep_traces=True)")
+    save_figure(comparison_figure(result.results, result.traces), Path(path))
+
+
+__all__ = ["DEFAULT_EPISODES", "METRIC_KEYS", "CompareResult", "compare", "format_table", "write_json",
+           "write_plot"]

@@ -1,0 +1,162 @@
+"""One evaluation loop for every controller (and any stable-baselines3 model), and the metrics.
+
+Episodes are seeded ``seed, seed + 1, ...``: the disturbance does not depend on the actions, so
+every controller evaluated with the same seed meets the same disturbances and noise draws
+(common random numbers make differences between controllers meaningful with few episodes).
+
+Metrics, over all frames of all episodes (the residual after each step, in waves of the
+environment's wavelength; never wrapped, so a loop that slips by a wave keeps a residual near one
+wave and is not hidden):
+
+* ``residual_rms_waves`` / ``residual_rms_nm``: root mean square of the true residual;
+* ``strehl_mean``: mean of the two-aperture Strehl proxy ``cos^2(pi r / lambda)`` (the reward);
+* ``time_to_lock_s``: mean over episodes of the time of the first frame with
+  ``|r| < lambda / 20``; an episode that never locks counts as its full duration;
+* ``locked_fraction``: fraction of frames with ``|r| < lambda / 20``;
+* ``loss_of_lock_events``: number of times ``|r|`` went above ``lambda / 2`` (rising edges of the
+  environment's ``loss_of_lock`` flag, the first frame included), summed over episodes;
+* ``compute_us_per_step``: mean wall time of ``predict`` per step, microseconds.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+#: A frame counts as locked when ``|residual| < LOCK_THRESHOLD_WAVES`` (lambda / 20).
+LOCK_THRESHOLD_WAVES = 0.05
+#: The metric keys of :func:`evaluate`, in the order of the issue.
+METRIC_KEYS = ("residual_rms_waves", "residual_rms_nm", "strehl_mean", "time_to_lock_s", "locked_fraction",
+               "loss_of_lock_events", "compute_us_per_step")
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One rollout; arrays ``(T,)`` over the steps (the first observation's frame excluded).
+
+    Attributes:
+        residual_waves: True residual at the end of each frame.
+        disturbance_waves: Disturbance (the true piston to cancel).
+        command_waves: Commanded mirror position.
+        estimate_waves: The controller's residual estimate behind each action (NaN if it has none).
+        reward: Reward (Strehl proxy).
+        loss_of_lock: Whether ``|residual| > lambda / 2``.
+        compute_s: Wall time of each ``predict``.
+        initial_residual_waves: Residual of the first observation's frame.
+        initial_loss_of_lock: Whether it had lost lock already.
+        frame_period_s: Duration of a frame.
+        wavelength_m: Wavelength.
+    """
+
+    residual_waves: np.ndarray
+    disturbance_waves: np.ndarray
+    command_waves: np.ndarray
+    estimate_waves: np.ndarray
+    reward: np.ndarray
+    loss_of_lock: np.ndarray
+    compute_s: np.ndarray
+    initial_residual_waves: float
+    initial_loss_of_lock: bool
+    frame_period_s: float
+    wavelength_m: float
+
+    @property
+    def time_s(self) -> np.ndarray:
+        """Simulated time at the end of each frame."""
+        return self.frame_period_s * np.arange(1, self.residual_waves.size + 1)
+
+
+def _reset_controller(controller: Any) -> None:
+    reset = getattr(controller, "reset", None)
+    if callable(reset):
+        reset()
+
+
+def rollout(controller: Any, env: gym.Env, seed: int | None = None, options: dict | None = None) -> Episode:
+    """Run one episode of ``controller`` (anything with SB3's ``predict``) on ``env``."""
+    u = env.unwrapped
+    wavelength = float(u.wavelength_m)
+    obs, info = env.reset(seed=seed, options=options)
+    _reset_controller(controller)
+    initial = float(info["residual_waves"])
+    initial_lost = bool(info["loss_of_lock"])
+    rows: dict[str, list[float]] = {k: [] for k in ("residual", "disturbance", "command", "estimate", "reward",
+                                                     "lost", "compute")}
+    state = None
+    start = np.ones((1,), dtype=bool)
+    clock = time.perf_counter
+    while True:
+        t0 = clock()
+        action, state = controller.predict(obs, state=state, episode_start=start, deterministic=True)
+        rows["compute"].append(clock() - t0)
+        rows["estimate"].append(float(getattr(controller, "estimate_waves", math.nan)))
+        start = np.zeros((1,), dtype=bool)
+        obs, reward, terminated, truncated, info = env.step(np.asarray(action, dtype=np.float32).reshape(1))
+        rows["residual"].append(info["residual_waves"])
+        rows["disturbance"].append(info["disturbance_m"] / wavelength)
+        rows["command"].append(info["command_m"] / wavelength)
+        rows["reward"].append(reward)
+        rows["lost"].append(info["loss_of_lock"])
+        if terminated or truncated:
+            break
+    arr = {k: np.asarray(v, dtype=bool if k == "lost" else np.float64) for k, v in rows.items()}
+    return Episode(arr["residual"], arr["disturbance"], arr["command"], arr["estimate"], arr["reward"], arr["lost"],
+                   arr["compute"], initial, initial_lost, float(u.frame_period_s), wavelength)
+
+
+def rollouts(controller: Any, env: gym.Env, episodes: int, seed: int = 0, options: dict | None = None
+             ) -> list[Episode]:
+    """``episodes`` rollouts seeded ``seed, seed + 1, ...``."""
+    if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
+        raise ValueError(f"episodes = {episodes!r} is out of range: allowed integers >= 1")
+    return [rollout(controller, env, seed + i, options) for i in range(int(episodes))]
+
+
+def metrics(episodes: list[Episode]) -> dict[str, float | int | None]:
+    """The metrics of the module docstring over ``episodes``."""
+    if not episodes:
+        raise ValueError("metrics need at least one episode")
+    residual = np.concatenate([e.residual_waves for e in episodes])
+    reward = np.concatenate([e.reward for e in episodes])
+    compute = np.concatenate([e.compute_s for e in episodes])
+    locked = np.abs(residual) < LOCK_THRESHOLD_WAVES
+    lock_times = []
+    events = 0
+    for e in episodes:
+        hits = np.flatnonzero(np.abs(e.residual_waves) < LOCK_THRESHOLD_WAVES)
+        lock_times.append(e.time_s[hits[0]] if hits.size else e.time_s[-1])
+        lost = np.concatenate([[e.initial_loss_of_lock], e.loss_of_lock])
+        events += int(lost[0]) + int(np.count_nonzero(lost[1:] & ~lost[:-1]))
+    rms = float(np.sqrt(np.mean(residual**2)))
+    return {
+        "residual_rms_waves": rms,
+        "residual_rms_nm": rms * episodes[0].wavelength_m * 1e9,
+        "strehl_mean": float(reward.mean()),
+        "time_to_lock_s": float(np.mean(lock_times)),
+        "locked_fraction": float(locked.mean()),
+        "loss_of_lock_events": events,
+        "compute_us_per_step": float(compute.mean() * 1e6),
+    }
+
+
+def evaluate(controller: Any, env: gym.Env, episodes: int = 5, seed: int = 0, options: dict | None = None
+             ) -> dict[str, float | int | None]:
+    """Metrics of ``controller`` on ``env`` over ``episodes`` seeded episodes (see the module docstring).
+
+    Args:
+        controller: An :mod:`agents` controller or any object with SB3's ``predict`` (and
+            optionally ``reset``).
+        env: A ``Piston-v0`` environment (wrapped or not).
+        episodes: Number of episodes.
+        seed: Seed of the first episode.
+        options: Reset options (``scenario``, ``photon_flux``).
+
+    Returns:
+        ``{key: value}`` for the keys :data:`METRIC_KEYS`.
+    """
+    return metrics(rollouts(controller, env, episodes, seed, options))

@@ -1,0 +1,297 @@
+"""Kalman controllers built on filterpy: the filter estimates the disturbance, the mirror cancels
+its prediction.
+
+All three estimate the *disturbance* (the pseudo-open-loop piston): the residual the sensor sees
+is ``d - m`` and the controller knows the mirror ``m`` exactly from its actuator replica
+(:class:`agents.plant.ActuatorReplica`). Each frame:
+
+1. ``predict``: advance the state one frame;
+2. ``update`` with the frame just read (exposed from the end of the previous frame to the end
+   of this one, so the sensor sees the residual at mid-frame; :mod:`agents.disturbance_model`);
+3. control: the next command reaches the mirror ``latency_frames + 1`` frames from now, so the
+   mirror is sent to the disturbance predicted for then (``C F^(L+1) x``), through the
+   replica's lag and latency (:meth:`agents.plant.ActuatorReplica.action_for`).
+
+Measurements:
+
+* :class:`KalmanController` (``kalman``): filterpy ``KalmanFilter`` on the paper's bin-centre
+  estimate, a ``[piston, rate]`` model, measurement noise of a uniform error over one bin
+  (``w^2 / 12``); the wrapped bin estimate is unwrapped around the prediction.
+* :class:`EKFController` (``ekf``): filterpy ``ExtendedKalmanFilter`` whose measurement is the
+  ten readings themselves, modelled by the calibrated response
+  ``scale (a + sinc(h) (b cos phi + c sin phi)) + dark`` at the mid-frame phase ``phi`` (``h``:
+  half the phase swept in the frame), with the environment's noise variance at the predicted
+  signal. It tracks piston far below the bin size, to the photon-noise limit.
+* :class:`UKFController` (``ukf``): the same model with filterpy's ``UnscentedKalmanFilter``.
+
+The EKF and UKF use the scenario's disturbance model by default (random walk, turbulence stages,
+one oscillator per vibration line: :func:`agents.disturbance_model.scenario_model`), or the generic
+``[piston, rate]`` model with ``disturbance="generic"``. Each episode starts from the model's
+prior, updated once, linearly, with the calibrated least-squares phase of the first frame (so the
+non-linear filter starts near the truth even for a 0.4-wave offset).
+"""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter, KalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
+from filterpy.kalman import update as kalman_update
+
+from .base import Controller
+from .disturbance_model import LoopModel, loop_model, piston_rate_model, scenario_model
+from .readout import PhaseReadout, bin_centre_waves, bin_index
+
+#: Prior RMS of the flux scale (aberrations of 0.05 waves RMS cost a few per cent of throughput).
+SCALE_PRIOR_SIGMA = 0.05
+#: Variance (waves^2) added to the first frame's phase: the sensor's zero moves with the episode's
+#: aberrations (about 2e-3 waves RMS) and the nominal calibration does not know it.
+CALIBRATION_ERROR_WAVES = 3e-3
+
+
+def _wrap(x: float) -> float:
+    """Wrap waves into [-0.5, 0.5)."""
+    return (x + 0.5) % 1.0 - 0.5
+
+
+class _LoopFilterController(Controller):
+    """Shared parts: the loop model, the first-frame initialisation and the control law."""
+
+    def _build_model(self) -> LoopModel:
+        raise NotImplementedError
+
+    def _setup(self) -> None:
+        self.model = self._build_model()
+        self._fit = PhaseReadout(self.plant)
+        self._ahead = self.model.ahead_row(self.plant.latency_frames + 1)
+        self._row = self.model.disturbance_row
+
+    # The filter's state as a column vector and its covariance (subclasses store them in filterpy).
+    def _get(self) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def _set(self, x: np.ndarray, P: np.ndarray) -> None:
+        raise NotImplementedError
+
+    def _initial_state(self, readings: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Prior updated with the first frame's least-squares phase (and flux scale)."""
+        m = self.model
+        x = m.x0.reshape(-1, 1).copy()
+        P = m.P0.copy()
+        s, u, v = self._fit.solve(readings)
+        phi = math.atan2(v, u)
+        z = [phi / (2 * math.pi)]
+        rows = [m.disturbance_row]  # piston held during the first frame: d = C x
+        phase_var = self._fit.phase_variance_waves2(phi)
+        var = [phase_var + CALIBRATION_ERROR_WAVES**2]
+        if m.scale_index is not None:
+            e = np.zeros(m.n)
+            e[m.scale_index] = 1.0
+            z.append(s)
+            rows.append(e)
+            var.append(phase_var * (2 * math.pi) ** 2)  # relative error of the fringe amplitude ~ phase error (rad)
+        x, P = kalman_update(x, P, np.array(z).reshape(-1, 1), np.diag(var), np.array(rows))
+        return x, P
+
+    def _start(self, readings: np.ndarray) -> float:
+        x, P = self._initial_state(readings)
+        self._set(x, P)
+        return self._control()
+
+    def _control(self) -> float:
+        x, _ = self._get()
+        x = x.ravel()
+        self.estimate_waves = float(self._row @ x) - self.actuator.mirror_waves
+        return self.actuator.action_for(float(self._ahead @ x))
+
+    # Mirror positions at the two ends of the frame just read.
+    def _mirror_ends(self) -> tuple[float, float]:
+        return self.actuator.previous_mirror_waves, self.actuator.mirror_waves
+
+
+class KalmanController(_LoopFilterController):
+    """Linear Kalman filter on the bin-centre estimate, ``[piston, rate]`` state (filterpy).
+
+    Args:
+        env: The environment.
+        piston_step_waves: Process noise of the piston per frame, waves RMS.
+        rate_step_waves: Process noise of the rate per frame, waves RMS.
+    """
+
+    name = "kalman"
+
+    def __init__(self, env: gym.Env, piston_step_waves: float = 3e-3, rate_step_waves: float = 3e-4) -> None:
+        self.piston_step_waves, self.rate_step_waves = float(piston_step_waves), float(rate_step_waves)
+        super().__init__(env)
+
+    def _build_model(self) -> LoopModel:
+        return loop_model(piston_rate_model(self.piston_step_waves, self.rate_step_waves))
+
+    def _setup(self) -> None:
+        super()._setup()
+        m = self.model
+        self.kf = KalmanFilter(dim_x=m.n, dim_z=1)
+        self.kf.F = m.F
+        self.kf.Q = m.Q
+        self.kf.H = m.mid_frame_row.reshape(1, -1)
+        self.kf.R = np.array([[(1.0 / self.plant.n_regions) ** 2 / 12]])  # uniform error over one bin
+
+    def _get(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.kf.x, self.kf.P
+
+    def _set(self, x: np.ndarray, P: np.ndarray) -> None:
+        self.kf.x, self.kf.P = x, P
+
+    def _initial_state(self, readings: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        m = self.model
+        z = float(bin_centre_waves(bin_index(readings), self.plant.n_regions))
+        return kalman_update(m.x0.reshape(-1, 1).copy(), m.P0.copy(), np.array([[z]]), self.kf.R,
+                             m.disturbance_row.reshape(1, -1))
+
+    def _act(self, readings: np.ndarray) -> float:
+        self.kf.predict()
+        m0, m1 = self._mirror_ends()
+        mirror_mid = 0.5 * (m0 + m1)
+        predicted = (self.kf.H @ self.kf.x).item()
+        measured = float(bin_centre_waves(bin_index(readings), self.plant.n_regions)) + mirror_mid
+        self.kf.update(np.array([[predicted + _wrap(measured - predicted)]]))  # unwrap around the prediction
+        return self._control()
+
+    def __repr__(self) -> str:
+        return f"KalmanController(piston_step_waves={self.piston_step_waves}, rate_step_waves={self.rate_step_waves})"
+
+
+class _CalibratedResponse:
+    """The measurement model of the EKF and UKF: the ten expected readings of a loop state."""
+
+    def __init__(self, controller: _LoopFilterController) -> None:
+        cal = controller.plant.calibration
+        self.a, self.b, self.c = cal.a, cal.b, cal.c
+        self.dark = controller.plant.dark_signal
+        m = controller.model
+        self.row = m.disturbance_row
+        self.prev = m.previous_index
+        self.scale = m.scale_index
+
+    def terms(self, x: np.ndarray, m0: float, m1: float) -> tuple[float, float, float, float]:
+        """Mid-frame phase (rad), fringe contrast ``sinc(h)``, flux scale of state ``x``."""
+        x = x.ravel()
+        r1 = float(self.row @ x) - m1
+        r0 = float(x[self.prev]) - m0
+        phi = math.pi * (r0 + r1)
+        half = math.pi * (r1 - r0)
+        contrast = math.sin(half) / half if abs(half) > 1e-9 else 1.0
+        scale = float(x[self.scale]) if self.scale is not None else 1.0
+        return phi, contrast, scale, half
+
+    def hx(self, x: np.ndarray, m0: float, m1: float) -> np.ndarray:
+        phi, contrast, scale, _ = self.terms(x, m0, m1)
+        return scale * (self.a + contrast * (self.b * math.cos(phi) + self.c * math.sin(phi))) + self.dark
+
+    def jacobian(self, x: np.ndarray, m0: float, m1: float) -> np.ndarray:
+        """``(K, N)``: through the mid-frame phase ``phi = pi (r0 + r1)``, the contrast
+        ``sinc(h)``, ``h = pi (r1 - r0)``, and the scale."""
+        phi, contrast, scale, half = self.terms(x, m0, m1)
+        cos, sin = math.cos(phi), math.sin(phi)
+        fringe = self.b * cos + self.c * sin
+        d_fringe = (-self.b * sin + self.c * cos) * (scale * contrast * math.pi)  # per unit of r0 and of r1
+        if abs(half) > 1e-6:
+            d_contrast = (half * math.cos(half) - math.sin(half)) / half**2 * math.pi  # per unit of r1
+        else:
+            d_contrast = -half / 3 * math.pi
+        d_r1 = d_fringe + scale * d_contrast * fringe
+        d_r0 = d_fringe - scale * d_contrast * fringe
+        H = np.outer(d_r1, self.row)
+        H[:, self.prev] += d_r0
+        if self.scale is not None:
+            H[:, self.scale] = self.a + contrast * fringe
+        return H
+
+
+class EKFController(_LoopFilterController):
+    """Extended Kalman filter on the ten calibrated readings (filterpy ``ExtendedKalmanFilter``).
+
+    Args:
+        env: The environment.
+        disturbance: ``"scenario"`` (the env's disturbance statistics, vibration oscillators
+            included) or ``"generic"`` (``[piston, rate]``).
+        estimate_scale: Estimate the flux scale of the episode as a state.
+    """
+
+    name = "ekf"
+
+    def __init__(self, env: gym.Env, disturbance: str = "scenario", estimate_scale: bool = True) -> None:
+        if disturbance not in ("scenario", "generic"):
+            raise ValueError(f"disturbance = {disturbance!r} is not supported: allowed 'scenario' or 'generic'")
+        self.disturbance, self.estimate_scale = disturbance, bool(estimate_scale)
+        super().__init__(env)
+
+    def _build_model(self) -> LoopModel:
+        p = self.plant
+        base = (scenario_model(p.scenario, p.frame_rate_hz, p.wavelength_m) if self.disturbance == "scenario"
+                else piston_rate_model())
+        return loop_model(base, SCALE_PRIOR_SIGMA if self.estimate_scale else None)
+
+    def _setup(self) -> None:
+        super()._setup()
+        m = self.model
+        self.response = _CalibratedResponse(self)
+        self.filter = ExtendedKalmanFilter(dim_x=m.n, dim_z=self.plant.n_regions)
+        self.filter.F = m.F
+        self.filter.Q = m.Q
+
+    def _get(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.filter.x, self.filter.P
+
+    def _set(self, x: np.ndarray, P: np.ndarray) -> None:
+        self.filter.x, self.filter.P = x.reshape(-1, 1), P
+
+    def _act(self, readings: np.ndarray) -> float:
+        f = self.filter
+        f.predict()
+        ends = self._mirror_ends()
+        variance = self.plant.observation_variance(self.response.hx(f.x, *ends))
+        f.update(readings.reshape(-1, 1), self._jacobian, self._hx, R=np.diag(variance), args=ends, hx_args=ends)
+        return self._control()
+
+    def _hx(self, x: np.ndarray, m0: float, m1: float) -> np.ndarray:
+        return self.response.hx(x, m0, m1).reshape(-1, 1)
+
+    def _jacobian(self, x: np.ndarray, m0: float, m1: float) -> np.ndarray:
+        return self.response.jacobian(x, m0, m1)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(disturbance={self.disturbance!r}, estimate_scale={self.estimate_scale})"
+
+
+class UKFController(EKFController):
+    """Unscented Kalman filter on the ten calibrated readings (filterpy ``UnscentedKalmanFilter``,
+    Merwe's scaled sigma points). Same model and arguments as :class:`EKFController`."""
+
+    name = "ukf"
+
+    def _setup(self) -> None:
+        _LoopFilterController._setup(self)
+        m = self.model
+        self.response = _CalibratedResponse(self)
+        points = MerweScaledSigmaPoints(m.n, alpha=0.3, beta=2.0, kappa=0.0)
+        F = m.F
+        self.filter = UnscentedKalmanFilter(dim_x=m.n, dim_z=self.plant.n_regions, dt=1.0,
+                                            hx=self.response.hx, fx=lambda x, dt: F @ x, points=points)
+        self.filter.Q = m.Q
+
+    def _get(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.filter.x.reshape(-1, 1), self.filter.P
+
+    def _set(self, x: np.ndarray, P: np.ndarray) -> None:
+        self.filter.x, self.filter.P = x.ravel().copy(), P
+
+    def _act(self, readings: np.ndarray) -> float:
+        f = self.filter
+        f.predict()
+        m0, m1 = self._mirror_ends()
+        f.R = np.diag(self.plant.observation_variance(self.response.hx(f.x, m0, m1)))
+        f.update(readings, m0=m0, m1=m1)
+        return self._control()

@@ -1,0 +1,206 @@
+"""Trained RL policies as controllers, and the policy shipped with the package.
+
+A policy file is a stable-baselines3 ``.zip`` with a JSON sidecar of the same stem (``policy.zip``
+and ``policy.json``) written by ``piston train-rl``: the algorithm, the feature layout
+(:class:`agents.features.FeatureConfig`), the exact command and configuration of the run, and the
+evaluation numbers of the saved model. :func:`load_policy` reads both;
+:meth:`TrainedPolicy.controller` binds the policy to an environment as a
+:class:`PolicyController`, which computes the features from the observations and its actuator
+replica and asks the SB3 model for the action.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from .base import Controller
+from .features import FEATURES_VERSION, FeatureConfig, PolicyFeatures
+
+#: The shipped policy's files inside the package.
+SHIPPED_POLICY = "policy.zip"
+#: Algorithms ``piston train-rl`` trains, by name.
+ALGORITHMS = ("ppo", "sac")
+
+
+class PolicyFileError(ValueError):
+    """A policy file that is missing, unreadable or lacks its sidecar."""
+
+
+def shipped_policy_path() -> Path:
+    """Path of the policy shipped with the package (``agents/data/policy.zip``)."""
+    return Path(str(resources.files("agents") / "data" / SHIPPED_POLICY))
+
+
+def sidecar_path(path: str | os.PathLike[str]) -> Path:
+    """The JSON sidecar of a policy file."""
+    return Path(path).with_suffix(".json")
+
+
+def algorithm_class(algo: str) -> type:
+    """The stable-baselines3 class of ``algo`` (``ppo`` or ``sac``)."""
+    from stable_baselines3 import PPO, SAC
+
+    classes = {"ppo": PPO, "sac": SAC}
+    if algo not in classes:
+        raise ValueError(f"algo = {algo!r} is not supported: allowed {list(ALGORITHMS)}")
+    return classes[algo]
+
+
+@dataclass(frozen=True)
+class TrainedPolicy:
+    """A loaded SB3 model with its metadata.
+
+    Attributes:
+        model: The SB3 model (``predict`` on feature vectors).
+        metadata: The sidecar (``algo``, ``features``, ``command``, ``config``, ``evaluation``, ...).
+        path: Where it was loaded from.
+    """
+
+    model: Any
+    metadata: dict
+    path: Path
+
+    @property
+    def algo(self) -> str:
+        """Algorithm name."""
+        return self.metadata["algo"]
+
+    @property
+    def features(self) -> FeatureConfig:
+        """Feature layout the policy was trained with."""
+        return FeatureConfig(**self.metadata["features"])
+
+    def controller(self, env: gym.Env) -> PolicyController:
+        """The policy as a controller of ``env``."""
+        return PolicyController(env, self.model, self.features, name=self.algo)
+
+
+def load_policy(path: str | os.PathLike[str] | None = None) -> TrainedPolicy:
+    """Load a policy written by ``piston train-rl`` (default: the shipped one).
+
+    Args:
+        path: A policy ``.zip`` (its ``.json`` sidecar beside it) or a run directory holding
+            ``policy.zip``; None for the shipped policy.
+    """
+    p = Path(path) if path is not None else shipped_policy_path()
+    if p.is_dir():
+        p = p / SHIPPED_POLICY
+    side = sidecar_path(p)
+    if not p.is_file():
+        raise PolicyFileError(f"policy file {p} does not exist; train one with `piston train-rl --out DIR`")
+    if not side.is_file():
+        raise PolicyFileError(f"policy file {p} has no sidecar {side}; it was not written by `piston train-rl`")
+    try:
+        metadata = json.loads(side.read_text())
+        algo = metadata["algo"]
+        FeatureConfig(**metadata["features"])
+        version = metadata.get("features_version", FEATURES_VERSION)
+    except (json.JSONDecodeError, KeyError, TypeError) as exc:
+        raise PolicyFileError(f"policy sidecar {side} is unreadable ({exc}); rewrite it with "
+                              "`piston train-rl`") from None
+    if version != FEATURES_VERSION:
+        raise PolicyFileError(f"policy {p} was trained on feature layout {version}, this code computes layout "
+                              f"{FEATURES_VERSION}; retrain it with `piston train-rl`")
+    model = algorithm_class(algo).load(p, device="cpu")
+    return TrainedPolicy(model, metadata, p)
+
+
+def numpy_actor(model: Any) -> Any:
+    """The deterministic action of a PPO ``MlpPolicy`` as a numpy function of one observation,
+    or None for any other policy (they go through ``model.predict``).
+
+    SB3's ``predict`` costs a few hundred microseconds per call in tensor conversions; the network
+    itself is two small matrix products. The function computes ``action_net(policy_net(obs))``
+    in float64 from the same weights (SB3 then clips to the action space, as the controller does).
+    """
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.torch_layers import FlattenExtractor
+
+    if not isinstance(model, PPO):
+        return None
+    policy = model.policy
+    if not isinstance(policy.pi_features_extractor, FlattenExtractor) or getattr(policy, "squash_output", False):
+        return None
+    layers = []
+    for module in policy.mlp_extractor.policy_net:
+        if isinstance(module, torch.nn.Linear):
+            layers.append(("linear", module.weight.detach().double().numpy(), module.bias.detach().double().numpy()))
+        elif isinstance(module, torch.nn.Tanh):
+            layers.append(("tanh", None, None))
+        elif isinstance(module, torch.nn.ReLU):
+            layers.append(("relu", None, None))
+        else:
+            return None
+    head = policy.action_net
+    layers.append(("linear", head.weight.detach().double().numpy(), head.bias.detach().double().numpy()))
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        x = np.asarray(obs, dtype=np.float64)
+        for kind, w, b in layers:
+            if kind == "linear":
+                x = w @ x + b
+            elif kind == "tanh":
+                x = np.tanh(x)
+            else:
+                x = np.maximum(x, 0.0)
+        return x
+
+    return act
+
+
+class PolicyController(Controller):
+    """An SB3 model acting on :class:`~agents.features.PolicyFeatures` of the observations (a PPO
+    ``MlpPolicy`` through :func:`numpy_actor`, others through ``model.predict``).
+
+    Args:
+        env: The environment.
+        model: The SB3 model.
+        features: Its feature layout.
+        name: Name shown in comparisons.
+    """
+
+    name = "policy"
+
+    def __init__(self, env: gym.Env, model: Any, features: FeatureConfig | None = None, name: str = "policy") -> None:
+        self.model = model
+        self.feature_config = features or FeatureConfig()
+        self.name = name
+        super().__init__(env)
+
+    def _setup(self) -> None:
+        self.features = PolicyFeatures(self.plant, self.actuator, self.feature_config)
+        self._actor = numpy_actor(self.model)
+        expected = self.model.observation_space.shape
+        if expected != (self.feature_config.size,):
+            raise ValueError(
+                f"the policy expects observations of shape {expected} but its feature layout "
+                f"{self.feature_config} gives ({self.feature_config.size},); the sidecar does not match the model"
+            )
+
+    def reset(self) -> None:
+        super().reset()
+        if hasattr(self, "features"):
+            self.features.reset()
+
+    def _act(self, readings: np.ndarray) -> float:
+        obs = self.features.observe(readings)
+        self.estimate_waves = self.features.phase_waves
+        if self._actor is not None:
+            action = self._actor(obs)
+        else:
+            action, _ = self.model.predict(obs, deterministic=True)
+        a = float(np.clip(np.asarray(action).reshape(-1)[0], -1.0, 1.0))
+        self.features.record_action(float(np.float32(a)))
+        return a
+
+    def __repr__(self) -> str:
+        return f"PolicyController({type(self.model).__name__}, {self.feature_config})"

@@ -1,0 +1,102 @@
+"""Every controller locks a static offset and tracks a slow drift, within stated tolerances.
+
+Tolerances (waves, residual after the first 50 frames, two seeded episodes each) follow from
+what each readout can do: the bin-centre controllers cannot resolve better than the 0.1-wave bins
+(bang-bang stops anywhere in the two centre bins, so |r| < 0.1 + noise); the calibrated filters
+reach the photon-noise limit (about 2e-3 waves per frame at the default flux); the policy sits
+between. A controller that does nothing leaves the open-loop residual (0.23 waves RMS for the
+static offsets, about 0.16 for the drift), far above every tolerance.
+"""
+
+from __future__ import annotations
+
+import os
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import agents
+import phasing_env
+from phasing_env.disturbances import PAPER_WAVELENGTH_M, DisturbanceConfig
+
+SENSOR = os.environ.get("PISTON_TEST_SENSOR") or None  # None: the shipped sensor (CI)
+SETTLE_FRAMES = 50
+
+STATIC = DisturbanceConfig(static_offset_range_m=0.4 * PAPER_WAVELENGTH_M)
+# A slow drift: a walk of 3e-3 waves per frame (0.07 waves RMS over an episode) from +-0.3 waves.
+SLOW_DRIFT = DisturbanceConfig(drift_start_range_m=0.3 * PAPER_WAVELENGTH_M,
+                               drift_rate_m_per_sqrt_s=3e-3 * PAPER_WAVELENGTH_M * np.sqrt(1000.0))
+
+# name: (static RMS tolerance, drift RMS tolerance), waves after SETTLE_FRAMES.
+TOLERANCES = {
+    "bang-bang": (0.075, 0.075),
+    "integrator": (0.06, 0.06),
+    "kalman": (0.06, 0.06),
+    "ekf": (0.004, 0.008),
+    "ukf": (0.004, 0.008),
+    "ppo": (0.015, 0.015),
+}
+
+
+@pytest.fixture(scope="module")
+def envs() -> dict[str, gym.Env]:
+    return {name: gym.make(phasing_env.ENV_ID, scenario=cfg, sensor=SENSOR)
+            for name, cfg in (("static", STATIC), ("drift", SLOW_DRIFT))}
+
+
+def _settled_rms(controller: agents.Controller, env: gym.Env, seed: int, episodes: int = 2
+                 ) -> tuple[float, float, bool]:
+    eps = agents.rollouts(controller, env, episodes=episodes, seed=seed)
+    r = np.concatenate([e.residual_waves[SETTLE_FRAMES:] for e in eps])
+    lost = any(e.loss_of_lock.any() for e in eps)
+    return float(np.sqrt(np.mean(r**2))), float(np.abs(r).max()), lost
+
+
+@pytest.mark.parametrize("name", list(TOLERANCES))
+def test_controller_locks_a_static_offset(name: str, envs: dict[str, gym.Env]) -> None:
+    env = envs["static"]
+    rms, worst, lost = _settled_rms(agents.make(name, env), env, seed=11)
+    assert not lost
+    assert rms < TOLERANCES[name][0], f"{name}: settled residual RMS {rms:.4f} waves"
+    if name == "bang-bang":
+        assert worst < 0.1 + 0.03  # inside the dead band (two centre bins) up to noise at its edge
+
+
+@pytest.mark.parametrize("name", list(TOLERANCES))
+def test_controller_tracks_a_slow_drift(name: str, envs: dict[str, gym.Env]) -> None:
+    env = envs["drift"]
+    rms, _, lost = _settled_rms(agents.make(name, env), env, seed=21)
+    assert not lost
+    assert rms < TOLERANCES[name][1], f"{name}: settled residual RMS {rms:.4f} waves"
+
+
+def test_a_controller_that_does_nothing_fails_the_tolerances(envs: dict[str, gym.Env]) -> None:
+    """The tests above can fail: zero actions leave the open-loop residual."""
+
+    class Idle:
+        def predict(self, observation, state=None, episode_start=None, deterministic=True):
+            return np.zeros(1, dtype=np.float32), state
+
+    for key, column in (("static", 0), ("drift", 1)):
+        rms, _, _ = _settled_rms(Idle(), envs[key], seed=11, episodes=8)
+        assert rms > 1.5 * max(t[column] for t in TOLERANCES.values())
+
+
+def test_calibrated_filters_meet_the_issue_targets_and_beat_the_bin_controllers() -> None:
+    """Issue 5 targets on the presets at the default flux (seeded, the episodes of a plain
+    ``piston compare``): the EKF beats bang-bang and the integrator on every preset and reaches a
+    third of the bin floor (0.0289 / 3 waves) on vibration. On drift the target sits at the physical
+    limit of a loop with one frame of latency (a 0.005-wave walk unpredictable over the 2.5 frames
+    from mid-exposure to the mirror's arrival: 0.0079 waves, plus photon noise, plus the first frame
+    before any correction can land), so the test allows 10 % over it; the report gives the numbers."""
+    floor_third = 0.1 / np.sqrt(12) / 3
+    for scenario in phasing_env.PRESETS:
+        env = gym.make(phasing_env.ENV_ID, scenario=scenario, sensor=SENSOR)
+        rms = {name: agents.evaluate(agents.make(name, env), env, episodes=4, seed=0)["residual_rms_waves"]
+               for name in ("bang-bang", "integrator", "ekf")}
+        assert rms["ekf"] < 0.5 * min(rms["bang-bang"], rms["integrator"]), (scenario, rms)
+        if scenario == "vibration":
+            assert rms["ekf"] <= floor_third, (scenario, rms)
+        if scenario == "drift":
+            assert rms["ekf"] <= 1.1 * floor_third, (scenario, rms)
