@@ -1,1 +1,48 @@
-"""phasing_env: the Piston-v0 Gymnasium environment."""
+"""phasing_env: the ``Piston-v0`` Gymnasium environment and its native vector twin.
+
+Importing the package registers ``Piston-v0`` (``gymnasium.make("Piston-v0")``; without the
+import, ``gymnasium.make("phasing_env:Piston-v0")``), with a vector entry point, so that
+``gymnasium.make_vec("Piston-v0", num_envs=N, vectorization_mode="vector_entry_point")`` builds
+:class:`PistonVectorEnv`, and episodes of 1000 steps.
+
+Modules, one concept each: :mod:`~phasing_env.disturbances`, :mod:`~phasing_env.actuator`,
+:mod:`~phasing_env.photodiodes`, :mod:`~phasing_env.sensor_model` (the only one using torch),
+:mod:`~phasing_env.kernel` (the batched transition shared by both environments),
+:mod:`~phasing_env.piston_env`, :mod:`~phasing_env.vector_env`, :mod:`~phasing_env.rendering`.
+"""
+
+from __future__ import annotations
+
+from gymnasium.envs.registration import register, registry
+
+from ._setup import MAX_EPISODE_STEPS
+from .actuator import ActuatorConfig
+from .disturbances import PRESETS, DisturbanceConfig, resolve_scenario
+from .photodiodes import PhotodiodeConfig
+from .piston_env import PistonEnv
+from .sensor_model import Calibration, clear_cache
+from .vector_env import PistonVectorEnv
+
+ENV_ID = "Piston-v0"
+
+if ENV_ID not in registry:
+    register(
+        id=ENV_ID,
+        entry_point="phasing_env.piston_env:PistonEnv",
+        vector_entry_point="phasing_env.vector_env:PistonVectorEnv",
+        max_episode_steps=MAX_EPISODE_STEPS,
+    )
+
+__all__ = [
+    "ENV_ID",
+    "MAX_EPISODE_STEPS",
+    "PRESETS",
+    "ActuatorConfig",
+    "Calibration",
+    "DisturbanceConfig",
+    "PhotodiodeConfig",
+    "PistonEnv",
+    "PistonVectorEnv",
+    "clear_cache",
+    "resolve_scenario",
+]

@@ -1,0 +1,316 @@
+"""Disturbances of the differential piston: static offset, random-walk drift, vibration lines and
+atmospheric differential piston, and their sums, as named presets.
+
+The disturbance ``d(t)`` is the differential piston (metres of optical path) that the actuator
+must cancel; the plant's residual is ``d - actuator position``. It is a sum of independent parts,
+sampled at the end of every frame of period ``T = 1 / frame_rate_hz``:
+
+* static: ``s ~ U(-static_offset_range_m, +static_offset_range_m)`` drawn at reset, then constant;
+* drift: a random walk starting at ``U(-drift_start_range_m, +drift_start_range_m)`` whose step per
+  frame is normal with RMS ``drift_rate_m_per_sqrt_s * sqrt(T)`` (a diffusion, so the drift does
+  not depend on the frame rate chosen);
+* vibration: ``sum_j A_j sin(2 pi f_j t + phi_j)`` with phases ``phi_j ~ U(0, 2 pi)`` at reset;
+* turbulence: stationary Gaussian noise of RMS ``turbulence_rms_m`` through a critically damped
+  second-order low-pass filter (two equal real poles). Its power spectrum is
+  ``S(f) ∝ 1 / (1 + (f / f_c)^2)^2``, flat below the corner ``f_c = 1 / (2 pi tau_f)`` and falling
+  as ``f^-4`` above it, and its autocorrelation is ``(1 + |t| / tau_f) exp(-|t| / tau_f)``. The
+  coherence time ``tau_c`` is defined as the lag where the autocorrelation falls to ``1/e``, so
+  ``tau_f = tau_c / 2.1462``. Kolmogorov turbulence gives a two-aperture differential piston whose
+  spectrum falls between ``f^-8/3`` and ``f^-17/3`` at high frequency (Conan, Rousset & Madec,
+  JOSA A 12, 1559 (1995)); ``f^-4`` sits between the two, and keeps frame-to-frame steps small.
+  (The classic ``D(tau_0) = 1 rad^2`` definition does not apply: at 0.1 waves RMS the structure
+  function never reaches 1 rad^2.) The discrete filter is exact: its stationary RMS is exactly
+  ``turbulence_rms_m`` at any frame rate.
+
+Presets (the issue's numbers, a 1 kHz loop, in waves of the paper's 600 nm; stored in metres):
+
+=============  ==============================================================  ====================
+preset         definition                                                      open-loop RMS
+=============  ==============================================================  ====================
+``static``     offset uniform in +-0.4 waves, then nothing moves                0.2309 waves (138.6 nm)
+``drift``      walk of 0.005 waves RMS per frame from U(+-0.2 waves)            0.1607 waves (96.4 nm)
+``vibration``  0.05 waves at 17 Hz + 0.02 waves at 53 Hz, random phases         0.0381 waves (22.8 nm)
+``turbulence`` 0.1 waves RMS, coherence time 50 ms                              0.1000 waves (60.0 nm)
+``mixed``      half the drift (rate and start), the vibration, half the         0.1020 waves (61.2 nm)
+               turbulence (0.05 waves RMS, 50 ms)
+=============  ==============================================================  ====================
+
+The open-loop RMS is the root of the expected mean square of ``d`` over an episode of 1000
+frames at 1 kHz (the registered episode length), from :meth:`DisturbanceConfig.open_loop_rms_m`;
+only the drift's depends on the episode length (its variance grows linearly in time).
+
+Array layout: per-environment parameters are ``(n,)`` (vibration ``(n, J)``); a block of
+disturbance samples is ``(rows, n)``, one row per frame.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from types import MappingProxyType
+
+import numpy as np
+
+from odnn.telescope import TelescopeConfig
+
+from . import _validation as v
+
+#: The paper's wavelength; the presets are specified in waves of it and stored in metres.
+PAPER_WAVELENGTH_M: float = TelescopeConfig.wavelength_m
+#: Frame rate at which the issue states the per-frame drift (1 kHz).
+PRESET_FRAME_RATE_HZ: float = 1000.0
+#: Autocorrelation ``(1 + s) exp(-s)`` of the critically damped filter equals ``1/e`` at this ``s``.
+_ONE_OVER_E_LAG = 2.146193220620583
+#: Largest exponent ``rows * T / tau_f`` the closed-form block recursion accepts (``exp(600)`` < 1e261).
+_MAX_BLOCK_EXPONENT = 600.0
+
+
+@dataclass(frozen=True)
+class DisturbanceConfig:
+    """A differential-piston disturbance: the sum of the parts whose sizes are non-zero.
+
+    Attributes:
+        static_offset_range_m: Half-width of the uniform static offset drawn at reset, metres.
+        drift_start_range_m: Half-width of the uniform starting point of the random walk, metres.
+        drift_rate_m_per_sqrt_s: Random-walk diffusion, metres per sqrt(second): the RMS step
+            per frame is this times ``sqrt(1 / frame_rate_hz)``.
+        vibration_amplitudes_m: Peak amplitude of each vibration line, metres.
+        vibration_frequencies_hz: Frequency of each vibration line, hertz (same length).
+        turbulence_rms_m: RMS of the atmospheric differential piston, metres (0 switches it off).
+        turbulence_coherence_time_s: Lag at which its autocorrelation falls to ``1/e``, seconds.
+    """
+
+    static_offset_range_m: float = 0.0
+    drift_start_range_m: float = 0.0
+    drift_rate_m_per_sqrt_s: float = 0.0
+    vibration_amplitudes_m: tuple[float, ...] = field(default=())
+    vibration_frequencies_hz: tuple[float, ...] = field(default=())
+    turbulence_rms_m: float = 0.0
+    turbulence_coherence_time_s: float = 0.05
+
+    def __post_init__(self) -> None:
+        v.non_negative("static_offset_range_m", self.static_offset_range_m, "m",
+                       "pass the half-width of the offset in metres (0 for none)")
+        v.non_negative("drift_start_range_m", self.drift_start_range_m, "m",
+                       "pass the half-width of the walk's start in metres (0 for none)")
+        v.non_negative("drift_rate_m_per_sqrt_s", self.drift_rate_m_per_sqrt_s, "m/sqrt(s)",
+                       "pass the walk's diffusion rate (0 for no drift)")
+        amps = v.real_tuple("vibration_amplitudes_m", self.vibration_amplitudes_m)
+        freqs = v.real_tuple("vibration_frequencies_hz", self.vibration_frequencies_hz)
+        object.__setattr__(self, "vibration_amplitudes_m", amps)
+        object.__setattr__(self, "vibration_frequencies_hz", freqs)
+        if len(amps) != len(freqs):
+            raise ValueError(
+                f"vibration_amplitudes_m has {len(amps)} entries but vibration_frequencies_hz has "
+                f"{len(freqs)}; give one frequency per vibration line"
+            )
+        for i, a in enumerate(amps):
+            v.non_negative(f"vibration_amplitudes_m[{i}]", a, "m", "pass a peak amplitude in metres")
+        for i, f in enumerate(freqs):
+            v.positive(f"vibration_frequencies_hz[{i}]", f, "Hz", "pass a frequency in hertz")
+        v.non_negative("turbulence_rms_m", self.turbulence_rms_m, "m", "pass an RMS in metres (0 for none)")
+        v.positive("turbulence_coherence_time_s", self.turbulence_coherence_time_s, "s",
+                   "pass the 1/e decorrelation time in seconds (the presets use 0.05)")
+
+    @property
+    def n_lines(self) -> int:
+        """Number of vibration lines."""
+        return len(self.vibration_amplitudes_m)
+
+    def open_loop_rms_m(self, n_frames: int = 1000, frame_rate_hz: float = PRESET_FRAME_RATE_HZ) -> float:
+        """Root of the expected mean square of the disturbance over frames ``0 .. n_frames - 1``.
+
+        The parts are independent and zero-mean, so their variances add: ``s^2 / 3`` (static),
+        ``w^2 / 3 + sigma^2 (n_frames - 1) / 2`` (walk from ``U(+-w)`` with per-frame step
+        ``sigma``), ``sum A_j^2 / 2`` (vibration), ``turbulence_rms_m^2`` (stationary).
+        """
+        n_frames = v.integer("n_frames", n_frames, 1, 10**12, "pass the episode length in frames")
+        frame_rate_hz = v.positive("frame_rate_hz", frame_rate_hz, "Hz", "pass the loop rate")
+        step = self.drift_rate_m_per_sqrt_s / math.sqrt(frame_rate_hz)
+        var = (self.static_offset_range_m**2 / 3 + self.drift_start_range_m**2 / 3
+               + step**2 * (n_frames - 1) / 2
+               + sum(a * a / 2 for a in self.vibration_amplitudes_m)
+               + self.turbulence_rms_m**2)
+        return math.sqrt(var)
+
+
+def _waves(x: float) -> float:
+    return x * PAPER_WAVELENGTH_M
+
+
+def _drift_rate(step_waves_per_frame: float) -> float:
+    """Diffusion rate giving ``step_waves_per_frame`` RMS per frame at the preset 1 kHz."""
+    return _waves(step_waves_per_frame) * math.sqrt(PRESET_FRAME_RATE_HZ)
+
+
+#: The named scenarios of the issue (see the module docstring for their open-loop RMS).
+PRESETS: MappingProxyType[str, DisturbanceConfig] = MappingProxyType({
+    "static": DisturbanceConfig(static_offset_range_m=_waves(0.4)),
+    "drift": DisturbanceConfig(drift_start_range_m=_waves(0.2), drift_rate_m_per_sqrt_s=_drift_rate(0.005)),
+    "vibration": DisturbanceConfig(vibration_amplitudes_m=(_waves(0.05), _waves(0.02)),
+                                   vibration_frequencies_hz=(17.0, 53.0)),
+    "turbulence": DisturbanceConfig(turbulence_rms_m=_waves(0.1), turbulence_coherence_time_s=0.05),
+    "mixed": DisturbanceConfig(drift_start_range_m=_waves(0.1), drift_rate_m_per_sqrt_s=_drift_rate(0.0025),
+                               vibration_amplitudes_m=(_waves(0.05), _waves(0.02)),
+                               vibration_frequencies_hz=(17.0, 53.0),
+                               turbulence_rms_m=_waves(0.05), turbulence_coherence_time_s=0.05),
+})
+
+
+def resolve_scenario(scenario: str | DisturbanceConfig) -> DisturbanceConfig:
+    """A preset by name, or the given config."""
+    if isinstance(scenario, DisturbanceConfig):
+        return scenario
+    if isinstance(scenario, str):
+        if scenario not in PRESETS:
+            raise ValueError(
+                f"scenario = {scenario!r} is not a preset: allowed {sorted(PRESETS)} or a "
+                "DisturbanceConfig; check the spelling or build a DisturbanceConfig"
+            )
+        return PRESETS[scenario]
+    raise TypeError(
+        f"scenario must be a preset name {sorted(PRESETS)} or a DisturbanceConfig, got "
+        f"{type(scenario).__name__}"
+    )
+
+
+@dataclass(frozen=True)
+class FrameParameters:
+    """A :class:`DisturbanceConfig` discretised at one frame rate (all per frame, SI units).
+
+    Attributes:
+        static_range_m: Half-width of the static offset.
+        start_range_m: Half-width of the walk's start.
+        walk_step_m: RMS walk step per frame.
+        turb_rms_m: Stationary RMS of the turbulence.
+        turb_rho: Pole ``exp(-T / tau_f)`` of each filter stage.
+        vib_amp_m: ``(J,)`` peak amplitudes.
+        vib_rad_per_frame: ``(J,)`` phase advance ``2 pi f_j T`` per frame.
+    """
+
+    static_range_m: float
+    start_range_m: float
+    walk_step_m: float
+    turb_rms_m: float
+    turb_rho: float
+    vib_amp_m: tuple[float, ...]
+    vib_rad_per_frame: tuple[float, ...]
+
+    @property
+    def turb_drive_gain(self) -> float:
+        """``sqrt(1 - rho^2)``: keeps the first stage at unit variance."""
+        return math.sqrt(1.0 - self.turb_rho**2)
+
+    @property
+    def turb_couple_gain(self) -> float:
+        """``(1 - rho^2) / sqrt(1 + rho^2)``: keeps the second stage at unit variance."""
+        rho2 = self.turb_rho**2
+        return (1.0 - rho2) / math.sqrt(1.0 + rho2)
+
+    @property
+    def turb_stage_correlation(self) -> float:
+        """Stationary correlation ``rho / sqrt(1 + rho^2)`` of the two filter stages."""
+        return self.turb_rho / math.sqrt(1.0 + self.turb_rho**2)
+
+
+def frame_parameters(config: DisturbanceConfig, frame_rate_hz: float, block_rows: int) -> FrameParameters:
+    """Discretise ``config`` at ``frame_rate_hz`` for blocks of ``block_rows`` frames."""
+    period = 1.0 / frame_rate_hz
+    tau_f = config.turbulence_coherence_time_s / _ONE_OVER_E_LAG
+    if block_rows * period / tau_f > _MAX_BLOCK_EXPONENT:
+        shortest = block_rows * period * _ONE_OVER_E_LAG / _MAX_BLOCK_EXPONENT
+        raise ValueError(
+            f"turbulence_coherence_time_s = {config.turbulence_coherence_time_s!r} is out of range at "
+            f"frame_rate_hz = {frame_rate_hz}: allowed >= {shortest:.3g} s; the model needs the "
+            "turbulence to stay correlated over a fraction of a frame: raise it or the frame rate"
+        )
+    return FrameParameters(
+        static_range_m=config.static_offset_range_m,
+        start_range_m=config.drift_start_range_m,
+        walk_step_m=config.drift_rate_m_per_sqrt_s * math.sqrt(period),
+        turb_rms_m=config.turbulence_rms_m,
+        turb_rho=math.exp(-period / tau_f),
+        vib_amp_m=config.vibration_amplitudes_m,
+        vib_rad_per_frame=tuple(2 * math.pi * f * period for f in config.vibration_frequencies_hz),
+    )
+
+
+def ar1_block(start: np.ndarray, powers: np.ndarray, inputs: np.ndarray) -> np.ndarray:
+    """``s[i] = rho s[i-1] + inputs[i]`` from ``s[-1] = start``, for every column at once.
+
+    Closed form ``s[i] = rho^(i+1) (start + sum_{j<=i} rho^-(j+1) inputs[j])`` with a cumulative
+    sum, so a block costs a few array operations; exact up to rounding (``frame_parameters``
+    bounds ``rho^-rows``). Each column is computed alone, so results do not depend on how many
+    environments are batched.
+
+    Args:
+        start: ``(n,)`` state before the first row.
+        powers: ``(rows, n)`` ``rho^1 .. rho^rows`` of each column's pole in (0, 1].
+        inputs: ``(rows, n)``.
+
+    Returns:
+        ``(rows, n)`` states.
+    """
+    return powers * (start[None, :] + np.cumsum(inputs / powers, axis=0))
+
+
+def initial_states(fp: FrameParameters, uniforms: np.ndarray, normals: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """States at the start of ``m`` episodes.
+
+    Args:
+        fp: The discretised scenario.
+        uniforms: ``(m, 2 + J)`` in [0, 1): static offset, walk start, then one phase per line.
+        normals: ``(m, 2)`` standard normal: the two turbulence filter stages.
+
+    Returns:
+        Walk position (static offset + drift start) ``(m,)``, line phases ``(m, J)``, the two
+        turbulence stages ``(m,)`` each (unit variance, drawn from their stationary joint law),
+        and the disturbance ``(m,)``.
+    """
+    walk = fp.static_range_m * (2 * uniforms[:, 0] - 1) + fp.start_range_m * (2 * uniforms[:, 1] - 1)
+    phases = 2 * math.pi * uniforms[:, 2:]
+    corr = fp.turb_stage_correlation
+    tu = normals[:, 0]
+    tv = corr * normals[:, 0] + math.sqrt(1 - corr * corr) * normals[:, 1]
+    vib = (np.asarray(fp.vib_amp_m) * np.sin(phases)).sum(axis=-1)
+    return walk, phases, tu, tv, walk + fp.turb_rms_m * tv + vib
+
+
+def disturbance_rows(params: dict[str, np.ndarray], vib_amp: np.ndarray, vib_theta0: np.ndarray,
+                     vib_rate: np.ndarray, walk: np.ndarray, tu: np.ndarray, tv: np.ndarray,
+                     walk_dev: np.ndarray, turb_dev: np.ndarray, first: int
+                     ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Disturbance at rows ``first, first + 1, ..`` of a block for ``k`` environments, stepping
+    from their states at row ``first - 1``.
+
+    Args:
+        params: ``(k,)`` per-frame parameters ``walk_step``, ``turb_rms``, ``rho``, ``drive``
+            (``sqrt(1 - rho^2)``) and ``couple`` (see :class:`FrameParameters`).
+        vib_amp: ``(k, J)`` line amplitudes (0 for unused lines).
+        vib_theta0: ``(k, J)`` line phases at row 0 of the block.
+        vib_rate: ``(k, J)`` phase advance per frame.
+        walk: ``(k,)`` walk position before the first row.
+        tu: ``(k,)`` first turbulence stage before the first row.
+        tv: ``(k,)`` second stage.
+        walk_dev: ``(m, k)`` standard normal walk steps of the rows.
+        turb_dev: ``(m, k)`` standard normal turbulence drives.
+        first: Block row of the first output row (the vibration phase depends on it).
+
+    Returns:
+        The disturbance ``(m, k)`` and the states ``(walk, tu, tv)`` at the last row.
+    """
+    walk_dev = walk_dev.astype(np.float64)
+    walk_rows = walk[None, :] + np.cumsum(params["walk_step"] * walk_dev, axis=0)  # (m, k)
+    powers = np.cumprod(np.broadcast_to(params["rho"], walk_dev.shape), axis=0)  # rho^1 .. rho^m
+    u_rows = ar1_block(tu, powers, params["drive"] * turb_dev.astype(np.float64))
+    u_before = np.concatenate([tu[None, :], u_rows[:-1]])  # the first stage drives the second
+    v_rows = ar1_block(tv, powers, params["couple"] * u_before)
+    dist = walk_rows + params["turb_rms"] * v_rows
+    for j in range(vib_amp.shape[1]):  # vibration lines: rotate a phasor frame by frame
+        phasor = np.empty(dist.shape, dtype=np.complex128)  # (m, k)
+        phasor[0] = np.exp(1j * (vib_theta0[:, j] + vib_rate[:, j] * first))
+        phasor[1:] = np.exp(1j * vib_rate[:, j])
+        np.cumprod(phasor, axis=0, out=phasor)
+        dist += vib_amp[:, j] * phasor.imag
+    return dist, (walk_rows[-1], u_rows[-1], v_rows[-1])

@@ -1,0 +1,248 @@
+"""``Piston-v0``: co-phasing a two-aperture telescope with an all-optical diffractive piston sensor."""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Mapping
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.error import ResetNeeded
+
+from odnn.telescope import TelescopeConfig
+
+from ._setup import (
+    DEFAULT_PHOTON_FLUX,
+    DEFAULT_SCENARIO,
+    PlantAttributes,
+    build_setup,
+    make_kernel,
+    reset_overrides,
+    single_spaces,
+)
+from .actuator import ActuatorConfig
+from .disturbances import DisturbanceConfig
+from .photodiodes import PhotodiodeConfig
+from .rendering import TRACE_FRAMES, compose_frame
+from .sensor_model import SensorLike
+
+
+def action_value(action: Any) -> float:
+    """The float inside a ``(1,)`` action, clipped to [-1, 1]; raise for a wrong shape, a
+    non-numeric or a non-finite action."""
+    if type(action) is np.ndarray and action.shape == (1,) and action.dtype.kind == "f":
+        a = float(action[0])
+    else:
+        arr = np.asarray(action)
+        if arr.shape != (1,):
+            raise ValueError(
+                f"action must have shape (1,) (the piston increment as a fraction of max_step_m), got "
+                f"shape {arr.shape}; pass e.g. np.array([0.1], dtype=np.float32)"
+            )
+        if arr.dtype.kind not in "biuf":
+            raise TypeError(f"action must be numeric, got dtype {arr.dtype}")
+        a = float(arr[0])
+    if not math.isfinite(a):
+        raise ValueError(f"action must be finite, got {a!r}; a controller produced NaN or inf")
+    return -1.0 if a < -1.0 else (1.0 if a > 1.0 else a)
+
+
+class PistonEnv(PlantAttributes, gym.Env[np.ndarray, np.ndarray]):
+    r"""Co-phasing a two-aperture telescope whose piston sensor is a trained diffractive network.
+
+    ## Description
+
+    Light from two sub-apertures meets in the focal plane of a telescope, passes three
+    diffractive layers (the sensor of Ma et al., trained in :mod:`odnn`) and lands on ten
+    photodiodes. Their readings depend on the differential piston ``r`` between the two
+    sub-apertures: exactly ``E_k(phi) = a_k + b_k cos(phi) + c_k sin(phi)``, ``phi = 2 pi r / lambda``
+    (the linearity theorem). Disturbances (:mod:`phasing_env.disturbances`) move the piston; a
+    fast-steering piston actuator (:mod:`phasing_env.actuator`) corrects it. The agent sees one
+    frame of photodiode readings per step and commands an increment of the actuator. The
+    residual is ``r = disturbance - actuator position``.
+
+    ## Action Space
+
+    ``Box(-1, 1, (1,), float32)``:
+
+    | Num | Action | Min | Max | Unit |
+    |-----|--------|-----|-----|------|
+    | 0 | increment of the commanded actuator position | -1 | 1 | ``actuator.max_step_m`` (60 nm) |
+
+    Actions outside [-1, 1] are clipped to it. A NaN or infinite action raises ``ValueError``,
+    as does any shape other than ``(1,)``.
+
+    ## Observation Space
+
+    ``Box(low, high, (11,), float32)`` (``(10,)`` with ``observe_command=False``):
+
+    | Num | Observation | Min | Max | Unit |
+    |-----|-------------|-----|-----|------|
+    | 0-9 | photodiode ``k`` reading of the last frame | 0 | 2 | photoelectrons / (QE x photon flux) |
+    | 10 | previous action, after clipping (``observe_command``) | -1 | 1 | ``max_step_m`` |
+
+    A reading is the ADC output converted back to electrons and divided by the photoelectrons
+    that would be detected if all the light entering the telescope reached the photodiodes
+    (``QE * photon_flux``, at least 1). Its expectation is ``E_k(phi) + dark_signal``
+    (``calibration`` gives ``a, b, c``; the per-episode aberrations change them by a few per
+    cent), its variance :meth:`observation_variance`. Readings clip at 2 (reached only in near
+    darkness, where read noise or dark current exceed twice the expected photoelectrons) and at
+    the ADC full scale (65535 e- by default).
+
+    ## Rewards
+
+    The two-aperture on-axis Strehl proxy ``cos^2(pi r / lambda)`` of the residual at the end
+    of the frame: 1 when co-phased, 0 at half a wave; always in [0, 1].
+
+    ## Starting State
+
+    The actuator rests at 0 (command, drive, latency queue and mirror), so the residual is the
+    disturbance, drawn by the scenario (e.g. ``static``: an offset uniform in +-0.4 waves). The
+    episode's aberrations (0.05 waves RMS per sub-aperture) are one realisation of a calibrated
+    pool. The first observation is a frame exposed with the piston held at its initial value.
+
+    ## Episode End
+
+    Truncation after 1000 steps (one second at 1 kHz; ``max_episode_steps`` of the registration).
+    Termination only with ``terminate_on_loss_of_lock=True``, when ``|r| > lambda / 2``: the
+    sensor reads phase modulo 2 pi, so the loop can no longer tell where it is. ``info`` flags
+    loss of lock in every case.
+
+    ## Information
+
+    ``info`` of ``reset`` and ``step``: ``residual_m`` and ``residual_waves`` (true residual),
+    ``disturbance_m``, ``actuator_m`` (mirror position), ``command_m`` (commanded position after
+    the stroke clip), ``photon_counts`` (``(10,)`` photoelectrons of the frame before read noise),
+    ``loss_of_lock`` (bool), ``aberration_index`` (pool index of the episode's aberrations).
+
+    ## Arguments
+
+    ```python
+    gymnasium.make("Piston-v0", scenario="mixed", photon_flux=1e5, sensor=None,
+                   actuator=None, photodiodes=None, frame_rate_hz=1000.0, brute_force=False,
+                   observe_command=True, aberration_rms_waves=0.05, aberration_pool_size=8,
+                   aberration_pool_seed=0, terminate_on_loss_of_lock=False, telescope=None,
+                   render_mode=None)
+    ```
+
+    * ``scenario``: a preset name (``static``, ``drift``, ``vibration``, ``turbulence``,
+      ``mixed``) or a :class:`~phasing_env.disturbances.DisturbanceConfig`.
+    * ``photon_flux``: photons per frame entering the network (>= 0).
+    * ``sensor``: a sensor file, a trained :class:`~odnn.network.DiffractiveNetwork` or a
+      :class:`~odnn.sensor.PistonSensor`; None loads the shipped sensor. It must be built for
+      ``telescope`` (default: the paper's), else ``SensorFileError`` / ``ValueError``.
+    * ``actuator``, ``photodiodes``: :class:`~phasing_env.actuator.ActuatorConfig`,
+      :class:`~phasing_env.photodiodes.PhotodiodeConfig` (or dicts of their fields).
+    * ``frame_rate_hz``: loop rate; the disturbances, dark current and lag scale with it.
+    * ``brute_force``: propagate the full field through the network at four Gauss-Legendre
+      nodes of every frame instead of the exact closed form (for checks; thousands of times slower).
+    * ``observe_command``: append the previous action to the observation.
+    * ``aberration_rms_waves``, ``aberration_pool_size``, ``aberration_pool_seed``: the per-episode
+      aberrations (pool size 0 calibrates a fresh realisation at every reset: 0.1-0.5 s each).
+    * ``terminate_on_loss_of_lock``: end the episode when ``|r| > lambda / 2``.
+    * ``render_mode``: None or ``"rgb_array"`` (:mod:`phasing_env.rendering`).
+
+    ``reset(seed=..., options={"scenario": ..., "photon_flux": ...})`` overrides the scenario and
+    the flux for the episode it starts (later resets without options return to the defaults).
+
+    ## Attributes for controllers (on ``env.unwrapped``)
+
+    ``wavelength_m``, ``max_step_m``, ``frame_rate_hz``, ``frame_period_s``, ``latency_frames``,
+    ``photon_flux``, ``calibration`` (nominal ``a, b, c``, numpy ``(10,)``), ``dark_signal``,
+    ``n_regions``, ``command_index``, ``observation_variance(expected_signal)``, and the configs
+    ``actuator``, ``photodiodes``, ``scenario``.
+
+    ## Randomness
+
+    Everything random comes from the generator that ``reset(seed=...)`` creates (``np_random``);
+    global random state is never touched. Noise is drawn ahead in blocks of 64 frames
+    (:mod:`phasing_env.kernel`); the same seed and actions give the same trajectory.
+
+    ## Version History
+
+    * v0: initial version.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 50}
+
+    def __init__(
+        self,
+        scenario: str | DisturbanceConfig = DEFAULT_SCENARIO,
+        photon_flux: float = DEFAULT_PHOTON_FLUX,
+        sensor: SensorLike = None,
+        actuator: ActuatorConfig | Mapping | None = None,
+        photodiodes: PhotodiodeConfig | Mapping | None = None,
+        frame_rate_hz: float = 1000.0,
+        brute_force: bool = False,
+        observe_command: bool = True,
+        aberration_rms_waves: float = 0.05,
+        aberration_pool_size: int = 8,
+        aberration_pool_seed: int = 0,
+        terminate_on_loss_of_lock: bool = False,
+        telescope: TelescopeConfig | None = None,
+        render_mode: str | None = None,
+    ) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode = {render_mode!r} is not supported: allowed None or 'rgb_array'")
+        self._setup = build_setup(scenario, photon_flux, sensor, actuator, photodiodes, frame_rate_hz, brute_force,
+                                  observe_command, aberration_rms_waves, aberration_pool_size, aberration_pool_seed,
+                                  terminate_on_loss_of_lock, telescope)
+        self.render_mode = render_mode
+        self.observation_space, self.action_space = single_spaces(self.n_regions, observe_command)
+        self.kernel = make_kernel(self._setup, 1)
+        self._action = np.zeros(1)  # reused action buffer (the kernel copies what it keeps)
+        self._ready = False
+        self._wave_per_m = 1.0 / self.wavelength_m
+        self._trace: deque[float] = deque(maxlen=TRACE_FRAMES)
+        self._last_obs: np.ndarray | None = None
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        scenario, flux = reset_overrides(self._setup, options)
+        rng = self.np_random
+        if rng is not self.kernel.rngs[0]:
+            self.kernel.set_generators([rng])
+        obs = self.kernel.reset(None, scenario, flux)
+        self._ready = True
+        self._trace.clear()
+        return self._finish(obs)
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        if not self._ready:
+            raise ResetNeeded("Piston-v0: call reset() before step()")
+        self._action[0] = action_value(action)
+        obs, reward, terminated = self.kernel.step(self._action)
+        obs, info = self._finish(obs)
+        return obs, float(reward[0]), bool(terminated[0]), False, info
+
+    def _finish(self, obs: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+        k = self.kernel
+        residual = float(k.residual_m[0])
+        info = {
+            "residual_m": residual,
+            "residual_waves": residual * self._wave_per_m,
+            "disturbance_m": float(k.disturbance_m[0]),
+            "actuator_m": float(k.mirror_m[0]),
+            "command_m": float(k.command_m[0]),
+            "photon_counts": k.counts_e[0].copy(),
+            "loss_of_lock": bool(k.loss_of_lock[0]),
+            "aberration_index": int(k.aberration_index[0]),
+        }
+        if self.render_mode is not None:
+            self._trace.append(residual * self._wave_per_m)
+            self._last_obs = obs[0]
+        return obs[0], info
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            gym.logger.warn("Piston-v0: render() without a render_mode; create the env with render_mode='rgb_array'")
+            return None
+        if not self._ready or self._last_obs is None:
+            raise ResetNeeded("Piston-v0: call reset() before render()")
+        model = self.sensor_model
+        intensity = model.output_intensity(float(self.kernel.residual_m[0]), self.kernel.episode_aberrations(0))
+        return compose_frame(intensity, model.region_boxes(), self._last_obs[:self.n_regions],
+                             np.fromiter(self._trace, dtype=np.float64))

@@ -1,0 +1,255 @@
+"""The ODNN sensor as the environment sees it: loaded once, calibrated once, then numpy.
+
+The linearity theorem (``PHYSICS.md``) makes the region energies of a sensor with fixed
+aberrations exactly ``E_k(phi) = a_k + b_k cos(phi) + c_k sin(phi)``, ``phi = 2 pi r / lambda``
+for a differential piston ``r``. Two network passes per aberration realisation give
+``(a, b, c)``; the environment then steps with numpy alone. Torch appears only here: at load,
+at calibration, for ``brute_force=True`` (one full propagation per quadrature node and step)
+and for rendering the output plane.
+
+Aberrations per episode: a fresh realisation costs two network passes (0.1 to 0.5 s on a CPU),
+more than a thousand steps, so by default every episode picks one of a *pool* of
+``aberration_pool_size`` realisations, drawn from ``torch.Generator().manual_seed(pool_seed)``
+and calibrated once per process in one batch. Pool size 0 draws a fresh realisation at every
+reset instead (seeded from the environment's generator; slow).
+
+Caching: a sensor file is loaded once per process per (path, modification time, size, expected
+geometry); a network or :class:`~odnn.sensor.PistonSensor` object once per object. The nominal
+calibration and each pool are computed once per loaded sensor. :func:`clear_cache` empties both.
+
+Array layout: calibrations are ``(K,)`` (nominal) or ``(P, K)`` (pool) float64 numpy arrays;
+aberrations are ``(P, 2, n_modes)`` float64 torch tensors in metres.
+"""
+
+from __future__ import annotations
+
+import os
+import weakref
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from odnn.network import DiffractiveNetwork
+from odnn.sensor import PistonSensor, SensorResponse
+from odnn.sensor_io import SensorFileError, load_sensor, shipped_sensor_path
+from odnn.telescope import TelescopeConfig
+
+#: Realisations calibrated per network call when building a pool (bounds memory).
+_CALIBRATION_CHUNK = 4
+#: Gauss-Legendre nodes per frame for ``brute_force=True`` (error ~ h^8 / 8! for a half-span h).
+BRUTE_FORCE_NODES = 4
+
+SensorLike = str | os.PathLike | DiffractiveNetwork | PistonSensor | None
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Region energies ``E_k(phi) = a_k + b_k cos(phi) + c_k sin(phi)`` of one aberration state,
+    as fractions of the light entering the telescope.
+
+    Attributes:
+        a: ``(K,)`` mean energy of each region.
+        b: ``(K,)`` cosine coefficient.
+        c: ``(K,)`` sine coefficient.
+    """
+
+    a: np.ndarray
+    b: np.ndarray
+    c: np.ndarray
+
+    def energies(self, phi_rad: np.ndarray | float) -> np.ndarray:
+        """Energies ``(..., K)`` at piston phases ``(...)`` in radians."""
+        phi = np.asarray(phi_rad, dtype=np.float64)[..., None]
+        return self.a + self.b * np.cos(phi) + self.c * np.sin(phi)
+
+    @property
+    def modulation(self) -> np.ndarray:
+        """Fringe visibility ``sqrt(b^2 + c^2) / a`` of each region (<= 1)."""
+        return np.hypot(self.b, self.c) / np.maximum(self.a, 1e-300)
+
+    @property
+    def phase_offset_rad(self) -> np.ndarray:
+        """Phase ``theta_k`` at which region ``k`` is brightest."""
+        return np.arctan2(self.c, self.b)
+
+    @property
+    def efficiency(self) -> float:
+        """Mean fraction of the light that reaches the photodiodes (``sum_k a_k``)."""
+        return float(self.a.sum())
+
+
+@dataclass(frozen=True)
+class AberrationPool:
+    """Calibrated aberration realisations.
+
+    Attributes:
+        aberrations_m: ``(P, 2, n_modes)`` Zernike coefficients in metres, or None (no aberration).
+        a: ``(P, K)``.
+        b: ``(P, K)``.
+        c: ``(P, K)``.
+    """
+
+    aberrations_m: torch.Tensor | None
+    a: np.ndarray
+    b: np.ndarray
+    c: np.ndarray
+
+    @property
+    def size(self) -> int:
+        """Number of realisations."""
+        return self.a.shape[0]
+
+
+def _readonly(x: torch.Tensor) -> np.ndarray:
+    out = x.detach().cpu().numpy().astype(np.float64, copy=True)
+    out.setflags(write=False)
+    return out
+
+
+def _pool_from_response(aberrations_m: torch.Tensor | None, r: SensorResponse) -> AberrationPool:
+    return AberrationPool(aberrations_m, _readonly(r.a), _readonly(r.b), _readonly(r.c))
+
+
+class SensorModel:
+    """A :class:`~odnn.sensor.PistonSensor` with its nominal calibration and aberration pools.
+
+    Args:
+        sensor: The loaded sensor.
+    """
+
+    def __init__(self, sensor: PistonSensor) -> None:
+        self.sensor = sensor
+        nominal = sensor.calibrate()
+        self.nominal = Calibration(_readonly(nominal.a[0]), _readonly(nominal.b[0]), _readonly(nominal.c[0]))
+        self._pools: dict[tuple[float, int, int], AberrationPool] = {}
+
+    @property
+    def wavelength_m(self) -> float:
+        """Wavelength in metres."""
+        return self.sensor.wavelength_m
+
+    @property
+    def n_regions(self) -> int:
+        """Number of photodiode regions K."""
+        return self.sensor.n_regions
+
+    @property
+    def telescope(self) -> TelescopeConfig:
+        """Geometry the sensor was built for."""
+        return self.sensor.network.telescope
+
+    def calibrate(self, aberrations_m: torch.Tensor) -> AberrationPool:
+        """Calibrate realisations ``(P, 2, n_modes)`` (in chunks, two network passes each)."""
+        parts = [self.sensor.calibrate(aberrations_m[i:i + _CALIBRATION_CHUNK])
+                 for i in range(0, aberrations_m.shape[0], _CALIBRATION_CHUNK)]
+        response = SensorResponse(*(torch.cat([getattr(p, k) for p in parts]) for k in ("a", "b", "c")))
+        return _pool_from_response(aberrations_m, response)
+
+    def pool(self, rms_waves: float, size: int, seed: int) -> AberrationPool:
+        """The pool of ``size`` realisations of ``rms_waves`` RMS (cached); rms 0 gives the
+        nominal calibration alone."""
+        key = (float(rms_waves), int(size), int(seed))
+        if key not in self._pools:  # (explicit generators only: global random state stays untouched)
+            if rms_waves == 0:
+                n = self.nominal
+                self._pools[key] = AberrationPool(None, n.a[None], n.b[None], n.c[None])
+            else:
+                gen = torch.Generator().manual_seed(int(seed))
+                self._pools[key] = self.calibrate(self.sensor.telescope.random_aberrations(size, rms_waves, gen))
+        return self._pools[key]
+
+    def fresh(self, rms_waves: float, seeds: list[int]) -> AberrationPool:
+        """One new realisation per seed (each from its own ``torch.Generator``), calibrated."""
+        if rms_waves == 0:
+            n = self.nominal
+            k = len(seeds)
+            return AberrationPool(None, np.repeat(n.a[None], k, 0), np.repeat(n.b[None], k, 0),
+                                  np.repeat(n.c[None], k, 0))
+        draws = [self.sensor.telescope.random_aberrations(1, rms_waves, torch.Generator().manual_seed(s))
+                 for s in seeds]
+        return self.calibrate(torch.cat(draws))
+
+    @torch.no_grad()
+    def brute_force_energies(self, piston_m: np.ndarray, aberrations_m: list[torch.Tensor | None]) -> np.ndarray:
+        """Region energies by full propagation: pistons ``(k, Q)`` metres -> ``(k, Q, K)``.
+
+        ``aberrations_m`` holds one ``(1, 2, n_modes)`` realisation (or None) per row.
+        """
+        k, q = piston_m.shape
+        pistons = torch.as_tensor(piston_m.reshape(-1), dtype=torch.float64)  # (k * Q,) row-major
+        if any(a is None for a in aberrations_m):
+            if not all(a is None for a in aberrations_m):
+                raise ValueError("brute_force_energies needs aberrations for all rows or for none")
+            aberr = None
+        else:
+            aberr = torch.cat(aberrations_m).repeat_interleave(q, dim=0)  # (k * Q, 2, M)
+        energies = self.sensor.region_energies(pistons, aberr)  # (k * Q, K)
+        return energies.detach().cpu().numpy().astype(np.float64).reshape(k, q, -1)
+
+    @torch.no_grad()
+    def output_intensity(self, piston_m: float, aberrations_m: torch.Tensor | None) -> np.ndarray:
+        """Output-plane intensity ``(N, N)`` (fraction of the entering light per neuron)."""
+        field = self.sensor.output_field(torch.tensor([piston_m], dtype=torch.float64), aberrations_m)
+        return (field[0].abs() ** 2).cpu().numpy().astype(np.float64)
+
+    def region_boxes(self) -> list[tuple[int, int, int, int]]:
+        """``(y0, y1, x0, x1)`` bounding box of each region mask, in neurons."""
+        boxes = []
+        for mask in self.sensor.network.region_masks.cpu().numpy():
+            ys, xs = np.nonzero(mask)
+            boxes.append((int(ys.min()), int(ys.max()) + 1, int(xs.min()), int(xs.max()) + 1))
+        return boxes
+
+
+_FILE_CACHE: dict[tuple[str, int, int, TelescopeConfig], SensorModel] = {}
+_OBJECT_CACHE: weakref.WeakKeyDictionary[object, SensorModel] = weakref.WeakKeyDictionary()
+
+
+def clear_cache() -> None:
+    """Forget every loaded sensor (the next environment reloads and recalibrates)."""
+    _FILE_CACHE.clear()
+    _OBJECT_CACHE.clear()
+
+
+def get_sensor_model(sensor: SensorLike, expect_telescope: TelescopeConfig) -> SensorModel:
+    """The :class:`SensorModel` of a sensor file (None: the shipped one), a trained network or
+    a :class:`~odnn.sensor.PistonSensor`, checked against the expected telescope geometry.
+
+    Raises:
+        odnn.sensor_io.SensorFileError: A missing, corrupt or mismatched sensor file.
+        ValueError: A network or sensor object built for another geometry or not two apertures.
+    """
+    if isinstance(sensor, (DiffractiveNetwork, PistonSensor)):
+        network = sensor if isinstance(sensor, DiffractiveNetwork) else sensor.network
+        if network.telescope != expect_telescope:
+            raise ValueError(
+                f"sensor was built for another telescope geometry ({network.telescope}) than the "
+                f"environment's telescope ({expect_telescope}); pass telescope= matching the sensor, "
+                "or a sensor trained for this geometry"
+            )
+        if sensor not in _OBJECT_CACHE:
+            with torch.random.fork_rng(devices=[]):  # leave the caller's global torch state alone
+                piston = sensor if isinstance(sensor, PistonSensor) else PistonSensor(sensor)
+                _OBJECT_CACHE[sensor] = SensorModel(piston)
+        return _OBJECT_CACHE[sensor]
+    if sensor is not None and not isinstance(sensor, (str, os.PathLike)):
+        raise TypeError(
+            "sensor must be a sensor file path, an odnn DiffractiveNetwork, an odnn PistonSensor or "
+            f"None (the shipped sensor), got {type(sensor).__name__}"
+        )
+    path = Path(sensor) if sensor is not None else shipped_sensor_path()
+    try:
+        stat = path.stat()
+    except OSError:
+        raise SensorFileError(
+            f"sensor file {path} does not exist; pass an existing file or train one with `piston train-odnn`"
+        ) from None
+    key = (str(path.resolve()), stat.st_mtime_ns, stat.st_size, expect_telescope)
+    if key not in _FILE_CACHE:
+        # Building a network draws its (then overwritten) initial phases from torch's global
+        # generator; fork it so that making an environment leaves global random state untouched.
+        with torch.random.fork_rng(devices=[]):
+            _FILE_CACHE[key] = SensorModel(load_sensor(path, expect_telescope=expect_telescope))
+    return _FILE_CACHE[key]

@@ -1,0 +1,133 @@
+"""Same seed, same trajectory; one vector env of N equals N single envs; no global random state."""
+
+from __future__ import annotations
+
+import os
+import random
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import phasing_env  # noqa: F401  (registers Piston-v0)
+from phasing_env import PistonVectorEnv
+from phasing_env.kernel import PRECOMPUTE_MAX_ENVS
+
+SENSOR = os.environ.get("PHASING_ENV_TEST_SENSOR")  # None: the shipped sensor
+
+
+def rollout(env: gym.Env, seed: int, actions: np.ndarray) -> dict[str, np.ndarray]:
+    """Observations, rewards and residuals of one seeded episode under fixed actions."""
+    obs, info = env.reset(seed=seed)
+    out = {"obs": [obs], "reward": [], "residual": [info["residual_m"]], "counts": [info["photon_counts"]]}
+    for a in actions:
+        obs, reward, term, trunc, info = env.step(a)
+        out["obs"].append(obs)
+        out["reward"].append(reward)
+        out["residual"].append(info["residual_m"])
+        out["counts"].append(info["photon_counts"])
+        assert not term and not trunc
+    return {k: np.array(v) for k, v in out.items()}
+
+
+@pytest.mark.parametrize("scenario", ["mixed", "turbulence"])
+def test_same_seed_gives_identical_1000_step_rollouts(scenario: str) -> None:
+    actions = np.random.default_rng(0).uniform(-1.2, 1.2, (999, 1)).astype(np.float32)
+    a = rollout(gym.make("Piston-v0", scenario=scenario, sensor=SENSOR), 42, actions)
+    b = rollout(gym.make("Piston-v0", scenario=scenario, sensor=SENSOR), 42, actions)
+    for key in a:
+        assert np.array_equal(a[key], b[key]), key
+    c = rollout(gym.make("Piston-v0", scenario=scenario, sensor=SENSOR), 43, actions)
+    assert not np.array_equal(a["obs"], c["obs"])
+
+
+def test_a_seeded_reset_restarts_the_same_episode() -> None:
+    env = gym.make("Piston-v0", sensor=SENSOR)
+    actions = np.full((50, 1), 0.2, dtype=np.float32)
+    first = rollout(env, 7, actions)
+    rollout(env, 8, actions)
+    again = rollout(env, 7, actions)
+    assert np.array_equal(first["obs"], again["obs"]) and np.array_equal(first["residual"], again["residual"])
+
+
+def test_environment_leaves_global_random_state_untouched() -> None:
+    gym.make("Piston-v0", sensor=SENSOR)  # load (and cache) the sensor first
+    np_state = np.random.get_state()  # noqa: NPY002  (the legacy global state is what must stay untouched)
+    py_state, torch_state = random.getstate(), torch.random.get_rng_state()
+    env = gym.make("Piston-v0", sensor=SENSOR, aberration_pool_seed=123)  # a new pool is calibrated
+    env.reset()
+    env.reset(seed=1)
+    for _ in range(200):
+        env.step(env.action_space.sample())
+    venv = PistonVectorEnv(num_envs=4, sensor=SENSOR, photon_flux=30.0)  # exact Poisson draws too
+    venv.reset(seed=2)
+    for _ in range(100):
+        venv.step(np.zeros((4, 1), dtype=np.float32))
+    assert np.array_equal(np.random.get_state()[1], np_state[1])  # noqa: NPY002
+    assert random.getstate() == py_state
+    assert torch.equal(torch.random.get_rng_state(), torch_state)
+
+
+def run_single_and_vector(n: int, steps: int, max_steps: int, seed: int, actions: np.ndarray,
+                          reset_options: dict | None = None, **kwargs: object) -> None:
+    """Step ``n`` single envs and one vector env of ``n`` side by side and compare everything."""
+    singles = [gym.make("Piston-v0", sensor=SENSOR, max_episode_steps=max_steps, **kwargs) for _ in range(n)]
+    venv = gym.make_vec("Piston-v0", num_envs=n, vectorization_mode="vector_entry_point", sensor=SENSOR,
+                        max_episode_steps=max_steps, **kwargs)
+    v_obs, v_info = venv.reset(seed=seed, options=reset_options)
+    for i, env in enumerate(singles):
+        obs, info = env.reset(seed=seed + i, options=reset_options)
+        assert np.array_equal(obs, v_obs[i])
+        assert info["residual_m"] == v_info["residual_m"][i]
+    done = [False] * n
+    for t in range(steps):
+        v_obs, v_reward, v_term, v_trunc, v_info = venv.step(actions[t])
+        for i, env in enumerate(singles):
+            if done[i]:  # the vector env autoresets this sub-environment now (NEXT_STEP)
+                obs, info = env.reset()
+                reward, term, trunc = 0.0, False, False
+            else:
+                obs, reward, term, trunc, info = env.step(actions[t, i])
+            done[i] = term or trunc
+            assert np.array_equal(obs, v_obs[i]), (t, i)
+            assert (reward, term, trunc) == (v_reward[i], v_term[i], v_trunc[i]), (t, i)
+            for key in ("residual_m", "disturbance_m", "actuator_m", "command_m", "loss_of_lock", "aberration_index"):
+                assert info[key] == v_info[key][i], (t, i, key)
+            assert np.array_equal(info["photon_counts"], v_info["photon_counts"][i]), (t, i)
+
+
+def test_n_single_envs_equal_one_vector_env_step_for_step_across_autoresets() -> None:
+    n, steps = 5, 400
+    actions = np.random.default_rng(1).uniform(-1.5, 1.5, (steps, n, 1)).astype(np.float32)
+    # Episodes of 90 steps: several autoresets, falling at every position of the 64-frame noise blocks.
+    run_single_and_vector(n, steps, 90, 100, actions)
+
+
+def test_single_envs_equal_a_vector_env_large_enough_to_prepare_its_noise_per_frame() -> None:
+    n, steps = PRECOMPUTE_MAX_ENVS + 4, 150  # the batch takes the per-frame branch, single envs the per-block one
+    actions = np.random.default_rng(4).uniform(-1.5, 1.5, (steps, n, 1)).astype(np.float32)
+    run_single_and_vector(n, steps, 70, 300, actions, reset_options={"photon_flux": 300.0})
+
+
+def test_single_and_vector_agree_with_exact_poisson_draws_and_options() -> None:
+    n, steps = 3, 150
+    actions = np.random.default_rng(2).uniform(-1, 1, (steps, n, 1)).astype(np.float32)
+    # Dim light (160 photoelectrons in all): means below 50 draw exactly from each env's generator; the options
+    # hold for the first episode only, so later episodes of the vector env mix two scenarios.
+    run_single_and_vector(n, steps, 40, 7, actions, reset_options={"scenario": "vibration", "photon_flux": 200.0},
+                          terminate_on_loss_of_lock=True)
+
+
+def test_gymnasium_sync_vector_env_of_piston_v0_equals_the_native_vector_env() -> None:
+    n, steps = 3, 150
+    kwargs = {"sensor": SENSOR, "max_episode_steps": 40}
+    sync = gym.make_vec("Piston-v0", num_envs=n, vectorization_mode="sync", **kwargs)
+    native = gym.make_vec("Piston-v0", num_envs=n, vectorization_mode="vector_entry_point", **kwargs)
+    assert np.array_equal(sync.reset(seed=21)[0], native.reset(seed=21)[0])
+    actions = np.random.default_rng(3).uniform(-1, 1, (steps, n, 1)).astype(np.float32)
+    for t in range(steps):
+        a, b = sync.step(actions[t]), native.step(actions[t])
+        for x, y in zip(a[:4], b[:4], strict=True):
+            assert np.array_equal(x, y), t
+        assert np.array_equal(a[4]["residual_m"], b[4]["residual_m"]), t

@@ -1,0 +1,212 @@
+"""The plant: disturbance statistics, actuator dynamics, photodiode noise and the exposure model."""
+
+from __future__ import annotations
+
+import math
+import os
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from scipy import special, stats
+
+import phasing_env
+from phasing_env import ActuatorConfig, DisturbanceConfig, PhotodiodeConfig, PistonVectorEnv
+from phasing_env import disturbances as dist_mod
+from phasing_env.photodiodes import (
+    EXACT_POISSON_BELOW,
+    box_muller,
+    giles_terms,
+    normal_cdf,
+    poisson_by_inversion,
+    poisson_counts,
+    poisson_from_normal,
+)
+
+SENSOR = os.environ.get("PHASING_ENV_TEST_SENSOR")  # None: the shipped sensor
+WAVE = 600e-9
+STILL = DisturbanceConfig()  # nothing moves: the residual is what the actuator does
+
+
+def open_loop(scenario: str | DisturbanceConfig, n_envs: int = 256, steps: int = 1000) -> np.ndarray:
+    """Disturbance ``(steps + 1, n_envs)`` in waves with the actuator at rest."""
+    venv = PistonVectorEnv(num_envs=n_envs, max_episode_steps=steps + 1, scenario=scenario, sensor=SENSOR)
+    _, info = venv.reset(seed=11)
+    rows = [info["disturbance_m"]]
+    zeros = np.zeros((n_envs, 1), dtype=np.float32)
+    for _ in range(steps):
+        rows.append(venv.step(zeros)[4]["disturbance_m"])
+    return np.array(rows) / WAVE
+
+
+def test_documented_open_loop_rms_of_each_preset() -> None:
+    documented = {"static": 0.2309, "drift": 0.1607, "vibration": 0.0381, "turbulence": 0.1000, "mixed": 0.1020}
+    for name, waves in documented.items():
+        assert phasing_env.PRESETS[name].open_loop_rms_m() / WAVE == pytest.approx(waves, abs=5e-5), name
+        assert f"{waves:.4f} waves" in dist_mod.__doc__
+
+
+@pytest.mark.parametrize("name", ["static", "drift", "vibration", "turbulence", "mixed"])
+def test_simulated_open_loop_rms_matches_the_documented_value(name: str) -> None:
+    d = open_loop(name)
+    expected = phasing_env.PRESETS[name].open_loop_rms_m(n_frames=d.shape[0]) / WAVE
+    assert np.sqrt(np.mean(d**2)) == pytest.approx(expected, rel=0.08)
+
+
+def test_preset_details_static_drift_vibration() -> None:
+    static = open_loop("static", n_envs=64, steps=100)
+    assert np.all(static == static[0]) and np.abs(static).max() <= 0.4
+    drift = open_loop("drift", n_envs=128, steps=400)
+    assert np.abs(drift[0]).max() <= 0.2
+    assert np.std(np.diff(drift, axis=0)) == pytest.approx(0.005, rel=0.03)
+    vib = open_loop("vibration", n_envs=4, steps=999)
+    spectrum = np.abs(np.fft.rfft(vib[:, 0]))  # 1000 frames at 1 kHz: 1 Hz bins
+    assert set(np.argsort(spectrum)[-2:]) == {17, 53}
+    assert spectrum[17] / spectrum[53] == pytest.approx(0.05 / 0.02, rel=0.02)
+
+
+def test_turbulence_is_stationary_with_1_over_e_decorrelation_at_the_coherence_time() -> None:
+    d = open_loop("turbulence")
+    assert np.sqrt(np.mean(d[0] ** 2)) == pytest.approx(0.1, rel=0.12)  # stationary from the first frame
+    lag = 50  # frames = 50 ms
+    acf = np.mean(d[:-lag] * d[lag:]) / np.mean(d**2)
+    assert acf == pytest.approx(math.exp(-1), abs=0.06)
+    # Critically damped second order: lag-1 autocorrelation rho (1 + (1 - rho^2) / (1 + rho^2)), so
+    # per-frame steps are smooth, about 5 times smaller than a first-order (f^-2) process of the same 1/e time.
+    rho = dist_mod.frame_parameters(phasing_env.PRESETS["turbulence"], 1000.0, 64).turb_rho
+    acf1 = rho * (1 + (1 - rho**2) / (1 + rho**2))
+    step = np.std(np.diff(d, axis=0))
+    assert step == pytest.approx(0.1 * math.sqrt(2 * (1 - acf1)), rel=0.05)
+    assert step < 0.25 * 0.1 * math.sqrt(2 * (1 - math.exp(-1 / 50)))
+
+
+def test_ar1_block_matches_the_recursion() -> None:
+    rng = np.random.default_rng(0)
+    rho, start, inputs = rng.uniform(0.05, 1.0, 3), rng.normal(size=3), rng.normal(size=(64, 3))
+    s, expected = start.copy(), []
+    for row in inputs:
+        s = rho * s + row
+        expected.append(s.copy())
+    powers = np.cumprod(np.broadcast_to(rho, inputs.shape), axis=0)
+    assert np.allclose(dist_mod.ar1_block(start, powers, inputs), expected, rtol=1e-12, atol=1e-12)
+
+
+def mirror_trace(actions: list[float], **actuator: object) -> tuple[np.ndarray, np.ndarray]:
+    env = gym.make("Piston-v0", scenario=STILL, sensor=SENSOR, actuator=ActuatorConfig(**actuator),
+                   aberration_rms_waves=0.0)
+    env.reset(seed=0)
+    mirror, command = [], []
+    for a in actions:
+        info = env.step(np.array([a], dtype=np.float32))[4]
+        mirror.append(info["actuator_m"])
+        command.append(info["command_m"])
+    return np.array(mirror), np.array(command)
+
+
+def test_actuator_latency_and_first_order_lag() -> None:
+    mirror, command = mirror_trace([1, 0, 0, 0, 0], latency_frames=2, lag_time_constant_s=5e-4, dac_bits=None)
+    assert np.allclose(command, 60e-9)
+    decay = math.exp(-2)  # 1 ms frames, 0.5 ms lag
+    expected = [0, 0, 60e-9 * (1 - decay), 60e-9 * (1 - decay**2), 60e-9 * (1 - decay**3)]
+    assert np.allclose(mirror, expected, rtol=1e-12, atol=1e-20)
+    instant, _ = mirror_trace([0.5, 0.5], latency_frames=0, lag_time_constant_s=0.0, dac_bits=None)
+    assert np.allclose(instant, [30e-9, 60e-9], rtol=1e-12)
+
+
+def test_actuator_stroke_limit_and_dac_quantisation() -> None:
+    mirror, command = mirror_trace([1] * 6 + [-1], stroke_limit_m=100e-9, latency_frames=0,
+                                   lag_time_constant_s=0.0, dac_bits=None)
+    assert np.allclose(command, [60e-9, 100e-9, 100e-9, 100e-9, 100e-9, 100e-9, 40e-9])
+    lsb = 2e-6 / 15  # 4 bits over +-1 um
+    mirror, command = mirror_trace([0.5] * 8, stroke_limit_m=1e-6, dac_bits=4, latency_frames=0,
+                                   lag_time_constant_s=0.0)
+    assert np.allclose(mirror, np.round(command / lsb) * lsb, rtol=1e-12, atol=1e-20)
+    assert len(set(np.round(mirror / lsb, 9))) < len(set(command))
+
+
+def test_giles_poisson_inversion_matches_the_exact_quantile() -> None:
+    w = np.random.default_rng(0).standard_normal(400_000)
+    u = special.ndtr(w)
+    terms = giles_terms(w)
+    # Measured on 1e7 deviates: 8.3e-5 at 30, 3.8e-5 at 50, 1.3e-5 at 100, 5e-7 at 1000 (bounds: ~2x).
+    for mu, bound in ((EXACT_POISSON_BELOW, 2e-4), (100.0, 3e-5), (1000.0, 5e-6), (1e5, 5e-6)):
+        approx = poisson_from_normal(np.full_like(w, mu), w, *terms)
+        exact = stats.poisson.ppf(u, mu)
+        assert np.mean(approx != exact) < bound, mu
+
+
+def test_exact_inversion_below_the_threshold_is_the_poisson_quantile() -> None:
+    u = np.random.default_rng(1).random(200_000)
+    for mu in (0.0, 0.3, 4.0, 17.0, np.nextafter(EXACT_POISSON_BELOW, 0)):
+        counts = poisson_by_inversion(np.full_like(u, mu), u)
+        assert np.mean(counts != stats.poisson.ppf(u, mu)) < 1e-5, mu
+    mixed = np.array([0.0, 5.0, 29.0, 31.0, 1e4])
+    w = np.array([0.0, 0.3, -1.2, 0.7, 2.0])
+    counts = poisson_counts(mixed, w, *giles_terms(w))
+    assert np.array_equal(counts[:3], stats.poisson.ppf(special.ndtr(w[:3]), mixed[:3]))
+    assert np.array_equal(counts[3:], poisson_from_normal(mixed[3:], w[3:], *giles_terms(w[3:])))
+    assert np.allclose(normal_cdf(w), special.ndtr(w), rtol=1e-15, atol=0)
+
+
+def test_box_muller_deviates_are_standard_normal() -> None:
+    uni = np.random.default_rng(3).random((200_000, 2), dtype=np.float32)
+    z = np.concatenate(box_muller(uni))
+    assert abs(z.mean()) < 0.01 and z.std() == pytest.approx(1.0, abs=0.01)
+    assert stats.kstest(z.ravel(), "norm").pvalue > 1e-3
+    assert np.abs(z).max() <= math.sqrt(-2 * math.log(2.0**-24)) + 1e-5
+
+
+@pytest.mark.parametrize("flux", [3e5, 300.0])  # Giles's expansion, then exact inversion for means < 30
+def test_photon_counts_are_poisson_with_the_expected_mean(flux: float) -> None:
+    venv = PistonVectorEnv(num_envs=128, scenario=STILL, photon_flux=flux, aberration_rms_waves=0.0, sensor=SENSOR)
+    venv.reset(seed=1)
+    assert np.all(venv.kernel.residual_m == 0)  # nothing moves
+    expected = 0.8 * flux * venv.calibration.energies(0.0)  # (K,): no aberration, no piston
+    counts = []
+    zeros = np.zeros((128, 1), dtype=np.float32)
+    for _ in range(100):
+        counts.append(venv.step(zeros)[4]["photon_counts"])
+    counts = np.array(counts)  # (T, n, K)
+    z = (counts.mean(axis=0) - expected) / np.sqrt(expected / counts.shape[0])
+    assert np.abs(z.mean()) < 0.1 and np.std(z) == pytest.approx(1.0, abs=0.1)  # unbiased, Poisson variance
+    ratio = counts.var(axis=0, ddof=1) / expected
+    assert np.mean(ratio) == pytest.approx(1.0, abs=0.02)
+    assert np.all(counts == np.round(counts)) and np.all(counts >= 0)
+
+
+def test_noise_free_readings_follow_the_exposure_averaged_sinusoid_model() -> None:
+    pd = PhotodiodeConfig(photon_noise=False, read_noise_e=0.0, adc_bits=32, gain_e_per_dn=1e-6)
+    env = gym.make("Piston-v0", scenario="vibration", photodiodes=pd, sensor=SENSOR, aberration_rms_waves=0.0,
+                   observe_command=False)
+    _, info = env.reset(seed=2)
+    cal = env.unwrapped.calibration
+    r_prev = info["residual_m"]
+    for a in np.random.default_rng(0).uniform(-1, 1, 40):
+        obs, _, _, _, info = env.step(np.array([a], dtype=np.float32))
+        r = info["residual_m"]
+        ramp = np.linspace(r_prev, r, 2001)  # the residual moves linearly within the frame
+        frame = cal.energies(2 * np.pi * ramp / WAVE)
+        average = (frame[1:] + frame[:-1]).sum(axis=0) / (2 * (ramp.size - 1))  # trapezoid rule
+        assert np.allclose(obs, average, rtol=1e-6, atol=1e-9)
+        r_prev = r
+
+
+def test_dark_current_and_read_noise_reach_the_observation() -> None:
+    pd = PhotodiodeConfig(dark_current_e_per_s=2e6, read_noise_e=0.0)  # 2000 e- per frame
+    env = gym.make("Piston-v0", scenario=STILL, photon_flux=1e5, photodiodes=pd, sensor=SENSOR,
+                   aberration_rms_waves=0.0)
+    env.reset(seed=0)
+    assert env.unwrapped.dark_signal == pytest.approx(2000 / 8e4)
+    obs = np.array([env.step(np.zeros(1, dtype=np.float32))[0][:10] for _ in range(200)])
+    expected = env.unwrapped.calibration.energies(2 * np.pi * env.unwrapped.kernel.residual_m[0] / WAVE)
+    assert np.mean(obs - expected) == pytest.approx(2000 / 8e4, rel=0.15)
+
+
+def test_observation_variance_matches_the_readings() -> None:
+    venv = PistonVectorEnv(num_envs=64, scenario=STILL, photon_flux=2e4, aberration_rms_waves=0.0, sensor=SENSOR,
+                           photodiodes=PhotodiodeConfig(read_noise_e=3.0))
+    venv.reset(seed=4)
+    zeros = np.zeros((64, 1), dtype=np.float32)
+    obs = np.array([venv.step(zeros)[0][:, :10] for _ in range(200)])  # (T, n, K)
+    predicted = venv.observation_variance(obs.mean(axis=0))
+    assert np.mean(obs.var(axis=0, ddof=1) / predicted) == pytest.approx(1.0, abs=0.03)
