@@ -39,7 +39,9 @@ def main() -> None:
     net_cfg = NetworkConfig(pad_factor=minimum_pad_factor(args.grid, 15e-6, 600e-9, 0.11), regions=regions)
     net = DiffractiveNetwork(tel, net_cfg, torch.Generator().manual_seed(0)).to(device)
     sensor = PistonSensor(net, device=device)
-    cfg = TrainConfig()
+    # The edge term is a function of the calibrated response, which per-sample propagation does
+    # not form; both sides use the region cross-entropy and the efficiency term.
+    cfg = TrainConfig(edge_weight=0.0)
     gen = torch.Generator().manual_seed(1)
     waves = torch.rand(args.batch, generator=gen, dtype=torch.float64) - 0.5
     labels = torch.randint(0, 10, (args.batch,), generator=gen).to(device)

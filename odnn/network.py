@@ -228,7 +228,7 @@ class DiffractiveNetwork(nn.Module):
 
     def clone(self) -> DiffractiveNetwork:
         """A copy with the same phases and no misalignment (for studies that perturb it)."""
-        other = DiffractiveNetwork(self.telescope, replace(self.config))
+        other = DiffractiveNetwork(self.telescope, replace(self.config), torch.Generator().manual_seed(0))
         other.load_state_dict(self.state_dict())
         other.quantized = self.quantized
         return other.to(self.phase.device)

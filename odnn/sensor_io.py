@@ -153,7 +153,9 @@ def load_network(path: str | os.PathLike[str] | None = None, device: torch.devic
             f"sensor file {path}: levels have shape {tuple(levels.shape)}, expected "
             f"{(config.n_layers, n, n)} from its configuration"
         )
-    network = DiffractiveNetwork(telescope, config)
+    # A local generator: the random initial phases are overwritten, and loading must not
+    # consume the caller's global random state.
+    network = DiffractiveNetwork(telescope, config, torch.Generator().manual_seed(0))
     with torch.no_grad():
         network.phase.copy_(levels.to(torch.float32) * (2 * math.pi / config.phase_levels))
         if payload.get("amplitude") is not None:

@@ -189,10 +189,9 @@ class PistonKernel:
         self._turb_u_end = z(n)
         self._turb_v_end = z(n)
         # Noise blocks: per-env float32 uniforms, then in bulk normals in (frame, env, .) layout.
-        self._uniform = z((n, b, 2 * k + 2), dtype=np.float32)  # one generator call fills a row
-        # Normal deviates as drawn, environment after environment: per frame the K photon deviates and
-        # the walk step (cosine half of Box-Muller), then K read-noise deviates and the turbulence
-        # drive (sine half): one frame of one environment is 2 (K + 1) adjacent values.
+        # One generator call per environment fills its block with uniforms, which Box-Muller turns in
+        # place into normal deviates: per frame the K photon deviates and the walk step (cosine half),
+        # then K read-noise deviates and the turbulence drive (sine half), 2 (K + 1) adjacent values.
         self._dev = z((n, b, 2 * k + 2), dtype=np.float32)
         # Few environments: prepare the float64 noise terms of a whole block at once (fewer numpy
         # calls per step); many: per frame (cache-resident rows). The values are the same.
@@ -223,11 +222,11 @@ class PistonKernel:
     def _refill(self) -> None:
         k = self.n_regions
         for i, rng in enumerate(self.rngs):
-            rng.random(out=self._uniform[i], dtype=np.float32)  # (B, 2 (K + 1)) uniforms in [0, 1)
-        envs = max(1, _CHUNK_VALUES // self._uniform[0].size)  # environments per chunk: keep the work in cache
+            rng.random(out=self._dev[i], dtype=np.float32)  # (B, 2 (K + 1)) uniforms in [0, 1)
+        envs = max(1, _CHUNK_VALUES // self._dev[0].size)  # environments per chunk: keep the work in cache
         for e0 in range(0, self.n, envs):
             dev = self._dev[e0:e0 + envs]
-            box_muller(self._uniform[e0:e0 + envs], out=(dev[..., :k + 1], dev[..., k + 1:]))
+            box_muller(dev, out=(dev[..., :k + 1], dev[..., k + 1:]))  # in place
         if self._precompute:
             self._w[...] = self._dev[..., :k].transpose(1, 0, 2)  # (B, n, K)
             giles_terms(self._w, out=(self._t0, self._t1, self._t2))
@@ -247,9 +246,9 @@ class PistonKernel:
                 return self._w[row], self._t0[row], self._t1[row], self._t2[row], self._read_e[row]
             return (self._w[row, idx], self._t0[row, idx], self._t1[row, idx], self._t2[row, idx],
                     self._read_e[row, idx])
-        dev = (self._dev[:, row] if idx is None else self._dev[idx, row]).astype(np.float64)  # (., 2 (K + 1))
-        w = dev[:, :k]
-        read = dev[:, k + 1:2 * k + 1] * self._read_noise_e
+        dev = self._dev[:, row] if idx is None else self._dev[idx, row]  # (., 2 (K + 1)) float32
+        w = dev[:, :k].astype(np.float64)  # contiguous copies: the arithmetic below runs on flat arrays
+        read = np.multiply(dev[:, k + 1:2 * k + 1], self._read_noise_e, dtype=np.float64)
         if not self._photon_noise:
             return w, w, w, w, read
         terms = giles_terms(w) if idx is not None else giles_terms(w, out=self._terms)  # reused: one frame

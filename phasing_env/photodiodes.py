@@ -111,7 +111,8 @@ def box_muller(uniform: np.ndarray, out: tuple[np.ndarray, np.ndarray] | None = 
 
     float32 keeps numpy's vectorised transcendental functions (about three times faster than its
     ziggurat sampler); the deviates are exact to float32 rounding except that their tails stop at
-    ``sqrt(-2 ln 2^-24) = 5.77`` (a probability of 8e-9).
+    ``sqrt(-2 ln 2^-24) = 5.77`` (a probability of 8e-9). ``out`` may be the two halves of
+    ``uniform`` itself (the uniforms are read before anything is written).
     """
     p = uniform.shape[-1] // 2
     radius = np.subtract(np.float32(1.0), uniform[..., :p])

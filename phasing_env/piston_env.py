@@ -128,7 +128,9 @@ class PistonEnv(PlantAttributes, gym.Env[np.ndarray, np.ndarray]):
     ```
 
     * ``scenario``: a preset name (``static``, ``drift``, ``vibration``, ``turbulence``,
-      ``mixed``) or a :class:`~phasing_env.disturbances.DisturbanceConfig`.
+      ``mixed``) or a :class:`~phasing_env.disturbances.DisturbanceConfig`; the presets'
+      definitions and open-loop RMS (0.231, 0.161, 0.038, 0.100 and 0.102 waves) are tabled in
+      :mod:`phasing_env.disturbances`.
     * ``photon_flux``: photons per frame entering the network (>= 0).
     * ``sensor``: a sensor file, a trained :class:`~odnn.network.DiffractiveNetwork` or a
       :class:`~odnn.sensor.PistonSensor`; None loads the shipped sensor. It must be built for
