@@ -71,3 +71,23 @@ def test_train_then_evaluate_then_export(tiny_sensor: Path, tmp_path: Path, caps
     meta = json.loads((masks / "masks.json").read_text())
     assert meta["phase_levels"] == 8
     assert meta["depth_per_level_m"] == pytest.approx(600e-9 / (8 * 0.46))
+
+
+@pytest.mark.slow
+def test_reproduce_quick_writes_the_report(tmp_path: Path) -> None:
+    out = tmp_path / "repro"
+    assert main(["reproduce", "--quick", "--out", str(out), "--no-progress", "--device", "cpu"]) == 0
+    report = (out / "README.md").read_text()
+    assert "| accuracy, no aberration | 97 % |" in report
+    assert "gaps +1.25 mm" in report and "Cramer-Rao" in report
+    results = json.loads((out / "results.json").read_text())
+    assert results["quick"] is True and set(results["axial"]) == {"0.04", "0.08", "0.11"}
+    for name in ("confusion.png", "energy_fractions.png", "output_plane.png", "layers.png", "photon_noise.png"):
+        assert (out / name).stat().st_size > 0
+
+
+def test_training_records_the_command_as_typed(tiny_sensor: Path) -> None:
+    from odnn.sensor_io import sensor_metadata
+
+    command = sensor_metadata(tiny_sensor)["training"]["command"]
+    assert command.startswith(f"piston train-odnn --out {tiny_sensor} --grid 64")
