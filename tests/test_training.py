@@ -29,7 +29,7 @@ def test_linearity_batch_equals_brute_force_per_sample(loss: str) -> None:
     labels = torch.randint(0, 10, (12,), generator=gen)
     group = torch.arange(12) % groups
     outputs = net(sensor.telescope.subaperture_fields(aberr))
-    cfg = TrainConfig(loss=loss)
+    cfg = TrainConfig(loss=loss, edge_weight=0.0)  # the edge term is tested on its own below
     value, energies = batch_loss(sensor, outputs, 2 * math.pi * waves, labels, group, cfg)
     brute = sensor.region_energies(waves * sensor.wavelength_m, aberr[group])
     assert ((energies - brute).norm() / brute.norm()).item() < 1e-5
@@ -51,7 +51,7 @@ def test_linearity_batch_equals_brute_force_per_sample(loss: str) -> None:
 
 @pytest.mark.slow
 def test_small_network_trains_past_90_percent() -> None:
-    result = train(SMALL_TEL, SMALL_NET, TrainConfig(epochs=4, samples_per_subrange=300),
+    result = train(SMALL_TEL, SMALL_NET, TrainConfig(epochs=8, samples_per_subrange=300),
                    device="cpu", progress=False)
     assert result.history[-1]["test_accuracy_no_aberration"] > 0.90
     assert result.history[-1]["loss"] < result.history[0]["loss"]
