@@ -43,7 +43,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         args.func(args)
-    except (UserError, ValueError, TypeError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
+    except (UserError, ValueError, TypeError, OSError) as exc:  # OSError: missing files, full disk, ...
         print(f"piston {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

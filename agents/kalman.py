@@ -167,6 +167,7 @@ class _CalibratedResponse:
     """The measurement model of the EKF and UKF: the ten expected readings of a loop state."""
 
     def __init__(self, controller: _LoopFilterController) -> None:
+        self.plant = controller.plant
         cal = controller.plant.calibration
         self.a, self.b, self.c = cal.a, cal.b, cal.c
         self.dark = controller.plant.dark_signal
@@ -188,7 +189,7 @@ class _CalibratedResponse:
 
     def hx(self, x: np.ndarray, m0: float, m1: float) -> np.ndarray:
         phi, contrast, scale, _ = self.terms(x, m0, m1)
-        return scale * (self.a + contrast * (self.b * math.cos(phi) + self.c * math.sin(phi))) + self.dark
+        return self.plant.expected_readings(phi, contrast, scale)
 
     def jacobian(self, x: np.ndarray, m0: float, m1: float) -> np.ndarray:
         """``(K, N)``: through the mid-frame phase ``phi = pi (r0 + r1)``, the contrast

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -31,6 +30,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from odnn._io import atomic_path
 from phasing_env.rendering import colormap
 
 #: Application id of the recordings.
@@ -60,29 +60,26 @@ def blueprint(prefixes: Sequence[str]) -> rrb.Blueprint:
 
 
 class _FileSink:
-    """A recording saved to a temporary sibling of ``path`` and renamed onto it at :meth:`close`."""
+    """A recording saved to a temporary sibling of ``path`` and renamed onto it at :meth:`close`
+    (through :func:`odnn._io.atomic_path`, like every file the project writes)."""
 
     def __init__(self, stream: rr.RecordingStream, path: str | os.PathLike[str], bp: rrb.Blueprint) -> None:
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent)
-        os.close(fd)
-        self.tmp = Path(tmp)
+        self._atomic = atomic_path(self.path)
+        self.tmp = self._atomic.__enter__()
         stream.save(self.tmp, default_blueprint=bp)
         self.stream = stream
 
     def close(self) -> None:
         self.stream.flush()
         self.stream.disconnect()
-        with open(self.tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(self.tmp, self.path)
+        self._atomic.__exit__(None, None, None)
 
     def abort(self) -> None:
         with contextlib.suppress(Exception):
             self.stream.disconnect()
-        with contextlib.suppress(FileNotFoundError):
-            self.tmp.unlink()
+        error = RuntimeError("recording aborted")
+        self._atomic.__exit__(type(error), error, None)
 
 
 def open_recording(path: str | os.PathLike[str] | None, prefixes: Sequence[str], spawn: bool = False,

@@ -61,7 +61,7 @@ def fisher_information(response: SensorResponse, phi_rad: torch.Tensor, photons:
     Shapes: response batch 1, ``phi_rad`` ``(T,)`` -> ``(T,)``.
     """
     phi = torch.as_tensor(phi_rad, dtype=torch.float64)
-    e = response.a + response.b * torch.cos(phi)[:, None] + response.c * torch.sin(phi)[:, None]
+    e = response.energies(phi)
     de = -response.b * torch.sin(phi)[:, None] + response.c * torch.cos(phi)[:, None]
     return photons * (de**2 / e.clamp_min(1e-300)).sum(-1)
 

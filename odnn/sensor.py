@@ -61,9 +61,6 @@ class SensorResponse:
         """Piston phase ``theta_k`` at which region ``k`` is brightest."""
         return torch.atan2(self.c, self.b)
 
-    def to_numpy(self) -> dict[str, list[list[float]]]:
-        """Plain lists for JSON."""
-        return {"a": self.a.tolist(), "b": self.b.tolist(), "c": self.c.tolist()}
 
 
 class PistonSensor:

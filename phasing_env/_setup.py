@@ -215,7 +215,9 @@ class PlantAttributes:
 
     @property
     def dark_signal(self) -> float:
-        """Dark electrons per frame in observation units (added to every expected reading)."""
+        """Dark electrons per frame in observation units (added to every expected reading), at the
+        constructor's ``photon_flux``; an episode whose flux a reset option overrides normalises
+        by that flux instead."""
         pd = self._setup.settings.photodiodes
         return pd.dark_e_per_frame(self.frame_rate_hz) / max(pd.quantum_efficiency * self._setup.photon_flux, 1.0)
 

@@ -8,7 +8,7 @@ applies it):
 3. DAC: the drive signal is the commanded position rounded to the DAC step
    ``2 * stroke_limit_m / (2**dac_bits - 1)`` (no rounding when ``dac_bits`` is None).
 4. Latency: the drive signal reaches the mirror ``latency_frames`` frames later (0: during the
-   next exposure; 1, the default: one frame after that, the time to read out and compute).
+   exposure of the same step; 1, the default: one frame later, the time to read out and compute).
 5. Lag: the mirror approaches its drive signal as a first-order system,
    ``y <- u + (y - u) exp(-T / lag_time_constant_s)`` (exact for a drive held over the frame;
    0 moves it at once).
