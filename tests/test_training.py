@@ -94,3 +94,13 @@ def test_edge_offset_loss_vanishes_for_the_ideal_sensor_and_measures_a_shift() -
     # Every crossing moves by 0.004 wave = 0.04 bin; the loss is Cauchy-saturated at 0.1 bin.
     expected = 0.1**2 * math.log1p((0.04 / 0.1) ** 2)
     assert edge_offset_loss(response(0.004)).item() == pytest.approx(expected, rel=0.02)
+
+
+def test_same_seed_trains_bit_identical_sensors() -> None:
+    cfg = TrainConfig(epochs=1, samples_per_subrange=30, batch_size=20, aberration_waves=0.05, aberration_groups=2)
+    a = train(SMALL_TEL, SMALL_NET, cfg, device="cpu", progress=False)
+    b = train(SMALL_TEL, SMALL_NET, cfg, device="cpu", progress=False)
+    c = train(SMALL_TEL, SMALL_NET, TrainConfig(**{**cfg.__dict__, "seed": 1}), device="cpu", progress=False)
+    assert torch.equal(a.network.phase, b.network.phase)
+    assert torch.equal(a.network.level_maps(), b.network.level_maps())
+    assert not torch.equal(a.network.phase, c.network.phase)
