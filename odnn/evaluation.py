@@ -70,16 +70,13 @@ class EvalConfig:
 
 @dataclass
 class EvalResult:
-    """Everything :func:`evaluate` measured; :meth:`to_json` is the ``--json`` payload."""
+    """Everything :func:`evaluate` measured; ``metrics`` is the ``--json`` payload."""
 
     metrics: dict
     true_waves: torch.Tensor
     true_labels: torch.Tensor
     energies: torch.Tensor
     extras: dict = field(default_factory=dict)
-
-    def to_json(self) -> dict:
-        return self.metrics
 
 
 def configure_misalignment(sensor: PistonSensor, config: EvalConfig) -> PistonSensor:

@@ -17,7 +17,7 @@ is the quantised one.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 
 import torch
 from torch import nn
@@ -70,10 +70,6 @@ class NetworkConfig:
     def output_m(self) -> float:
         """Distance from the last layer to the photodiode plane in metres."""
         return self.layer_spacing_m if self.output_distance_m is None else self.output_distance_m
-
-    def to_dict(self) -> dict:
-        """Plain-dict form (JSON-serialisable)."""
-        return asdict(self)
 
 
 def quantize_phase(phase: torch.Tensor, levels: int) -> torch.Tensor:
