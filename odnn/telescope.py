@@ -63,7 +63,7 @@ class TelescopeConfig:
         require_positive("wavelength_m", self.wavelength_m, "m", "The paper uses 600e-9.")
         require_positive("focal_length_m", self.focal_length_m, "m", "The paper uses 2.0.")
         require_positive("focal_pitch_m", self.focal_pitch_m, "m", "The paper uses 15e-6.")
-        require_int("grid_n", self.grid_n, minimum=8)
+        require_int("grid_n", self.grid_n, minimum=8, maximum=8192)  # 8192^2 complex64 fields are 0.5 GB each
         require_int("supersample", self.supersample, minimum=1, maximum=64)
         diameters = tuple(self.aperture_diameters_m)
         centers = tuple(tuple(c) for c in self.aperture_centers_m)
