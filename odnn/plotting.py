@@ -117,7 +117,9 @@ def output_plane_figure(intensities: list[np.ndarray], titles: list[str], masks:
     axes = np.atleast_1d(axes)
     outline = masks.sum(0)
     for ax, img, t in zip(axes, intensities, titles, strict=True):
-        im = ax.imshow(img / img.max(), extent=extent, origin="lower", cmap="inferno")
+        # Speckle: a few hot pixels would set the scale; clip at the 99.9th percentile, sqrt stretch.
+        scaled = img / max(float(np.percentile(img, 99.9)), 1e-300)
+        im = ax.imshow(np.sqrt(np.clip(scaled, 0, 1)), extent=extent, origin="lower", cmap="inferno")
         ax.contour(outline, levels=[0.5], colors="cyan", linewidths=0.6, extent=extent, origin="lower")
         for k, m in enumerate(masks):
             ys, xs = np.nonzero(m)
@@ -126,7 +128,7 @@ def output_plane_figure(intensities: list[np.ndarray], titles: list[str], masks:
         ax.set_title(t)
         ax.set_xlabel("x (mm)")
         ax.set_ylabel("y (mm)")
-        fig.colorbar(im, ax=ax, shrink=0.8)
+        fig.colorbar(im, ax=ax, shrink=0.8, label="sqrt(I / I_99.9%)")
     fig.suptitle(suptitle)
     return fig
 
