@@ -34,8 +34,7 @@ def main() -> None:
     args = parser.parse_args()
     device = pick_device("auto")
     tel = TelescopeConfig(grid_n=args.grid)
-    scale = args.grid / 400
-    regions = RegionLayout(size_px=max(2, round(24 * scale)), radius_px=max(2, round(80 * scale)))
+    regions = RegionLayout.for_grid(args.grid)
     net_cfg = NetworkConfig(pad_factor=minimum_pad_factor(args.grid, 15e-6, 600e-9, 0.11), regions=regions)
     net = DiffractiveNetwork(tel, net_cfg, torch.Generator().manual_seed(0)).to(device)
     sensor = PistonSensor(net, device=device)

@@ -165,13 +165,7 @@ def run_train(args: argparse.Namespace) -> None:
     device = _parse_device(args.device)
     # A smaller grid keeps the 15 um neurons and shrinks the pupil grid with it (lambda f / (N dx)).
     telescope = TelescopeConfig(grid_n=args.grid) if args.grid != 400 else TelescopeConfig()
-    default_regions = RegionLayout()
-    scale = args.grid / 400
-    regions = RegionLayout(
-        size_px=args.region_size if args.region_size is not None else max(2, round(default_regions.size_px * scale)),
-        radius_px=(args.region_radius if args.region_radius is not None
-                   else max(2, round(default_regions.radius_px * scale))),
-    )
+    regions = RegionLayout.for_grid(args.grid, args.region_size, args.region_radius)
     if args.layer_spacing_m <= 0:
         raise UserError(f"--layer-spacing-m must be > 0, got {args.layer_spacing_m}")
     pad = minimum_pad_factor(telescope.grid_n, telescope.focal_pitch_m, telescope.wavelength_m, args.layer_spacing_m)

@@ -47,6 +47,17 @@ class RegionLayout:
                 "or decrease size_px"
             )
 
+    @classmethod
+    def for_grid(cls, grid_n: int, size_px: int | None = None, radius_px: int | None = None) -> RegionLayout:
+        """The default layout scaled to a grid of ``grid_n`` neurons (the defaults are for the
+        paper's 400), each size at least 2 neurons; ``size_px`` / ``radius_px`` override it."""
+        grid_n = require_int("grid_n", grid_n, minimum=1)
+        base, scale = cls(), grid_n / 400
+        return cls(
+            size_px=size_px if size_px is not None else max(2, round(base.size_px * scale)),
+            radius_px=radius_px if radius_px is not None else max(2, round(base.radius_px * scale)),
+        )
+
     def centers_px(self) -> list[tuple[float, float]]:
         """Region centres ``(x, y)`` relative to the axis, in neurons."""
         return [

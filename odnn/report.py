@@ -79,9 +79,7 @@ def write_evaluation_figures(result: EvalResult, out_dir: str | os.PathLike[str]
 
 def _scaled_configs(grid_n: int, spacing_m: float) -> tuple[TelescopeConfig, NetworkConfig]:
     telescope = TelescopeConfig(grid_n=grid_n)
-    scale = grid_n / 400
-    base = RegionLayout()
-    regions = RegionLayout(size_px=max(2, round(base.size_px * scale)), radius_px=max(2, round(base.radius_px * scale)))
+    regions = RegionLayout.for_grid(grid_n)
     # Room for the light spreading over the gap plus the 1.25 mm axial-tolerance study.
     pad = minimum_pad_factor(grid_n, telescope.focal_pitch_m, telescope.wavelength_m, spacing_m + 2e-3)
     return telescope, NetworkConfig(layer_spacing_m=spacing_m, regions=regions, pad_factor=pad)

@@ -97,6 +97,9 @@ def test_regions_are_disjoint_and_of_stated_size() -> None:
     assert masks.shape == (10, 400, 400)
     assert (masks.sum(0) <= 1).all()
     assert (masks.sum(dim=(1, 2)) == 24 * 24).all()
+    assert RegionLayout.for_grid(400) == layout
+    assert RegionLayout.for_grid(100) == RegionLayout(size_px=6, radius_px=20)
+    assert RegionLayout.for_grid(64, size_px=5) == RegionLayout(size_px=5, radius_px=13)
     with pytest.raises(ValueError, match="regions overlap"):
         RegionLayout(size_px=40, radius_px=50)
     with pytest.raises(ValueError, match="decrease radius_px"):
