@@ -277,6 +277,12 @@ def initial_states(fp: FrameParameters, uniforms: np.ndarray, normals: np.ndarra
     return walk, phases, tu, tv, walk + fp.turb_rms_m * tv + vib
 
 
+def pole_powers(rho: np.ndarray, rows: int) -> np.ndarray:
+    """``(rows, k)`` ``rho^1 .. rho^rows`` of poles ``(k,)``, as running products (column by column
+    the same whatever ``k``)."""
+    return np.cumprod(np.broadcast_to(rho, (rows, rho.shape[0])), axis=0)
+
+
 def disturbance_rows(params: dict[str, np.ndarray], vib_amp: np.ndarray, vib_theta0: np.ndarray,
                      vib_rate: np.ndarray, walk: np.ndarray, tu: np.ndarray, tv: np.ndarray,
                      walk_dev: np.ndarray, turb_dev: np.ndarray, first: int
@@ -285,8 +291,10 @@ def disturbance_rows(params: dict[str, np.ndarray], vib_amp: np.ndarray, vib_the
     from their states at row ``first - 1``.
 
     Args:
-        params: ``(k,)`` per-frame parameters ``walk_step``, ``turb_rms``, ``rho``, ``drive``
-            (``sqrt(1 - rho^2)``) and ``couple`` (see :class:`FrameParameters`).
+        params: ``(k,)`` per-frame parameters ``walk_step``, ``turb_rms``, ``drive``
+            (``sqrt(1 - rho^2)``) and ``couple`` (see :class:`FrameParameters`), ``(rows, k)``
+            ``powers`` (``rho^1, rho^2, ..``: :func:`pole_powers`, at least ``m`` rows) and ``(k, J)``
+            ``vib_step`` (``exp(i vib_rate)``).
         vib_amp: ``(k, J)`` line amplitudes (0 for unused lines).
         vib_theta0: ``(k, J)`` line phases at row 0 of the block.
         vib_rate: ``(k, J)`` phase advance per frame.
@@ -302,7 +310,7 @@ def disturbance_rows(params: dict[str, np.ndarray], vib_amp: np.ndarray, vib_the
     """
     walk_dev = walk_dev.astype(np.float64)
     walk_rows = walk[None, :] + np.cumsum(params["walk_step"] * walk_dev, axis=0)  # (m, k)
-    powers = np.cumprod(np.broadcast_to(params["rho"], walk_dev.shape), axis=0)  # rho^1 .. rho^m
+    powers = params["powers"][:walk_dev.shape[0]]  # rho^1 .. rho^m
     u_rows = ar1_block(tu, powers, params["drive"] * turb_dev.astype(np.float64))
     u_before = np.concatenate([tu[None, :], u_rows[:-1]])  # the first stage drives the second
     v_rows = ar1_block(tv, powers, params["couple"] * u_before)
@@ -310,7 +318,7 @@ def disturbance_rows(params: dict[str, np.ndarray], vib_amp: np.ndarray, vib_the
     for j in range(vib_amp.shape[1]):  # vibration lines: rotate a phasor frame by frame
         phasor = np.empty(dist.shape, dtype=np.complex128)  # (m, k)
         phasor[0] = np.exp(1j * (vib_theta0[:, j] + vib_rate[:, j] * first))
-        phasor[1:] = np.exp(1j * vib_rate[:, j])
+        phasor[1:] = params["vib_step"][:, j]
         np.cumprod(phasor, axis=0, out=phasor)
         dist += vib_amp[:, j] * phasor.imag
     return dist, (walk_rows[-1], u_rows[-1], v_rows[-1])

@@ -14,7 +14,8 @@ One frame, in order (``T = 1 / frame_rate_hz``):
    the frame average is exact in closed form:
    ``<cos phi> = cos(phi_m) sinc(h)``, ``<sin phi> = sin(phi_m) sinc(h)``, with the mid-frame phase
    ``phi_m = pi (r0 + r1) / lambda``, the half-span ``h = pi (r1 - r0) / lambda`` and
-   ``sinc(h) = sin(h) / h``;
+   ``sinc(h) = sin(h) / h``, so the expected count is ``a_k + b_k <cos phi> + c_k <sin phi>``
+   (times the photoelectrons, plus dark current);
 4. photodiodes (:mod:`phasing_env.photodiodes`): Poisson counts, read noise, ADC;
 5. reward ``cos^2(pi r1 / lambda)``; loss of lock when ``|r1| > lambda / 2``.
 
@@ -31,10 +32,14 @@ many environments share the kernel: ``n`` single environments and one batch of `
 alike, produce identical trajectories (every operation is elementwise or runs along one
 environment's own column; no BLAS product, whose rounding depends on the batch size).
 
-Speed: a batch steps with a few dozen array operations whatever ``n``; with ``n = 1`` the
-per-environment scalars go through numpy scalars instead of 1-element arrays (the same
-operations at a fifth of the overhead), and the float64 noise terms of a whole block are prepared
-at once (``PRECOMPUTE_MAX_ENVS``). Neither choice changes a single bit of the results.
+Speed: a batch steps with a few dozen array operations whatever ``n``, and batches of up to
+``PRECOMPUTE_MAX_ENVS`` prepare a whole block's float64 noise terms at once. A single environment
+(:meth:`PistonKernel.step_one`, used by :class:`~phasing_env.piston_env.PistonEnv`) runs the same
+frame on Python floats instead: a numpy call on a 10-element array costs about 0.5 us, so the
+batched path would spend most of a single step in call overhead. It performs the same IEEE
+operations in the same order (``+ - * /``, ``sqrt``, ``floor`` and round-half-even are exact;
+``cos`` and ``sin`` are the C library's in both), which a test checks bit for bit against the
+batched path; dim light (exact Poisson draws) and ``brute_force`` go through the batched path.
 
 Array layout: per-environment scalars are ``(n,)`` float64; photodiode arrays are ``(n, K)``;
 the normal deviates of a block are ``(n, NOISE_BLOCK_FRAMES, 2 (K + 1))`` float32 (as drawn,
@@ -51,7 +56,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .actuator import ActuatorConfig
-from .disturbances import DisturbanceConfig, disturbance_rows, frame_parameters, initial_states
+from .disturbances import DisturbanceConfig, disturbance_rows, frame_parameters, initial_states, pole_powers
 from .photodiodes import (
     EXACT_POISSON_BELOW,
     PhotodiodeConfig,
@@ -76,6 +81,8 @@ SIGNAL_HIGH = 2.0
 _CHUNK_VALUES = 90_000
 #: Smallest half-span used in ``sin(h) / h`` (its value there is 1 to double precision).
 _TINY_HALF_SPAN = 1e-12
+#: Residual phase ``pi r / lambda`` beyond which the loop has lost lock (``|r| > lambda / 2``).
+_HALF_PI = 0.5 * math.pi
 
 
 @dataclass(frozen=True)
@@ -93,12 +100,10 @@ class Settings:
     terminate_on_loss_of_lock: bool
 
 
-def _clip(x: np.ndarray | np.float64, low: float, high: float) -> np.ndarray | np.float64:
-    """``x`` limited to ``[low, high]``: in place for an array, by value for a numpy scalar."""
-    if isinstance(x, np.ndarray):
-        np.minimum(x, high, out=x)
-        return np.maximum(x, low, out=x)
-    return max(min(x, high), low)
+def _clip(x: np.ndarray, low: float, high: float) -> np.ndarray:
+    """``x`` limited to ``[low, high]``, in place."""
+    np.minimum(x, high, out=x)
+    return np.maximum(x, low, out=x)
 
 
 class PistonKernel:
@@ -110,14 +115,11 @@ class PistonKernel:
         settings: Fixed settings.
         rngs: One generator per environment (replace them with :meth:`set_generators`).
 
+    The state of the last frame is read through properties (``(n,)`` arrays, valid until the next
+    call): ``command_m``, ``mirror_m``, ``residual_m``, ``disturbance_m``, ``loss_of_lock``,
+    ``counts_e`` (``(n, K)``) and ``steps``.
+
     Attributes:
-        command_m: ``(n,)`` commanded position after the stroke clip.
-        mirror_m: ``(n,)`` mirror position at the end of the last frame.
-        residual_m: ``(n,)`` true residual at the end of the last frame.
-        disturbance_m: ``(n,)`` disturbance at the end of the last frame.
-        counts_e: ``(n, K)`` photoelectrons of the last frame (before read noise).
-        loss_of_lock: ``(n,)`` whether ``|residual| > lambda / 2``.
-        steps: ``(n,)`` frames since each environment's reset.
         aberration_index: ``(n,)`` pool index of each episode's aberration (-1: fresh draw).
     """
 
@@ -148,6 +150,8 @@ class PistonKernel:
         self._inv_gain = 1.0 / pd.gain_e_per_dn
         self._max_dn = float(pd.max_dn)
         self._photon_noise = pd.photon_noise
+        self._observe_command = s.observe_command
+        self._terminate_on_loss = s.terminate_on_loss_of_lock
         # Aberrations.
         self._pool: AberrationPool | None = None
         if s.aberration_pool_size > 0 or s.aberration_rms_waves == 0:
@@ -160,28 +164,33 @@ class PistonKernel:
     def _allocate(self) -> None:
         n, k, b = self.n, self.n_regions, NOISE_BLOCK_FRAMES
         z = np.zeros
-        self.command_m = z(n)
-        self.mirror_m = z(n)
-        self.residual_m = z(n)
+        self._command = z(n)
+        self._mirror = z(n)
+        self._residual = z(n)
         self._psi = z(n)  # residual phase pi r / lambda at the end of the last frame
-        self.counts_e = z((n, k))
-        self.loss_of_lock = np.zeros(n, dtype=bool)
+        self._counts_e: np.ndarray | None = z((n, k))
+        self._counts_one: list[float] = []  # step_one's counts, turned into counts_e when asked for
+        self._lost = np.zeros(n, dtype=bool)
+        # step_one's (command, mirror, residual, psi, lost), written to the arrays when they are next used.
+        self._pending: tuple[float, float, float, float, bool] | None = None
         self._frames = 0  # step calls so far; an episode's steps are counted from its start
         self._episode_start = np.zeros(n, dtype=np.int64)
         self.aberration_index = np.full(n, -1, dtype=np.int64)
         self._queue = z((n, self._latency))  # drive signals on their way to the mirror (a ring)
         self._queue_slot = 0  # oldest entry, the one the mirror receives next
-        # Per-episode sensor constants: mean_e = alpha + Re(kappa <exp(i phi)>), kappa = QE F (b - i c).
+        # Per-episode sensor constants: mean_e = alpha + kb <cos phi> + kc <sin phi>, (kb, kc) = QE F (b, c).
         self.photon_flux = z(n)
         self._alpha = z((n, k))
-        self._kappa = z((n, k), dtype=np.complex128)
+        self._kb = z((n, k))
+        self._kc = z((n, k))
         self._floor_e = np.zeros(n)  # lowest expected count of any photodiode over the episode
         self._all_bright = False  # every expected count >= EXACT_POISSON_BELOW: no exact draws
         self._obs_scale = np.ones((n, 1))  # DN -> normalised signal
         self._dn_clip = np.ones((n, 1))  # highest DN kept (ADC full scale or SIGNAL_HIGH)
         # Per-episode disturbance parameters (see disturbances.FrameParameters).
         self._p = {name: z(n) for name in ("walk_step", "turb_rms", "drive", "couple")}
-        self._p["rho"] = np.ones(n)  # any pole in (0, 1] until the first reset
+        self._p["powers"] = np.ones((b, n))  # rho^1 .. rho^B of the turbulence pole (any in (0, 1] until a reset)
+        self._p["vib_step"] = z((n, 0), dtype=np.complex128)
         self._vib_amp = z((n, 0))
         self._vib_rate = z((n, 0))
         self._vib_theta0 = z((n, 0))  # phase of each line at row 0 of the current block
@@ -203,6 +212,10 @@ class PistonKernel:
         self._dist = z((b, n))  # disturbance at the end of each frame
         self._row = b - 1
         self._block_valid = False
+        # step_one's Python-float copies of the block's noise terms and of the episode's constants.
+        self._py_block: tuple[list[list[float]], ...] | None = None
+        self._py_episode: tuple[list[float], list[float], list[float], float, float] | None = None
+        self._scalar_ok = False  # whether step_one may run on floats (else it takes the batched path)
 
     def set_generators(self, rngs: list[np.random.Generator]) -> None:
         """New generators (a seeded reset): the noise drawn ahead from the old ones is discarded."""
@@ -236,6 +249,7 @@ class PistonKernel:
         self._vib_theta0 = np.remainder(self._vib_theta0 + self._vib_rate * NOISE_BLOCK_FRAMES, 2 * math.pi)
         self._propagate(slice(None), 0, self._walk_end, self._turb_u_end, self._turb_v_end)
         self._block_valid = True
+        self._py_block = None
 
     def _frame_noise(self, row: int, idx: np.ndarray | None) -> tuple[np.ndarray, ...]:
         """Photon deviates of frame ``row``, their Giles terms and the read noise (electrons), each
@@ -262,9 +276,11 @@ class PistonKernel:
         if first >= b:
             return
         k = self.n_regions
+        params = {name: arr[idx] for name, arr in self._p.items() if name != "powers"}
+        params["powers"] = self._p["powers"][:, idx]  # (B, n): environments along the second axis
         dist, ends = disturbance_rows(
-            {name: arr[idx] for name, arr in self._p.items()}, self._vib_amp[idx], self._vib_theta0[idx],
-            self._vib_rate[idx], walk, tu, tv, self._dev[idx, first:, k].T, self._dev[idx, first:, 2 * k + 1].T, first)
+            params, self._vib_amp[idx], self._vib_theta0[idx], self._vib_rate[idx], walk, tu, tv,
+            self._dev[idx, first:, k].T, self._dev[idx, first:, 2 * k + 1].T, first)
         self._dist[first:, idx] = dist
         self._walk_end[idx], self._turb_u_end[idx], self._turb_v_end[idx] = ends
 
@@ -280,6 +296,7 @@ class PistonKernel:
             photon_flux: Their photons per frame entering the network.
             advance: Consume a frame of noise first (False when :meth:`step` already did).
         """
+        self._publish()
         row = self._next_row() if advance else self._row
         if idx is None:
             idx = np.arange(self.n)
@@ -301,13 +318,14 @@ class PistonKernel:
         p = self._p
         p["walk_step"][idx] = fp.walk_step_m
         p["turb_rms"][idx] = fp.turb_rms_m
-        p["rho"][idx] = fp.turb_rho
+        p["powers"][:, idx] = pole_powers(np.full(m, fp.turb_rho), NOISE_BLOCK_FRAMES)
         p["drive"][idx] = fp.turb_drive_gain
         p["couple"][idx] = fp.turb_couple_gain
         self._vib_amp[idx] = 0.0
         self._vib_rate[idx] = 0.0
         self._vib_amp[idx, :n_lines] = fp.vib_amp_m
         self._vib_rate[idx, :n_lines] = fp.vib_rad_per_frame
+        self._p["vib_step"][idx] = np.exp(1j * self._vib_rate[idx])
         walk0, phases, tu0, tv0, d0 = initial_states(fp, uni[:, [0, 1, *range(3, 3 + n_lines)]], nrm)
         self._vib_theta0[idx] = 0.0
         self._vib_theta0[idx, :n_lines] = phases - self._vib_rate[idx, :n_lines] * row  # phase at row 0
@@ -332,25 +350,28 @@ class PistonKernel:
         electrons = self._qe * photon_flux  # photoelectrons per frame if all the light were detected
         self.photon_flux[idx] = photon_flux
         self._alpha[idx] = electrons * a + self._dark_e
-        self._kappa[idx] = electrons * (b - 1j * c)
-        self._floor_e[idx] = (self._alpha[idx] - np.abs(self._kappa[idx])).min(axis=1)
+        self._kb[idx] = electrons * b
+        self._kc[idx] = electrons * c
+        self._floor_e[idx] = (self._alpha[idx] - np.hypot(self._kb[idx], self._kc[idx])).min(axis=1)
         self._all_bright = bool(self._floor_e.min() >= EXACT_POISSON_BELOW) and not self.settings.brute_force
+        self._py_episode = None
+        self._scalar_ok = self.n == 1 and not self.settings.brute_force and (self._all_bright or not self._photon_noise)
         scale = self._gain / max(electrons, 1.0)  # normalise by the expected total (at least 1 e-)
         self._obs_scale[idx] = scale
         self._dn_clip[idx] = min(self._max_dn, SIGNAL_HIGH / scale * (1 - 1e-12))
         # Plant at rest, residual = disturbance.
-        self.command_m[idx] = 0.0
-        self.mirror_m[idx] = 0.0
+        self._command[idx] = 0.0
+        self._mirror[idx] = 0.0
         self._queue[idx] = 0.0
         self._episode_start[idx] = self._frames
         r0 = self._dist[row, idx]
         psi0 = r0 * self._half_k
-        self.residual_m[idx] = r0
+        self._residual[idx] = r0
         self._psi[idx] = psi0
         # First exposure: the piston held at r0 for the frame.
         mean = self._exposure(psi0, psi0, idx)
         obs = self._read(mean, row, idx, np.zeros(m))
-        self.loss_of_lock[idx] = np.abs(psi0) > 0.5 * math.pi
+        self._lost[idx] = np.abs(psi0) > _HALF_PI
         return obs
 
     def _ensure_lines(self, n_lines: int) -> None:
@@ -360,6 +381,7 @@ class PistonKernel:
             self._vib_amp = np.concatenate([self._vib_amp, pad], axis=1)
             self._vib_rate = np.concatenate([self._vib_rate, pad], axis=1)
             self._vib_theta0 = np.concatenate([self._vib_theta0, pad], axis=1)
+            self._p["vib_step"] = np.concatenate([self._p["vib_step"], pad + 1], axis=1)
 
     # ------------------------------------------------------------------ step
     def step(self, action: np.ndarray, reset_idx: np.ndarray | None = None,
@@ -377,19 +399,15 @@ class PistonKernel:
             ``(n,)`` bool (all three new arrays).
         """
         row = self._next_row()
-        # One environment steps on numpy scalars (each operation costs ~0.1 us instead of ~0.5 us on
-        # a 1-element array); the operations, hence the results, are the same.
-        scalar = self.n == 1
-        if scalar:
-            command, mirror, psi0, a, disturbance = (self.command_m[0], self.mirror_m[0], self._psi[0], action[0],
-                                                     self._dist[row, 0])
-        else:
-            command, mirror, psi0, a, disturbance = self.command_m, self.mirror_m, self._psi, action, self._dist[row]
+        self._publish()
+        command, mirror, psi0, disturbance = self._command, self._mirror, self._psi, self._dist[row]
         # 1. Actuator.
-        command = _clip(command + a * self._max_step_m, -self._stroke_m, self._stroke_m)
+        command = _clip(command + action * self._max_step_m, -self._stroke_m, self._stroke_m)
         drive = command if self._inv_dac_step is None else np.rint(command * self._inv_dac_step) * self._dac_step_m
         if self._latency:
-            drive = self._delay(drive, scalar)
+            slot = self._queue_slot
+            self._queue_slot = (slot + 1) % self._latency
+            drive, self._queue[:, slot] = self._queue[:, slot].copy(), drive  # the oldest entry leaves
         if self._lag_decay != 0.0:
             mirror = drive + (mirror - drive) * self._lag_decay
         else:
@@ -398,21 +416,15 @@ class PistonKernel:
         residual = disturbance - mirror
         psi = residual * self._half_k
         # 3-4. Exposure and photodiodes.
-        mean = self._exposure(psi0, psi, None, scalar)
+        mean = self._exposure(psi0, psi, None)
         obs = self._read(mean, row, None, action)
         # 5. Reward and loss of lock.
         strehl = np.cos(psi)
         reward = strehl * strehl
-        lost = abs(psi) > 0.5 * math.pi
-        if scalar:
-            self.command_m[0], self.mirror_m[0], self.residual_m[0], self._psi[0] = command, mirror, residual, psi
-            self.loss_of_lock[0] = lost
-            reward = np.array([reward])
-        else:
-            self.command_m, self.mirror_m, self.residual_m, self._psi, self.loss_of_lock = (
-                command, mirror, residual, psi, lost)
+        lost = np.abs(psi) > _HALF_PI
+        self._command, self._mirror, self._residual, self._psi, self._lost = command, mirror, residual, psi, lost
         self._frames += 1
-        terminated = self.loss_of_lock.copy() if self.settings.terminate_on_loss_of_lock else np.zeros(self.n, bool)
+        terminated = lost.copy() if self._terminate_on_loss else np.zeros(self.n, bool)
         if reset_idx is not None and reset_idx.size:
             # The first frame of a new episode replaces the step of these environments.
             obs[reset_idx] = self.reset(reset_idx, scenario, photon_flux, advance=False)
@@ -420,17 +432,140 @@ class PistonKernel:
             terminated[reset_idx] = False
         return obs, reward, terminated
 
-    def _delay(self, drive: np.ndarray | np.float64, scalar: bool) -> np.ndarray | np.float64:
-        """Push this frame's drive signal into the latency queue and return the one leaving it."""
-        slot = self._queue_slot
-        self._queue_slot = (slot + 1) % self._latency
-        if scalar:
-            out = self._queue[0, slot]
-            self._queue[0, slot] = drive
-            return out
-        out = self._queue[:, slot].copy()
-        self._queue[:, slot] = drive
-        return out
+    def step_one(self, action: float) -> tuple[np.ndarray, float, bool, tuple[float, float, float, float, list, bool]]:
+        """:meth:`step` of the only environment (``n = 1``) on Python floats, bit for bit the same.
+
+        Each line below is the operation of :meth:`step`, :meth:`_exposure`, :meth:`_read` and
+        :func:`~phasing_env.photodiodes.poisson_from_normal` in the same order; while an episode
+        has dim light with photon noise (exact Poisson draws) or ``brute_force`` is set, this
+        calls :meth:`step` instead.
+
+        Args:
+            action: The action, already finite and clipped to ``[-1, 1]``.
+
+        Returns:
+            The observation ``(obs_dim,)`` float32 (a new array), the reward, the termination, and
+            the frame's residual, disturbance, mirror position, command (metres), photoelectron
+            counts (a list of ``K``) and loss of lock.
+        """
+        if not self._scalar_ok:
+            obs, reward, terminated = self.step(np.array([action]))
+            frame = (self.residual_m.item(0), self.disturbance_m.item(0), self.mirror_m.item(0), self.command_m.item(0),
+                     self.counts_e[0].tolist(), self.loss_of_lock.item(0))
+            return obs[0], reward.item(0), terminated.item(0), frame
+        row = self._row + 1
+        if row == NOISE_BLOCK_FRAMES or not self._block_valid:
+            row = self._next_row()
+        else:
+            self._row = row
+        alpha, kb, kc, dn_clip, scale = self._py_episode or self._scalar_episode()
+        # 1. Actuator.
+        state = self._pending
+        command, mirror, _, psi0, _ = (state if state is not None else
+                                       (self._command.item(0), self._mirror.item(0), 0.0, self._psi.item(0), False))
+        command = max(min(command + action * self._max_step_m, self._stroke_m), -self._stroke_m)
+        drive = command if self._inv_dac_step is None else round(command * self._inv_dac_step) * self._dac_step_m
+        if self._latency:
+            slot = self._queue_slot
+            self._queue_slot = (slot + 1) % self._latency
+            drive, self._queue[0, slot] = self._queue.item(0, slot), drive
+        mirror = drive + (mirror - drive) * self._lag_decay if self._lag_decay != 0.0 else drive
+        # 2. Disturbance and residual at the end of the frame.
+        disturbance = self._dist.item(row, 0)
+        residual = disturbance - mirror
+        psi = residual * self._half_k
+        # 3. Exposure: the frame average of exp(i phi).
+        half = max(abs(psi - psi0), _TINY_HALF_SPAN)
+        sinc = math.sin(half) / half
+        fr = math.cos(psi + psi0) * sinc
+        fi = math.sin(psi + psi0) * sinc
+        # 4. Photodiodes: expected count, Poisson (Giles's expansion), read noise, ADC.
+        counts = []
+        obs = []
+        sqrt, floor, inv_gain = math.sqrt, math.floor, self._inv_gain
+        block = self._py_block or self._scalar_block()
+        terms = zip(alpha, kb, kc, block[0][row], block[1][row], block[2][row], block[3][row], block[4][row],
+                    strict=True)
+        if self._photon_noise and self._read_noise_e and inv_gain == 1.0:  # the default photodiodes
+            for al, b, c, wk, s0, s1, s2, re in terms:
+                mean = b * fr + al + c * fi
+                root = sqrt(mean)
+                n_e = floor((((s2 / root + s1) / root + s0) + mean) + root * wk)
+                if n_e < 0:
+                    n_e = 0
+                counts.append(n_e)
+                dn = round(n_e + re)
+                obs.append((0 if dn < 0 else dn_clip if dn > dn_clip else dn) * scale)
+        else:
+            for al, b, c, wk, s0, s1, s2, re in terms:
+                n_e = mean = b * fr + al + c * fi
+                if self._photon_noise:
+                    root = sqrt(mean)
+                    n_e = floor((((s2 / root + s1) / root + s0) + mean) + root * wk)
+                    if n_e < 0:
+                        n_e = 0
+                counts.append(n_e)
+                electrons = n_e + re if self._read_noise_e else n_e
+                dn = round(electrons * inv_gain if inv_gain != 1.0 else electrons)
+                obs.append((0 if dn < 0 else dn_clip if dn > dn_clip else dn) * scale)
+        if self._observe_command:
+            obs.append(action)
+        # 5. Reward and loss of lock.
+        strehl = math.cos(psi)
+        lost = abs(psi) > _HALF_PI
+        self._pending = (command, mirror, residual, psi, lost)
+        self._counts_e, self._counts_one = None, counts
+        self._frames += 1
+        return (np.array(obs, dtype=np.float32), strehl * strehl, lost and self._terminate_on_loss,
+                (residual, disturbance, mirror, command, counts, lost))
+
+    def _scalar_block(self) -> tuple[list[list[float]], ...]:
+        """The block's float64 noise terms of environment 0 as lists of rows (for :meth:`step_one`)."""
+        self._py_block = tuple(part[:, 0].tolist() for part in (self._w, self._t0, self._t1, self._t2, self._read_e))
+        return self._py_block
+
+    def _scalar_episode(self) -> tuple[list[float], list[float], list[float], float, float]:
+        """The episode's sensor and ADC constants of environment 0 as floats (for :meth:`step_one`)."""
+        self._py_episode = (self._alpha[0].tolist(), self._kb[0].tolist(), self._kc[0].tolist(),
+                            self._dn_clip.item(0), self._obs_scale.item(0))
+        return self._py_episode
+
+    def _publish(self) -> None:
+        """Write step_one's pending state into the state arrays."""
+        if self._pending is not None:
+            self._command[0], self._mirror[0], self._residual[0], self._psi[0], self._lost[0] = self._pending
+            self._pending = None
+
+    @property
+    def command_m(self) -> np.ndarray:
+        """``(n,)`` commanded position after the stroke clip (valid until the next call)."""
+        self._publish()
+        return self._command
+
+    @property
+    def mirror_m(self) -> np.ndarray:
+        """``(n,)`` mirror position at the end of the last frame (valid until the next call)."""
+        self._publish()
+        return self._mirror
+
+    @property
+    def residual_m(self) -> np.ndarray:
+        """``(n,)`` true residual at the end of the last frame (valid until the next call)."""
+        self._publish()
+        return self._residual
+
+    @property
+    def loss_of_lock(self) -> np.ndarray:
+        """``(n,)`` whether ``|residual| > lambda / 2`` at the end of the last frame."""
+        self._publish()
+        return self._lost
+
+    @property
+    def counts_e(self) -> np.ndarray:
+        """``(n, K)`` photoelectrons of the last frame, before read noise (valid until the next call)."""
+        if self._counts_e is None:
+            self._counts_e = np.array([self._counts_one], dtype=np.float64)
+        return self._counts_e
 
     @property
     def steps(self) -> np.ndarray:
@@ -442,22 +577,27 @@ class PistonKernel:
         """``(n,)`` disturbance at the end of the last frame (a view, valid until the next call)."""
         return self._dist[self._row]
 
-    def _exposure(self, psi0: np.ndarray, psi1: np.ndarray, idx: np.ndarray | None, scalar: bool = False
-                  ) -> np.ndarray:
+    def _exposure(self, psi0: np.ndarray, psi1: np.ndarray, idx: np.ndarray | None) -> np.ndarray:
         """Expected photoelectrons ``(n, K)`` of a frame whose residual phase ``pi r / lambda``
         goes from ``psi0`` to ``psi1`` (mid-frame phase ``psi0 + psi1``, half-span ``psi1 - psi0``)."""
         if self.settings.brute_force:
             return self._exposure_brute_force(psi0 / self._half_k, psi1 / self._half_k, idx)
-        half = _clip(abs(psi1 - psi0), _TINY_HALF_SPAN, math.inf)
-        fringe = np.exp(1j * (psi1 + psi0)) * (np.sin(half) / half)  # <exp(i phi)> over the frame
+        half = np.maximum(np.abs(psi1 - psi0), _TINY_HALF_SPAN)
+        sinc = np.sin(half) / half
+        fr = (np.cos(psi1 + psi0) * sinc)[:, None]  # <cos phi>, <sin phi> over the frame
+        fi = (np.sin(psi1 + psi0) * sinc)[:, None]
         if idx is None:
-            return self._alpha + (self._kappa * (fringe if scalar else fringe[:, None])).real
-        return self._alpha[idx] + (self._kappa[idx] * fringe[:, None]).real
+            alpha, kb, kc = self._alpha, self._kb, self._kc
+        else:
+            alpha, kb, kc = self._alpha[idx], self._kb[idx], self._kc[idx]
+        mean = kb * fr
+        mean += alpha
+        mean += kc * fi
+        return mean
 
     def _exposure_brute_force(self, r0: np.ndarray, r1: np.ndarray, idx: np.ndarray | None) -> np.ndarray:
         """Same as the fast path, by propagating the field at Gauss-Legendre nodes of the frame."""
         idx = np.arange(self.n) if idx is None else idx
-        r0, r1 = np.atleast_1d(r0), np.atleast_1d(r1)  # (k_env,) also when one environment steps on scalars
         x, w = np.polynomial.legendre.leggauss(BRUTE_FORCE_NODES)
         nodes = 0.5 * (r0 + r1)[:, None] + 0.5 * (r1 - r0)[:, None] * x[None, :]  # (k_env, Q) metres
         aberr = [self._episode_aberrations[i] for i in idx]
@@ -488,7 +628,7 @@ class PistonKernel:
         if self.settings.observe_command:
             obs[:, self.n_regions] = action
         if idx is None:
-            self.counts_e = counts
+            self._counts_e = counts
         else:
             self.counts_e[idx] = counts
         return obs

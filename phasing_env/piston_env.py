@@ -194,7 +194,6 @@ class PistonEnv(PlantAttributes, gym.Env[np.ndarray, np.ndarray]):
         self.render_mode = render_mode
         self.observation_space, self.action_space = single_spaces(self.n_regions, observe_command)
         self.kernel = make_kernel(self._setup, 1)
-        self._action = np.zeros(1)  # reused action buffer (the kernel copies what it keeps)
         self._ready = False
         self._wave_per_m = 1.0 / self.wavelength_m
         self._trace: deque[float] = deque(maxlen=TRACE_FRAMES)
@@ -207,36 +206,36 @@ class PistonEnv(PlantAttributes, gym.Env[np.ndarray, np.ndarray]):
         rng = self.np_random
         if rng is not self.kernel.rngs[0]:
             self.kernel.set_generators([rng])
-        obs = self.kernel.reset(None, scenario, flux)
+        k = self.kernel
+        obs = k.reset(None, scenario, flux)[0]
         self._ready = True
         self._trace.clear()
-        return self._finish(obs)
+        return obs, self._finish(obs, k.residual_m.item(0), k.disturbance_m.item(0), k.mirror_m.item(0),
+                                 k.command_m.item(0), k.counts_e[0].tolist(), k.loss_of_lock.item(0))
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if not self._ready:
             raise ResetNeeded("Piston-v0: call reset() before step()")
-        self._action[0] = action_value(action)
-        obs, reward, terminated = self.kernel.step(self._action)
-        obs, info = self._finish(obs)
-        return obs, float(reward[0]), bool(terminated[0]), False, info
+        obs, reward, terminated, frame = self.kernel.step_one(action_value(action))
+        return obs, reward, terminated, False, self._finish(obs, *frame)
 
-    def _finish(self, obs: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
-        k = self.kernel
-        residual = float(k.residual_m[0])
+    def _finish(self, obs: np.ndarray, residual: float, disturbance: float, mirror: float, command: float,
+                counts: list[float], lost: bool) -> dict[str, Any]:
+        """The info dict of the frame just made (and the render trace)."""
         info = {
             "residual_m": residual,
             "residual_waves": residual * self._wave_per_m,
-            "disturbance_m": float(k.disturbance_m[0]),
-            "actuator_m": float(k.mirror_m[0]),
-            "command_m": float(k.command_m[0]),
-            "photon_counts": k.counts_e[0].copy(),
-            "loss_of_lock": bool(k.loss_of_lock[0]),
-            "aberration_index": int(k.aberration_index[0]),
+            "disturbance_m": disturbance,
+            "actuator_m": mirror,
+            "command_m": command,
+            "photon_counts": np.array(counts, dtype=np.float64),
+            "loss_of_lock": lost,
+            "aberration_index": self.kernel.aberration_index.item(0),
         }
         if self.render_mode is not None:
             self._trace.append(residual * self._wave_per_m)
-            self._last_obs = obs[0]
-        return obs[0], info
+            self._last_obs = obs
+        return info
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:

@@ -131,3 +131,33 @@ def test_gymnasium_sync_vector_env_of_piston_v0_equals_the_native_vector_env() -
         for x, y in zip(a[:4], b[:4], strict=True):
             assert np.array_equal(x, y), t
         assert np.array_equal(a[4]["residual_m"], b[4]["residual_m"]), t
+
+
+@pytest.mark.parametrize(
+    ("actuator", "photodiodes", "extra"),
+    [
+        # No DAC, no lag, no latency, stroke saturation within a few frames.
+        ({"dac_bits": None, "lag_time_constant_s": 0.0, "latency_frames": 0, "stroke_limit_m": 2e-7}, {}, {}),
+        # Coarse DAC, long latency, gain and a small ADC that saturates.
+        ({"dac_bits": 8, "latency_frames": 3, "lag_time_constant_s": 1e-3}, {"gain_e_per_dn": 2.5, "adc_bits": 9}, {}),
+        # No photon noise, no read noise, dark current; no command in the observation.
+        ({}, {"photon_noise": False, "read_noise_e": 0.0, "dark_current_e_per_s": 2e4}, {"observe_command": False}),
+        # Photon noise without read noise, and an episode-by-episode switch between dim light (the batched path of
+        # the single env) and bright light (its scalar path).
+        ({}, {"read_noise_e": 0.0}, {"terminate_on_loss_of_lock": True}),
+    ],
+)
+def test_single_env_scalar_path_equals_the_batched_path(actuator: dict, photodiodes: dict, extra: dict) -> None:
+    n, steps = 2, 300
+    actions = np.random.default_rng(5).uniform(-1.5, 1.5, (steps, n, 1)).astype(np.float32)
+    options = {"photon_flux": 150.0} if extra.get("terminate_on_loss_of_lock") else None
+    run_single_and_vector(n, steps, 45, 11, actions, reset_options=options, actuator=actuator,
+                          photodiodes=photodiodes, **extra)
+
+
+def test_single_env_takes_the_scalar_path_in_bright_light_and_the_batched_path_in_dim_light() -> None:
+    env = gym.make("Piston-v0", sensor=SENSOR).unwrapped
+    env.reset(seed=0)
+    assert env.kernel._scalar_ok
+    env.reset(seed=0, options={"photon_flux": 150.0})
+    assert not env.kernel._scalar_ok
