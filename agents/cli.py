@@ -1,7 +1,7 @@
 """``piston``: the project's command line.
 
 Sub-commands are registered by the layer that owns them (``odnn`` for optics and the sensor,
-``agents`` for controllers and training). User errors print one line and exit with status 2.
+``agents`` for controllers, training and benchmarks). User errors print one line and exit with status 2.
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from odnn import __version__
 from odnn.cli import UserError, add_psf_command, add_reproduce_command, add_sensor_commands
 
+from .benchmarks.cli import add_bench_command
 from .commands import add_compare_command, add_train_rl_command
 
 
@@ -29,6 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_reproduce_command(sub)
     add_compare_command(sub)
     add_train_rl_command(sub)
+    add_bench_command(sub)
     return parser
 
 

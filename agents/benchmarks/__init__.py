@@ -1,0 +1,103 @@
+"""Benchmarks of the optics, training, environment and controllers: ``piston bench``.
+
+Every figure is timed against a baseline in the same run and reported as a median with its
+spread (:mod:`agents.benchmarks.timing`); :func:`run` collects them, :mod:`~agents.benchmarks.report`
+writes them as JSON and as ``docs/PERFORMANCE.md``. The scripts in ``benchmarks/`` run one
+section each. No timing is asserted anywhere in the tests.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from .timing import Record
+
+#: The sections, in the order they run.
+SECTIONS: tuple[str, ...] = ("env", "optics", "training", "controllers")
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Sizes and repeats of one benchmark run."""
+
+    optics_grids: tuple[int, ...]
+    optics_repeats: int
+    training_grids: tuple[int, ...]
+    training_batch: int
+    training_repeats: int
+    env_counts: tuple[int, ...]
+    env_repeats: int
+    controller_steps: int
+    controller_repeats: int
+
+
+#: The full run (about ten minutes on the 2-core development machine).
+FULL = Plan(optics_grids=(200, 400, 800), optics_repeats=5, training_grids=(200, 400, 800), training_batch=64,
+            training_repeats=3, env_counts=(1, 64, 1024, 8192), env_repeats=7, controller_steps=1000,
+            controller_repeats=3)
+#: ``--quick``: the same figures at the smallest sizes (under two minutes there).
+QUICK = Plan(optics_grids=(200,), optics_repeats=3, training_grids=(200,), training_batch=64, training_repeats=2,
+             env_counts=(1, 64, 1024), env_repeats=3, controller_steps=300, controller_repeats=1)
+
+
+def run(sections: Sequence[str] = SECTIONS, quick: bool = False, sensor: Path | None = None,
+        device: torch.device | None = None, log: Callable[[Record], None] | None = None,
+        command: str = "") -> dict[str, Any]:
+    """Run the benchmark sections and return the report (see :mod:`agents.benchmarks.report`).
+
+    Args:
+        sections: Which of :data:`SECTIONS` to run.
+        quick: Use :data:`QUICK` instead of :data:`FULL`.
+        sensor: Sensor file of the env and controller figures (default: the shipped sensor).
+        device: Torch device of the optics and training figures (default: CUDA when available).
+        log: Called with each record as soon as it is measured (default: print it).
+        command: The command line, recorded in the report.
+    """
+    from odnn.training import pick_device
+
+    from . import controllers, env, optics, training
+    from .report import machine
+
+    unknown = [s for s in sections if s not in SECTIONS]
+    if unknown or not sections:
+        raise ValueError(f"sections {list(sections)}: allowed a non-empty subset of {list(SECTIONS)}")
+    plan = QUICK if quick else FULL
+    device = pick_device("auto") if device is None else device
+    log = log if log is not None else (lambda r: print(r.line(), flush=True))
+    started = _dt.datetime.now(_dt.timezone.utc)
+    t0 = time.perf_counter()
+    load_before = os.getloadavg()[0]
+    records: list[Record] = []
+    for section in SECTIONS:
+        if section not in sections:
+            continue
+        if section == "env":
+            records += env.run(sensor, plan.env_counts, plan.env_repeats, quick, log)
+        elif section == "optics":
+            records += optics.run(plan.optics_grids, plan.optics_repeats, device, log)
+        elif section == "training":
+            records += training.run(plan.training_grids, plan.training_batch, plan.training_repeats, device, log)
+        else:
+            records += controllers.run(sensor, plan.controller_steps, plan.controller_repeats, log)
+    return {
+        "format": "piston-bench/1",
+        "command": command,
+        "quick": quick,
+        "sections": [s for s in SECTIONS if s in sections],
+        "plan": plan.__dict__,
+        "machine": machine(device, load_before, os.getloadavg()[0]),
+        "started_utc": started.isoformat(timespec="seconds"),
+        "duration_s": round(time.perf_counter() - t0, 1),
+        "records": [r.to_json() for r in records],
+    }
+
+
+__all__ = ["FULL", "QUICK", "SECTIONS", "Plan", "Record", "run"]

@@ -1,0 +1,90 @@
+"""``Piston-v0`` against Gymnasium's CartPole, and the fast path against brute-force propagation.
+
+Unwrapped environments at their defaults (``mixed`` scenario, photon and read noise, 16-bit ADC,
+latency 1, observing the previous command):
+
+* single env: time per ``PistonEnv.step`` against ``CartPoleEnv.step`` (issue 4: at most 2x,
+  goal 1x);
+* vector env: env-steps per second of ``PistonVectorEnv`` against ``CartPoleVectorEnv`` at the same
+  number of sub-environments (issue 4 at 1024: at least 2,000,000, goal half of CartPole's rate);
+* fast path against ``brute_force=True`` (a full propagation at each of 4 quadrature nodes).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+from gymnasium.envs.classic_control.cartpole import CartPoleEnv, CartPoleVectorEnv
+
+from phasing_env import PistonEnv, PistonVectorEnv
+
+from .timing import Record, median_spread, paired, repeated
+
+
+def single(sensor: Path | None, repeats: int, calls: int) -> Record:
+    env = PistonEnv(sensor=sensor)
+    env.reset(seed=0)
+    action = np.zeros(1, dtype=np.float32)
+    cart = CartPoleEnv()
+    cart.reset(seed=0)
+
+    def cart_step() -> None:
+        if cart.step(1)[2]:
+            cart.reset()
+
+    tp, tc, ratios = paired(lambda: env.step(action), cart_step, calls, calls, repeats)
+    med, spread = median_spread(tp, 1e6)
+    rmed, rspread = median_spread(ratios)
+    return Record("env", "Piston-v0 step (unwrapped)", med, "us/step", spread, baseline="CartPole-v1 step",
+                  baseline_value=median_spread(tc, 1e6)[0], ratio=rmed, ratio_spread=rspread,
+                  ratio_meaning="time / CartPole's time; target <= 2, goal 1")
+
+
+def vector(sensor: Path | None, n: int, repeats: int, calls: int) -> Record:
+    venv = PistonVectorEnv(num_envs=n, sensor=sensor)
+    venv.reset(seed=0)
+    actions = np.zeros((n, 1), dtype=np.float32)
+    cart = CartPoleVectorEnv(num_envs=n)
+    cart.reset(seed=0)
+    cart_actions = np.ones(n, dtype=np.int64)
+    tp, tc, ratios = paired(lambda: venv.step(actions), lambda: cart.step(cart_actions), calls, calls, repeats)
+    rates = [n / t / 1e6 for t in tp]
+    med, spread = median_spread(rates)
+    rmed, rspread = median_spread([1 / r for r in ratios])
+    target = "; target >= 2 M/s, goal 0.5" if n == 1024 else ""
+    return Record("env", "PistonVectorEnv step", med, "M env-steps/s", spread, baseline="CartPoleVectorEnv step",
+                  baseline_value=median_spread([n / t / 1e6 for t in tc])[0], ratio=rmed, ratio_spread=rspread,
+                  ratio_meaning="rate / CartPoleVectorEnv's rate" + target, params={"envs": n})
+
+
+def brute_force(sensor: Path | None, repeats: int) -> Record:
+    fast = PistonEnv(sensor=sensor)
+    brute = PistonEnv(sensor=sensor, brute_force=True)
+    fast.reset(seed=0)
+    brute.reset(seed=0)
+    action = np.full(1, 0.3, dtype=np.float32)
+    tb = repeated(lambda: brute.step(action), 1, repeats)
+    tf = repeated(lambda: fast.step(action), 2000, repeats)
+    med, spread = median_spread(tb, 1e3)
+    ratios = [b / f for b, f in zip(tb, tf, strict=True)]
+    rmed, rspread = median_spread(ratios)
+    return Record("env", "Piston-v0 step, brute_force=True", med, "ms/step", spread, baseline="fast path step",
+                  baseline_value=median_spread(tf, 1e3)[0], ratio=rmed, ratio_spread=rspread,
+                  ratio_meaning="brute-force time / fast-path time")
+
+
+def run(sensor: Path | None, env_counts: tuple[int, ...], repeats: int, quick: bool,
+        log: Callable[[Record], None]) -> list[Record]:
+    """Every env figure; each record is logged as soon as it is measured."""
+    records = [single(sensor, repeats, 5_000 if quick else 20_000)]
+    log(records[-1])
+    for n in env_counts:
+        # About 0.1-1 s per block whatever n (a step of 8192 envs takes a few ms).
+        calls = max(8, min(2_000, (100_000 if quick else 400_000) // n))
+        records.append(vector(sensor, n, repeats, calls))
+        log(records[-1])
+    records.append(brute_force(sensor, 2 if quick else 5))
+    log(records[-1])
+    return records

@@ -1,0 +1,116 @@
+"""Timing primitives and the record every benchmark returns.
+
+Every figure is a median over repeated blocks with its spread (min..max). A figure compared with a
+baseline is timed in alternating blocks (contender, baseline, contender, ...) and its ratio is the
+median of the per-pair ratios, so a machine that is busy with something else slows both sides of
+a pair alike. Nothing here asserts a timing: the numbers are reported, never tested.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import torch
+
+
+@dataclass(frozen=True)
+class Record:
+    """One measured figure.
+
+    Attributes:
+        section: ``env``, ``optics``, ``training``, ``controllers`` or ``scaling``.
+        name: What was timed.
+        value: Median of the figure.
+        unit: Its unit (``us/step``, ``ms/pass``, ``M env-steps/s``, ``samples/s`` ...).
+        spread: ``(min, max)`` over the repeats.
+        baseline: What it is compared with ('' for none).
+        baseline_value: Median of the baseline (same unit), or None.
+        ratio: Median per-pair ratio, oriented as described by ``ratio_meaning``, or None.
+        ratio_spread: ``(min, max)`` of the per-pair ratios, or None.
+        ratio_meaning: How to read the ratio (e.g. "time / CartPole's time").
+        params: Sizes of the run (grid, batch, envs, ...).
+        extra: Anything else measured alongside (agreement with a reference, targets, ...).
+    """
+
+    section: str
+    name: str
+    value: float
+    unit: str
+    spread: tuple[float, float]
+    baseline: str = ""
+    baseline_value: float | None = None
+    ratio: float | None = None
+    ratio_spread: tuple[float, float] | None = None
+    ratio_meaning: str = ""
+    params: dict[str, Any] = field(default_factory=dict)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        """A JSON-ready dict."""
+        return asdict(self)
+
+    def line(self) -> str:
+        """One human-readable line."""
+        size = ", ".join(f"{k} {v}" for k, v in self.params.items())
+        text = f"{self.section:<11} {self.name:<46} {_fmt(self.value):>9} {self.unit:<14} " \
+               f"[{_fmt(self.spread[0])}..{_fmt(self.spread[1])}]"
+        if size:
+            text += f"  ({size})"
+        if self.ratio is not None:
+            text += f"\n{'':<11} {'  vs ' + self.baseline:<46} {_fmt(self.baseline_value)} -> ratio {self.ratio:.3g} " \
+                    f"({self.ratio_meaning})"
+        for key, value in self.extra.items():
+            text += f"\n{'':<11}   {key}: {_fmt(value) if isinstance(value, float) else value}"
+        return text
+
+
+def _fmt(x: float | None) -> str:
+    if x is None:
+        return "-"
+    if x == 0 or 1e-3 <= abs(x) < 1e5:
+        return f"{x:.4g}"
+    return f"{x:.3e}"
+
+
+def sync(device: torch.device | None) -> None:
+    """Wait for queued CUDA work (a no-op on CPU)."""
+    if device is not None and device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def block_seconds(fn: Callable[[], object], calls: int, device: torch.device | None = None) -> float:
+    """Seconds per call of ``fn`` over a block of ``calls``."""
+    sync(device)
+    t0 = time.perf_counter()
+    for _ in range(calls):
+        fn()
+    sync(device)
+    return (time.perf_counter() - t0) / calls
+
+
+def repeated(fn: Callable[[], object], calls: int, repeats: int, device: torch.device | None = None) -> list[float]:
+    """Seconds per call in each of ``repeats`` blocks of ``calls``, after one warm-up block."""
+    block_seconds(fn, max(1, calls // 4), device)
+    return [block_seconds(fn, calls, device) for _ in range(repeats)]
+
+
+def paired(a: Callable[[], object], b: Callable[[], object], calls_a: int, calls_b: int, repeats: int,
+           device: torch.device | None = None) -> tuple[list[float], list[float], list[float]]:
+    """Alternating blocks of ``a`` and ``b``: seconds per call of each, and the per-pair ratios a / b."""
+    block_seconds(a, max(1, calls_a // 4), device)
+    block_seconds(b, max(1, calls_b // 4), device)
+    ta, tb = [], []
+    for _ in range(repeats):
+        ta.append(block_seconds(a, calls_a, device))
+        tb.append(block_seconds(b, calls_b, device))
+    return ta, tb, [x / y for x, y in zip(ta, tb, strict=True)]
+
+
+def median_spread(values: list[float], scale: float = 1.0) -> tuple[float, tuple[float, float]]:
+    """Median and (min, max) of ``values`` times ``scale``."""
+    scaled = [v * scale for v in values]
+    return statistics.median(scaled), (min(scaled), max(scaled))

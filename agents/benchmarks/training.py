@@ -1,0 +1,77 @@
+"""Training throughput: the linearity theorem against per-sample propagation.
+
+A training step on a batch of pistons costs two network passes with the linearity theorem (the
+sub-aperture fields, combined exactly for every piston) and one pass per sample when each
+sample's combined field is propagated. Both compute the same loss and gradient; the record
+carries their agreement.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import torch
+
+from odnn.sensor import PistonSensor
+from odnn.training import TrainConfig, batch_loss, region_logits
+
+from .optics import paper_network
+from .timing import Record, median_spread, repeated
+
+
+def run(grids: tuple[int, ...], batch: int, repeats: int, device: torch.device,
+        log: Callable[[Record], None]) -> list[Record]:
+    """Samples per second of both training steps at each grid size."""
+    records = []
+    for n in grids:
+        records.append(_grid(n, batch, repeats, device))
+        log(records[-1])
+    return records
+
+
+def _grid(n: int, batch: int, repeats: int, device: torch.device) -> Record:
+    """Both training steps on an ``n`` grid."""
+    net = paper_network(n, device)
+    sensor = PistonSensor(net, device=device)
+    # The edge term is a function of the calibrated response, which per-sample propagation does
+    # not form; both sides use the region cross-entropy and the efficiency term.
+    cfg = TrainConfig(edge_weight=0.0)
+    gen = torch.Generator().manual_seed(1)
+    waves = torch.rand(batch, generator=gen, dtype=torch.float64) - 0.5
+    labels = torch.randint(0, 10, (batch,), generator=gen).to(device)
+    group = torch.zeros(batch, dtype=torch.long, device=device)
+    fields = sensor.telescope.subaperture_fields()
+    result: dict[str, torch.Tensor] = {}
+
+    def linear_step() -> None:
+        net.zero_grad(set_to_none=True)
+        loss, _ = batch_loss(sensor, net(fields), (2 * math.pi * waves).to(device), labels, group, cfg)
+        loss.backward()
+        result["linear"] = loss.detach()
+
+    def brute_step() -> None:
+        net.zero_grad(set_to_none=True)
+        energies = sensor.region_energies(waves * sensor.wavelength_m).double()
+        loss = torch.nn.functional.cross_entropy(region_logits(energies, cfg.ce_temperature).float(), labels)
+        loss = loss - cfg.efficiency_weight * torch.log(energies.sum(-1)).mean()
+        loss.backward()
+        result["brute"] = loss.detach()
+
+    lt = repeated(linear_step, 1, repeats, device)
+    lin_grad = net.phase.grad.clone()
+    bt = repeated(brute_step, 1, max(1, repeats // 2) if n >= 800 else repeats, device)
+    grad_diff = ((net.phase.grad - lin_grad).norm() / lin_grad.norm()).item()
+    rates = [batch / t for t in lt]
+    brute_rates = [batch / t for t in bt]
+    med, spread = median_spread(rates)
+    bmed = median_spread(brute_rates)[0]
+    # The two steps are timed in separate blocks; the spread of the ratio combines both spreads.
+    ratio_spread = (min(rates) / max(brute_rates), max(rates) / min(brute_rates))
+    return Record("training", "training step, linearity theorem", med, "samples/s", spread,
+                  baseline="training step, per-sample propagation", baseline_value=bmed, ratio=med / bmed,
+                  ratio_spread=ratio_spread, ratio_meaning="samples/s / per-sample samples/s",
+                  params={"grid": n, "batch": batch},
+                  extra={"loss, linearity theorem": result["linear"].item(),
+                         "loss, per-sample": result["brute"].item(),
+                         "gradient relative difference": grad_diff})

@@ -1,0 +1,121 @@
+"""``piston bench``: the contenders compute the same optics, the report round-trips, bad input fails
+clearly. No timing is asserted."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from agents.benchmarks import SECTIONS
+from agents.benchmarks.optics import PerSample, TorchOptics, paper_network
+from agents.benchmarks.report import markdown, read_json
+from agents.benchmarks.timing import Record
+from agents.cli import main
+from agents.registry import CONTROLLER_NAMES
+from odnn.telescope import Telescope
+
+
+def test_per_sample_and_torchoptics_compute_the_paper_network_like_the_float64_reference() -> None:
+    pytest.importorskip("torchoptics")
+    net = paper_network(200, torch.device("cpu"))
+    tel32 = Telescope(net.telescope)
+    tel64 = Telescope(net.telescope, dtype=torch.complex128)
+    pistons = torch.tensor([[0.0, 1.7e-7], [-2.2e-7, 0.4e-7]], dtype=torch.float64)
+    phases = net.layer_phases().detach()
+    with torch.no_grad():
+        reference = net(tel64.focal_field(pistons)).abs() ** 2
+        ours = net(tel32.focal_field(pistons)).abs() ** 2
+        straight = PerSample(net, phases)(tel32.focal_field(pistons)).abs() ** 2
+        library = TorchOptics(net, phases, torch.float64)(tel64.focal_field(pistons)).abs() ** 2
+
+    def rel(x: torch.Tensor) -> float:
+        return ((x.double() - reference).norm() / reference.norm()).item()
+
+    # An independent textbook implementation and a public library agree with odnn's float64 pass.
+    assert rel(library) < 1e-6
+    assert rel(straight) < 1e-5
+    assert rel(ours) < 1e-5
+    # The light is where the network sends it: a wrong geometry (e.g. an extra hop) would be far off.
+    assert rel(reference.roll(3, dims=-1)) > 0.1
+
+
+def test_bench_writes_json_and_markdown_and_regenerates_the_markdown(tmp_path: Path) -> None:
+    js, md, md2 = tmp_path / "bench.json", tmp_path / "PERFORMANCE.md", tmp_path / "again.md"
+    assert main(["bench", "--quick", "--sections", "controllers", "--json", str(js), "--markdown", str(md)]) == 0
+    report = read_json(js)
+    assert report["sections"] == ["controllers"] and report["quick"]
+    assert [r["name"] for r in report["records"]] == [f"{n} predict" for n in CONTROLLER_NAMES]
+    for r in report["records"]:
+        assert r["value"] > 0 and r["spread"][0] <= r["value"] <= r["spread"][1]
+        assert r["ratio"] > 0 and r["baseline"] == "Piston-v0 step"
+    text = md.read_text()
+    assert "## Controllers" in text and report["machine"]["cpu"] in text
+    assert all(f"| {n} |" in text for n in CONTROLLER_NAMES)
+    assert main(["bench", "--from-json", str(js), "--markdown", str(md2)]) == 0
+    assert md2.read_text() == text
+    assert not list(tmp_path.glob(".*.tmp"))  # atomic writes leave nothing behind
+
+
+def _record(section: str, name: str, value: float, **params: int) -> Record:
+    extra = {}
+    if section == "optics":
+        extra = {"intensity relative L2 vs float64": 1e-6, "region energies max relative error": 2e-6}
+    if section == "training":
+        extra = {"loss, linearity theorem": 4.0, "loss, per-sample": 4.0, "gradient relative difference": 1e-7}
+    return Record(section, name, value, "u", (value * 0.9, value * 1.1), baseline="b", baseline_value=value / 2,
+                  ratio=2.0, ratio_spread=(1.8, 2.2), ratio_meaning="m", params=params, extra=extra)
+
+
+def test_markdown_tables_scale_with_grid_and_env_count() -> None:
+    records = [_record("optics", "odnn, forward", 10.0 * g, grid=g, batch=1) for g in (200, 400)]
+    records += [_record("training", "training step, linearity theorem", 100.0 / g, grid=g, batch=64)
+                for g in (200, 400)]
+    records += [_record("env", "PistonVectorEnv step", 0.1 * n, envs=n) for n in (1, 64)]
+    report = {"format": "piston-bench/1", "command": "piston bench", "quick": False, "sections": list(SECTIONS),
+              "machine": {"system": "S", "cpu": "C", "cpus": 2, "memory_gib": 1.0, "device": "cpu",
+                          "torch_threads": 2, "python": "3", "versions": {"torch": "t"}, "load_average_before": 0.1,
+                          "load_average_after": 0.2},
+              "started_utc": "2026-01-01T00:00:00+00:00", "duration_s": 1.0, "records": [r.to_json() for r in records]}
+    text = markdown(report)
+    assert "| odnn, batch 1, forward (ms/pass) | 2000 | 4000 |" in text
+    assert "| training ratio | 2 | 2 |" in text
+    assert "| 64 | 6.4 | 3.2 | 2 |" in text
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--json", "out.txt"], "--json must name a .json file"),
+        (["--markdown", "out.json"], "--markdown must name a .md file"),
+        (["--from-json", "missing.json", "--markdown", "p.md"], "does not exist"),
+        (["--from-json", "x.json"], "--from-json needs --markdown"),
+        (["--sensor", "missing.pt"], "--sensor missing.pt does not exist"),
+        (["--device", "nonsense"], "--device"),
+        (["--json", "afile/out.json"], "is not a writable directory"),
+    ],
+)
+def test_bench_bad_input_is_one_line_and_exit_2(args: list[str], message: str, tmp_path: Path,
+                                               monkeypatch: pytest.MonkeyPatch,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "afile").write_text("a file, not a directory\n")
+    assert main(["bench", *args]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+def test_bench_rejects_unknown_sections_and_non_reports(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["bench", "--sections", "env,warp-drive"])
+    assert exc.value.code == 2 and "unknown or no sections" in capsys.readouterr().err
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps({"results": []}))
+    assert main(["bench", "--from-json", str(other), "--markdown", str(tmp_path / "p.md")]) == 2
+    assert "not a piston bench report" in capsys.readouterr().err
+    broken = tmp_path / "broken.json"
+    broken.write_text("{")
+    assert main(["bench", "--from-json", str(broken), "--markdown", str(tmp_path / "p.md")]) == 2
+    assert "invalid JSON" in capsys.readouterr().err
