@@ -4,7 +4,7 @@ VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 
-.PHONY: demo test setup clean
+.PHONY: demo test bench setup clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -22,6 +22,10 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q --durations=15 --timeout=1200
+
+# About ten minutes: regenerates docs/performance.json and docs/PERFORMANCE.md on this machine.
+bench: $(STAMP)
+	$(BIN)/piston bench --json docs/performance.json --markdown docs/PERFORMANCE.md
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -7,7 +7,14 @@ import shlex
 import sys
 from pathlib import Path
 
-from odnn.cli import UserError
+from odnn.cli import UserError, check_finite, check_output, check_seed
+
+#: Plot formats ``piston compare --plot`` writes (from the file's suffix).
+PLOT_SUFFIXES = (".png", ".pdf", ".svg")
+#: Most environments ``piston train-rl`` steps together (in one process, so more only cost memory).
+MAX_TRAIN_ENVS = 1024
+#: stable-baselines3 seeds numpy's legacy generator, which takes 32-bit seeds.
+MAX_RL_SEED = 2**32 - 1
 
 
 def _command_line(args: argparse.Namespace) -> str:
@@ -17,6 +24,12 @@ def _command_line(args: argparse.Namespace) -> str:
 
 def _csv(text: str) -> list[str]:
     return [t.strip() for t in text.split(",") if t.strip()]
+
+
+def _no_repeats(flag: str, names: list[str]) -> None:
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise UserError(f"{flag} names {repeated} more than once; list each name once")
 
 
 def add_compare_command(sub: argparse._SubParsersAction) -> None:
@@ -58,12 +71,25 @@ def run_compare(args: argparse.Namespace) -> None:
         raise UserError(f"--controllers: unknown {unknown}; allowed {list(CONTROLLER_NAMES)}")
     if not args.controllers or not args.scenarios:
         raise UserError("--controllers and --scenarios need at least one name each")
+    _no_repeats("--controllers", args.controllers)
+    _no_repeats("--scenarios", args.scenarios)
     if args.episodes < 1:
         raise UserError(f"--episodes must be >= 1, got {args.episodes}")
+    check_seed("--seed", args.seed)
+    if args.policy is not None and "ppo" not in args.controllers:
+        raise UserError(f"--policy {args.policy} is only used by the 'ppo' controller, which --controllers "
+                        f"{','.join(args.controllers)} leaves out; add ppo or drop --policy")
     if args.rerun is not None and args.rerun.suffix != ".rrd":
         raise UserError(f"--rerun must name a .rrd file, got {args.rerun}")
     if args.rerun_image_every < 0:
         raise UserError(f"--rerun-image-every must be >= 0, got {args.rerun_image_every}")
+    if args.plot is not None and args.plot.suffix.lower() not in PLOT_SUFFIXES:
+        allowed = f"{', '.join(PLOT_SUFFIXES[:-1])} or {PLOT_SUFFIXES[-1]}"
+        raise UserError(f"--plot must name a {allowed} file, got {args.plot}")
+    for flag, path, example in (("--json", args.json, "compare.json"), ("--plot", args.plot, "compare.png"),
+                                ("--rerun", args.rerun, "compare.rrd")):
+        if path is not None:
+            check_output(flag, path, example=example)
     result = compare(args.controllers, args.scenarios, episodes=args.episodes, seed=args.seed,
                      photon_flux=args.flux, sensor=args.sensor, policy=args.policy, rerun_path=args.rerun,
                      rerun_image_every=args.rerun_image_every, keep_traces=args.plot is not None,
@@ -116,11 +142,18 @@ def run_train_rl(args: argparse.Namespace) -> None:
     """``piston train-rl``."""
     import json
 
-    from .rl import TrainRLConfig, train_rl
+    from .rl import TrainRLConfig, make_training_env, train_rl
 
     if args.timesteps < 1:
         raise UserError(f"--timesteps must be >= 1, got {args.timesteps}")
-    if args.sensor is not None and not args.sensor.is_file():
+    if args.n_envs > MAX_TRAIN_ENVS:
+        raise UserError(f"--n-envs must be an integer in [1, {MAX_TRAIN_ENVS}], got {args.n_envs}; the environments "
+                        "are stepped in one process: a few per CPU core suffice (default 8)")
+    check_seed("--seed", args.seed, MAX_RL_SEED)
+    check_finite("--lr", args.lr, 0.0, low_open=True, fix="pass the initial learning rate, e.g. 3e-4")
+    _no_repeats("--scenarios", args.scenarios)
+    check_output("--out", args.out, directory=True)
+    if args.sensor is not None and not args.sensor.exists():
         raise UserError(f"--sensor {args.sensor} does not exist")
     config = TrainRLConfig(
         algo=args.algo, timesteps=args.timesteps, n_envs=args.n_envs, seed=args.seed,
@@ -129,6 +162,8 @@ def run_train_rl(args: argparse.Namespace) -> None:
         scenario_context=args.scenario_context,
         reward=args.reward, learning_rate=args.lr, gamma=args.gamma, eval_every=args.eval_every,
         eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every)
+    # A bad flux or sensor file fails here, before the run directory is created (the sensor stays cached).
+    make_training_env(config).close()
     result = train_rl(config, args.out, command=_command_line(args), progress=not args.no_progress,
                       ship=args.ship)
     summary = {"policy": str(result.policy_path), "seconds": round(result.seconds, 1),

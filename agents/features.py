@@ -80,13 +80,11 @@ class FeatureConfig:
     scenario_context: bool = True
 
     def __post_init__(self) -> None:
-        for name in ("history_frames", "action_frames"):
+        for name, low in (("history_frames", 1), ("action_frames", 0)):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 64:
-                raise ValueError(f"{name} = {value!r} is out of range: allowed integers in [0, 64]")
-        if self.history_frames < 1:
-            raise ValueError("history_frames = 0 is out of range: allowed integers in [1, 64]; the policy "
-                             "needs at least the current frame")
+            if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= 64:
+                why = "; the policy needs at least the current frame" if low else ""
+                raise ValueError(f"{name} = {value!r} is out of range: allowed integers in [{low}, 64]{why}")
 
     @property
     def size(self) -> int:

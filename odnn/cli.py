@@ -8,13 +8,56 @@ these commands with the environment and controller ones; this module imports not
 from __future__ import annotations
 
 import argparse
+import math
+import os
+import re
 from pathlib import Path
 
 import torch
 
+#: Largest seed the commands accept (torch generators take 64-bit seeds; seed + 2 must still fit).
+MAX_SEED = 2**63 - 1
+
 
 class UserError(Exception):
     """A mistake in what the user asked for: printed as one line, exit status 2."""
+
+
+def check_seed(flag: str, value: int, high: int = MAX_SEED) -> int:
+    """``value`` unless it lies outside ``[0, high]`` (argparse has already made it an int)."""
+    if not 0 <= value <= high:
+        raise UserError(f"{flag} must be an integer in [0, {high}], got {value}; pass a non-negative seed")
+    return value
+
+
+def check_finite(flag: str, value: float, low: float | None = None, low_open: bool = False,
+                 fix: str = "") -> float:
+    """``value`` unless it is NaN, infinite or below ``low`` (``<= low`` with ``low_open``)."""
+    if math.isfinite(value) and (low is None or (value > low if low_open else value >= low)):
+        return value
+    allowed = "finite" if low is None else f"{'>' if low_open else '>='} {low:g} and finite"
+    raise UserError(f"{flag} must be {allowed}, got {value}" + (f"; {fix}" if fix else ""))
+
+
+def check_output(flag: str, path: Path, directory: bool = False, example: str = "out") -> Path:
+    """Refuse, before any work, an output ``path`` that cannot be written: a directory where a
+    file is wanted (or a file where a directory is), a location under a file, an unwritable one.
+    ``example`` is the file name suggested inside a directory given by mistake."""
+    if directory and path.exists() and not path.is_dir():
+        raise UserError(f"{flag} {path} is an existing file, not a directory; pass a directory "
+                        "(it is created if missing)")
+    if not directory and path.is_dir():
+        raise UserError(f"{flag} {path} is a directory; pass a file path, e.g. {path / example}")
+    ancestor = path.parent
+    while not ancestor.exists() and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise UserError(f"{flag} {path} cannot be created: {ancestor} is a file, not a directory; "
+                        "choose a path inside a directory")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise UserError(f"{flag} {path} cannot be created: directory {ancestor} is not writable; "
+                        "choose a writable location")
+    return path
 
 
 def add_psf_command(sub: argparse._SubParsersAction) -> None:
@@ -40,6 +83,15 @@ def run_psf(args: argparse.Namespace) -> None:
     from .plotting import focal_plane_figure, save_figure
     from .telescope import Telescope
 
+    if not math.isfinite(args.aberration_waves) or args.aberration_waves < 0:
+        raise UserError(f"--aberration-waves must be >= 0 and finite, got {args.aberration_waves}; "
+                        "pass the RMS aberration in waves, e.g. 0.05")
+    if args.zoom < 0:
+        raise UserError(f"--zoom must be >= 0, got {args.zoom}")
+    if args.out.suffix.lower() != ".png":
+        raise UserError(f"--out must name a .png file, got {args.out}")
+    check_output("--out", args.out, example="psf.png")
+    check_seed("--seed", args.seed)
     telescope = Telescope(dtype=torch.complex128)
     cfg = telescope.config
     pistons = list(args.piston_waves)
@@ -49,12 +101,6 @@ def run_psf(args: argparse.Namespace) -> None:
         raise UserError(
             f"--piston-waves takes 1 or {cfg.n_apertures} values, got {len(args.piston_waves)}"
         )
-    if args.aberration_waves < 0:
-        raise UserError(f"--aberration-waves must be >= 0, got {args.aberration_waves}")
-    if args.zoom < 0:
-        raise UserError(f"--zoom must be >= 0, got {args.zoom}")
-    if args.out.suffix.lower() != ".png":
-        raise UserError(f"--out must name a .png file, got {args.out}")
     generator = torch.Generator().manual_seed(args.seed)
     aberr = None
     if args.aberration_waves > 0:
@@ -137,10 +183,13 @@ def add_sensor_commands(sub: argparse._SubParsersAction) -> None:
 def _parse_device(name: str) -> torch.device:
     from .training import pick_device
 
-    if name not in ("auto", "cpu", "cuda") and not name.startswith("cuda:"):
-        raise UserError(f"--device must be auto, cpu or cuda, got {name!r}")
+    if name not in ("auto", "cpu") and not re.fullmatch(r"cuda(:[0-9]+)?", name):
+        raise UserError(f"--device must be auto, cpu or cuda (cuda:N for GPU N), got {name!r}")
     if name.startswith("cuda") and not torch.cuda.is_available():
         raise UserError("--device cuda was asked for but CUDA is not available; use --device cpu")
+    if name.startswith("cuda:") and int(name[5:]) >= torch.cuda.device_count():
+        raise UserError(f"--device {name}: this machine has {torch.cuda.device_count()} CUDA device(s), "
+                        f"numbered from 0; pass one of them or --device cuda")
     return pick_device(name)
 
 
@@ -160,14 +209,26 @@ def run_train(args: argparse.Namespace) -> None:
 
     if args.out.suffix != ".pt":
         raise UserError(f"--out must end in .pt, got {args.out}")
+    check_output("--out", args.out, example="sensor.pt")
+    checkpoint = args.checkpoint or args.out.with_suffix(".ckpt")
+    if checkpoint.resolve() == args.out.resolve():
+        raise UserError(f"--checkpoint {checkpoint} is the --out file; name another file, e.g. "
+                        f"{args.out.with_suffix('.ckpt')} (the default)")
+    if args.resume and not checkpoint.exists():
+        raise UserError(f"--resume: checkpoint {checkpoint} does not exist")
+    check_output("--checkpoint", checkpoint, example="sensor.ckpt")
     if args.grid < 32:
         raise UserError(f"--grid must be >= 32, got {args.grid}")
+    check_seed("--seed", args.seed)
+    for flag, n in (("--eval-samples", args.eval_samples), ("--eval-aberrated-samples", args.eval_aberrated_samples)):
+        if n != 0 and n < 10:
+            raise UserError(f"{flag} must be 0 (skip) or >= 10, got {n}; pass a number of test pistons")
     device = _parse_device(args.device)
     # A smaller grid keeps the 15 um neurons and shrinks the pupil grid with it (lambda f / (N dx)).
     telescope = TelescopeConfig(grid_n=args.grid) if args.grid != 400 else TelescopeConfig()
     regions = RegionLayout.for_grid(args.grid, args.region_size, args.region_radius)
-    if args.layer_spacing_m <= 0:
-        raise UserError(f"--layer-spacing-m must be > 0, got {args.layer_spacing_m}")
+    check_finite("--layer-spacing-m", args.layer_spacing_m, 0.0, low_open=True,
+                 fix="pass the gap between layers in metres (paper: 0.11)")
     pad = minimum_pad_factor(telescope.grid_n, telescope.focal_pitch_m, telescope.wavelength_m, args.layer_spacing_m)
     net_cfg = NetworkConfig(n_layers=args.layers, layer_spacing_m=args.layer_spacing_m, regions=regions,
                             pad_factor=pad)
@@ -178,9 +239,6 @@ def run_train(args: argparse.Namespace) -> None:
         aberration_waves=args.aberration_waves,
         aberration_groups=args.aberration_groups, samples_per_subrange=args.samples_per_subrange, seed=args.seed,
     )
-    checkpoint = args.checkpoint or args.out.with_suffix(".ckpt")
-    if args.resume and not checkpoint.exists():
-        raise UserError(f"--resume: checkpoint {checkpoint} does not exist")
     result = train(telescope, net_cfg, cfg, device=device, checkpoint=checkpoint, resume=args.resume,
                    progress=not args.no_progress)
     metrics: dict = {"history": result.history}
@@ -218,6 +276,11 @@ def run_evaluate(args: argparse.Namespace) -> None:
     from .report import write_evaluation_figures
     from .sensor_io import load_sensor
 
+    check_seed("--seed", args.seed)
+    if args.figures is not None:
+        check_output("--figures", args.figures, directory=True)
+    if args.json is not None:
+        check_output("--json", args.json, example="metrics.json")
     device = _parse_device(args.device)
     config = EvalConfig(samples=args.samples, seed=args.seed, aberration_waves=args.aberration_waves,
                         shift_neurons=args.shift_neurons, shift_layer=args.shift_layer,
@@ -245,7 +308,12 @@ def run_export(args: argparse.Namespace) -> None:
     from .export import export_masks
     from .sensor_io import load_network
 
-    for path in export_masks(load_network(args.sensor), args.out, args.refractive_index):
+    n = args.refractive_index
+    if not (math.isfinite(n) and n > 1):
+        raise UserError(f"--refractive-index must be a finite number > 1 (a material denser than air), got {n}; "
+                        "pass the mask material's index at the design wavelength (fused silica: 1.46)")
+    check_output("--out", args.out, directory=True)
+    for path in export_masks(load_network(args.sensor), args.out, n):
         print(f"wrote {path}")
 
 
@@ -264,8 +332,16 @@ def add_reproduce_command(sub: argparse._SubParsersAction) -> None:
 def run_reproduce(args: argparse.Namespace) -> None:
     """``piston reproduce``."""
     from .report import reproduce
+    from .sensor_io import sensor_metadata
 
-    results = reproduce(args.out, quick=args.quick, device=_parse_device(args.device),
+    device = _parse_device(args.device)
+    if args.quick and args.sensor is not None:
+        raise UserError(f"--sensor {args.sensor} has no effect with --quick (which trains its own small sensors); "
+                        "drop one of the two")
+    check_output("--out", args.out, directory=True)
+    if args.sensor is not None:
+        sensor_metadata(args.sensor)  # a missing or corrupt file fails here, before --out is created
+    results = reproduce(args.out, quick=args.quick, device=device,
                         progress=not args.no_progress, sensor_path=args.sensor)
     for row in results["rows"]:
         print(f"{row['quantity']:<48} paper {row['paper']:<22} ours {row['ours']}")

@@ -7,12 +7,12 @@ that produces it in a material of index ``n`` in air is ``h = q lambda / (L (n -
 from __future__ import annotations
 
 import json
+import math
 import os
 from pathlib import Path
 
 import numpy as np
 
-from ._checks import require_positive
 from ._io import atomic_path, atomic_write_text
 from .network import DiffractiveNetwork
 from .plotting import layers_figure, save_figure
@@ -20,8 +20,9 @@ from .plotting import layers_figure, save_figure
 
 def height_map_m(levels: np.ndarray, n_levels: int, wavelength_m: float, refractive_index: float) -> np.ndarray:
     """Etch depth in metres of each level for a mask of ``refractive_index`` in air."""
-    require_positive("refractive_index - 1", refractive_index - 1,
-                     hint="The mask material must be optically denser than air (n > 1).")
+    if not (isinstance(refractive_index, (int, float)) and math.isfinite(refractive_index) and refractive_index > 1):
+        raise ValueError(f"refractive_index = {refractive_index!r} is out of range: allowed a finite number > 1; "
+                         "the mask material must be optically denser than air (fused silica: 1.46)")
     return levels.astype(np.float64) * wavelength_m / (n_levels * (refractive_index - 1))
 
 
@@ -29,10 +30,10 @@ def export_masks(network: DiffractiveNetwork, out_dir: str | os.PathLike[str],
                  refractive_index: float = 1.46) -> list[Path]:
     """Write ``levels.npy`` (M, N, N uint8), ``heights_m.npy``, ``layers.png`` and ``masks.json``."""
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     cfg, tel = network.config, network.telescope
     levels = network.level_maps().cpu().numpy()
-    heights = height_map_m(levels, cfg.phase_levels, tel.wavelength_m, refractive_index)
+    heights = height_map_m(levels, cfg.phase_levels, tel.wavelength_m, refractive_index)  # checks the index first
+    out.mkdir(parents=True, exist_ok=True)
     written = []
     for name, array in (("levels.npy", levels), ("heights_m.npy", heights)):
         with atomic_path(out / name) as tmp, open(tmp, "wb") as fh:

@@ -104,10 +104,13 @@ def build_setup(
 
 def reset_overrides(setup: Setup, options: Mapping[str, Any] | None) -> tuple[DisturbanceConfig, float]:
     """Scenario and photon flux of the episodes a reset starts (options override the defaults)."""
-    if not options:
+    if options is None:
         return setup.scenario, setup.photon_flux
     if not isinstance(options, Mapping):
-        raise TypeError(f"options must be a dict, got {type(options).__name__}")
+        raise TypeError(f"options must be a dict or None, got {options!r} of type {type(options).__name__}; "
+                        f"pass e.g. {{'scenario': 'static'}} (keys {list(RESET_OPTIONS)})")
+    if not options:
+        return setup.scenario, setup.photon_flux
     unknown = sorted(set(options) - set(RESET_OPTIONS))
     if unknown:
         raise ValueError(f"unknown reset options {unknown}: allowed {list(RESET_OPTIONS)}; remove the others")

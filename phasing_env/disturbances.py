@@ -63,6 +63,9 @@ PRESET_FRAME_RATE_HZ: float = 1000.0
 _ONE_OVER_E_LAG = 2.146193220620583
 #: Largest exponent ``rows * T / tau_f`` the closed-form block recursion accepts (``exp(600)`` < 1e261).
 _MAX_BLOCK_EXPONENT = 600.0
+#: Largest size of any part of a disturbance (1 mm, about 1700 waves, a hundred times the default
+#: actuator stroke): beyond it the phase the sensor reads, modulo 2 pi, would be rounding noise.
+MAX_DISTURBANCE_M: float = 1e-3
 
 
 @dataclass(frozen=True)
@@ -78,6 +81,8 @@ class DisturbanceConfig:
         vibration_frequencies_hz: Frequency of each vibration line, hertz (same length).
         turbulence_rms_m: RMS of the atmospheric differential piston, metres (0 switches it off).
         turbulence_coherence_time_s: Lag at which its autocorrelation falls to ``1/e``, seconds.
+
+    Every size, and the drift rate, lies in ``[0, MAX_DISTURBANCE_M]`` (1 mm).
     """
 
     static_offset_range_m: float = 0.0
@@ -89,12 +94,13 @@ class DisturbanceConfig:
     turbulence_coherence_time_s: float = 0.05
 
     def __post_init__(self) -> None:
-        v.non_negative("static_offset_range_m", self.static_offset_range_m, "m",
-                       "pass the half-width of the offset in metres (0 for none)")
-        v.non_negative("drift_start_range_m", self.drift_start_range_m, "m",
-                       "pass the half-width of the walk's start in metres (0 for none)")
-        v.non_negative("drift_rate_m_per_sqrt_s", self.drift_rate_m_per_sqrt_s, "m/sqrt(s)",
-                       "pass the walk's diffusion rate (0 for no drift)")
+        big = MAX_DISTURBANCE_M
+        v.in_range("static_offset_range_m", self.static_offset_range_m, 0.0, big, "m",
+                   "pass the half-width of the offset in metres (0 for none)")
+        v.in_range("drift_start_range_m", self.drift_start_range_m, 0.0, big, "m",
+                   "pass the half-width of the walk's start in metres (0 for none)")
+        v.in_range("drift_rate_m_per_sqrt_s", self.drift_rate_m_per_sqrt_s, 0.0, big, "m/sqrt(s)",
+                   "pass the walk's diffusion rate (0 for no drift)")
         amps = v.real_tuple("vibration_amplitudes_m", self.vibration_amplitudes_m)
         freqs = v.real_tuple("vibration_frequencies_hz", self.vibration_frequencies_hz)
         object.__setattr__(self, "vibration_amplitudes_m", amps)
@@ -105,10 +111,10 @@ class DisturbanceConfig:
                 f"{len(freqs)}; give one frequency per vibration line"
             )
         for i, a in enumerate(amps):
-            v.non_negative(f"vibration_amplitudes_m[{i}]", a, "m", "pass a peak amplitude in metres")
+            v.in_range(f"vibration_amplitudes_m[{i}]", a, 0.0, big, "m", "pass a peak amplitude in metres")
         for i, f in enumerate(freqs):
             v.positive(f"vibration_frequencies_hz[{i}]", f, "Hz", "pass a frequency in hertz")
-        v.non_negative("turbulence_rms_m", self.turbulence_rms_m, "m", "pass an RMS in metres (0 for none)")
+        v.in_range("turbulence_rms_m", self.turbulence_rms_m, 0.0, big, "m", "pass an RMS in metres (0 for none)")
         v.positive("turbulence_coherence_time_s", self.turbulence_coherence_time_s, "s",
                    "pass the 1/e decorrelation time in seconds (the presets use 0.05)")
 
@@ -169,8 +175,8 @@ def resolve_scenario(scenario: str | DisturbanceConfig) -> DisturbanceConfig:
             )
         return PRESETS[scenario]
     raise TypeError(
-        f"scenario must be a preset name {sorted(PRESETS)} or a DisturbanceConfig, got "
-        f"{type(scenario).__name__}"
+        f"scenario must be a preset name {sorted(PRESETS)} or a DisturbanceConfig, got {scenario!r} of type "
+        f"{type(scenario).__name__}; pass e.g. 'mixed' or DisturbanceConfig(**fields) for a dict of fields"
     )
 
 

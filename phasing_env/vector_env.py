@@ -126,17 +126,28 @@ class PistonVectorEnv(PlantAttributes, VectorEnv):
             seeds: list[int | None] = [None] * self.num_envs
         elif isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
             seeds = [int(seed) + i for i in range(self.num_envs)]
-        else:
+        elif isinstance(seed, (Sequence, np.ndarray)) and not isinstance(seed, str):
             seeds = list(seed)
             if len(seeds) != self.num_envs:
                 raise ValueError(f"seed lists need one seed per sub-environment ({self.num_envs}), got {len(seeds)}")
+            for i, s in enumerate(seeds):
+                if s is not None and (isinstance(s, bool) or not isinstance(s, (int, np.integer))):
+                    raise TypeError(f"seed[{i}] must be an integer >= 0 or None, got {s!r} of type {type(s).__name__}")
+                if s is not None and s < 0:
+                    raise ValueError(f"seed[{i}] = {s} is out of range: allowed integers >= 0 or None; "
+                                     "pass a non-negative seed")
+            seeds = [None if s is None else int(s) for s in seeds]
+        else:
+            raise TypeError(f"seed must be None, an integer >= 0 or a list of {self.num_envs} of them (one per "
+                            f"sub-environment), got {seed!r} of type {type(seed).__name__}")
         self.kernel.set_generators([seeding.np_random(s)[0] for s in seeds])
         self.seeds = seeds
         self._seeded_once = True
 
     def reset(self, *, seed: int | Sequence[int] | None = None, options: dict[str, Any] | None = None
               ) -> tuple[np.ndarray, dict[str, Any]]:
-        super().reset(seed=seed if isinstance(seed, (int, np.integer)) else None)
+        is_int = isinstance(seed, (int, np.integer)) and not isinstance(seed, bool)
+        super().reset(seed=int(seed) if is_int else None)  # gymnasium takes Python ints only
         scenario, flux = reset_overrides(self._setup, options)
         self._seed(seed)
         obs = self.kernel.reset(None, scenario, flux)

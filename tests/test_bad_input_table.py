@@ -1,14 +1,22 @@
 """Bad input, tried on purpose: a table of CLI invocations and constructor calls that must fail
-clearly (CLI: one line on stderr, exit status 2, no traceback; Python: ValueError/TypeError)."""
+clearly (CLI: one line on stderr, exit status 2, no traceback, nothing written; flags argparse
+itself rejects: its usage and one error line, exit status 2; Python: ValueError/TypeError naming
+the field)."""
 
 from __future__ import annotations
 
 import math
+import os
+import re
+from collections.abc import Callable
 from pathlib import Path
 
+import gymnasium as gym
+import numpy as np
 import pytest
 import torch
 
+import phasing_env
 from agents.cli import main
 from odnn.evaluation import EvalConfig
 from odnn.network import DiffractiveNetwork, NetworkConfig
@@ -16,8 +24,11 @@ from odnn.regions import RegionLayout
 from odnn.sensor_io import save_network
 from odnn.telescope import TelescopeConfig
 from odnn.training import TrainConfig
+from phasing_env import DisturbanceConfig, PistonEnv, PistonVectorEnv
 from phasing_env.actuator import ActuatorConfig
 from phasing_env.photodiodes import PhotodiodeConfig
+
+SENSOR = os.environ.get("PHASING_ENV_TEST_SENSOR")  # None: the shipped sensor
 
 
 @pytest.fixture(scope="module")
@@ -79,34 +90,208 @@ CLI_CASES: list[tuple[list[str], str]] = [
     (["train-rl", "--flux", "-1", "--out", "RUNDIR"], "flux"),
     (["train-rl", "--gamma", "1.5", "--out", "RUNDIR"], "gamma"),
     (["train-rl", "--scenarios", "earthquake", "--out", "RUNDIR"], "earthquake"),
+    # piston psf: the other flags
+    (["psf", "--piston-waves", "0.1", "0.2", "0.3"], "--piston-waves takes 1 or 2 values, got 3"),
+    (["psf", "--aberration-waves", "nan"], "--aberration-waves must be >= 0 and finite, got nan"),
+    (["psf", "--aberration-waves", "inf"], "--aberration-waves must be >= 0 and finite, got inf"),
+    (["psf", "--seed", "-1"], "--seed must be an integer in [0, 9223372036854775807], got -1"),
+    (["psf", "--seed", str(2**64)], "--seed must be an integer in [0,"),
+    (["psf", "--out", "OUTDIR"], "--out must name a .png file"),
+    (["psf", "--out", "UNDERFILE/psf.png"], "is a file, not a directory"),
+    # piston train-odnn: the other flags
+    (["train-odnn", "--out", "UNDERFILE/s.pt"], "--out UNDERFILE/s.pt cannot be created: AFILE is a file"),
+    (["train-odnn", "--out", "OUTDIR.pt", "--checkpoint", "OUTDIR.pt"], "--checkpoint OUTDIR.pt is the --out file"),
+    (["train-odnn", "--out", "s.pt", "--checkpoint", "TMP"], "--checkpoint TMP is a directory"),
+    (["train-odnn", "--out", "s.pt", "--checkpoint", "UNDERFILE/s.ckpt"], "is a file, not a directory"),
+    (["train-odnn", "--out", "OUTDIR.pt", "--resume"], "--resume: checkpoint OUTDIR.ckpt does not exist"),
+    (["train-odnn", "--out", "s.pt", "--efficiency-weight", "-1"], "efficiency_weight must be >= 0"),
+    (["train-odnn", "--out", "s.pt", "--efficiency-weight", "nan"], "efficiency_weight must be finite"),
+    (["train-odnn", "--out", "s.pt", "--ce-temperature", "inf"], "ce_temperature must be finite"),
+    (["train-odnn", "--out", "s.pt", "--lr", "inf"], "learning_rate must be finite"),
+    (["train-odnn", "--out", "s.pt", "--region-radius", "-1"], "radius_px must be >= 0"),
+    (["train-odnn", "--out", "s.pt", "--region-radius", "1000"], "decrease radius_px or size_px"),
+    (["train-odnn", "--out", "s.pt", "--region-size", "0"], "size_px must be >= 1"),
+    (["train-odnn", "--out", "s.pt", "--layer-spacing-m", "nan"], "--layer-spacing-m must be > 0 and finite, got nan"),
+    (["train-odnn", "--out", "s.pt", "--layer-spacing-m", "inf"], "--layer-spacing-m must be > 0 and finite, got inf"),
+    (["train-odnn", "--out", "s.pt", "--grid", "10000"], "grid_n must be <= 8192"),
+    (["train-odnn", "--out", "s.pt", "--seed", "-1"], "--seed must be an integer in [0,"),
+    (["train-odnn", "--out", "s.pt", "--eval-samples", "-1"], "--eval-samples must be 0 (skip) or >= 10, got -1"),
+    (["train-odnn", "--out", "s.pt", "--eval-samples", "5"], "--eval-samples must be 0 (skip) or >= 10, got 5"),
+    (["train-odnn", "--out", "s.pt", "--eval-aberrated-samples", "-3"], "--eval-aberrated-samples must be 0 (skip)"),
+    (["train-odnn", "--out", "s.pt", "--device", "cuda:x"], "--device must be auto, cpu or cuda"),
+    # piston evaluate-odnn: the other flags
+    (["evaluate-odnn", "--seed", "-1"], "--seed must be an integer in [0,"),
+    (["evaluate-odnn", "--seed", str(2**64)], "--seed must be an integer in [0,"),
+    (["evaluate-odnn", "--shift-layer", "-1", "--shift-neurons", "1"], "shift_layer must be >= 0"),
+    (["evaluate-odnn", "--figures", "AFILE"], "--figures AFILE is an existing file, not a directory"),
+    (["evaluate-odnn", "--figures", "UNDERFILE/figs"], "is a file, not a directory"),
+    (["evaluate-odnn", "--json", "TMP"], "--json TMP is a directory; pass a file path"),
+    (["evaluate-odnn", "--json", "UNDERFILE/m.json"], "is a file, not a directory"),
+    (["evaluate-odnn", "--device", "tpu"], "--device must be auto, cpu or cuda"),
+    # piston export-masks
+    (["export-masks", "--out", "OUTDIR", "--refractive-index", "1.0"], "--refractive-index must be a finite num"),
+    (["export-masks", "--out", "OUTDIR", "--refractive-index", "0.5"], "got 0.5; pass the mask material's index"),
+    (["export-masks", "--out", "OUTDIR", "--refractive-index", "-1.46"], "number > 1 (a material denser than air)"),
+    (["export-masks", "--out", "OUTDIR", "--refractive-index", "nan"], "than air), got nan"),
+    (["export-masks", "--out", "OUTDIR", "--refractive-index", "inf"], "than air), got inf"),
+    (["export-masks", "--out", "AFILE"], "--out AFILE is an existing file, not a directory"),
+    (["export-masks", "--out", "UNDERFILE/masks"], "AFILE is a file, not a directory"),
+    # piston reproduce (every case fails before the reproduction starts)
+    (["reproduce", "--out", "OUTDIR", "--device", "quantum"], "--device must be auto, cpu or cuda"),
+    (["reproduce", "--out", "OUTDIR", "--device", "cuda:x"], "--device must be auto, cpu or cuda"),
+    (["reproduce", "--out", "OUTDIR", "--device", "cuda:99"], "--device cuda"),
+    (["reproduce", "--out", "OUTDIR", "--device", ""], "--device must be auto, cpu or cuda"),
+    (["reproduce", "--out", "AFILE"], "--out AFILE is an existing file, not a directory"),
+    (["reproduce", "--out", "UNDERFILE/report"], "AFILE is a file, not a directory"),
+    (["reproduce", "--out", "OUTDIR", "--quick", "--sensor", "AFILE"], "has no effect with --quick"),
+    (["reproduce", "--out", "OUTDIR", "--sensor", "TMP"], "is a directory; pass the .pt file"),
+    # piston compare: the other flags (one cheap controller and scenario where validation comes late)
+    (["compare", "--controllers", ","], "need at least one name each"),
+    (["compare", "--scenarios", " , "], "need at least one name each"),
+    (["compare", "--controllers", "ekf,ekf"], "--controllers names ['ekf'] more than once"),
+    (["compare", "--scenarios", "static,drift,static"], "--scenarios names ['static'] more than once"),
+    (["compare", "--episodes", "-1"], "--episodes must be >= 1, got -1"),
+    (["compare", "--seed", "-1"], "--seed must be an integer in [0, 9223372036854775807], got -1"),
+    (["compare", "--seed", str(2**63)], "--seed must be an integer in [0,"),
+    (["compare", "--controllers", "ekf", "--scenarios", "static", "--flux", "nan"], "photon_flux = nan"),
+    (["compare", "--controllers", "ekf", "--scenarios", "static", "--flux", "inf"], "photon_flux = inf"),
+    (["compare", "--controllers", "ekf", "--policy", "AFILE"], "--policy AFILE is only used by the 'ppo' controller"),
+    (["compare", "--controllers", "ppo", "--scenarios", "static", "--policy", "TMP/missing.zip"],
+     "policy file TMP/missing.zip does not exist"),
+    (["compare", "--controllers", "ppo", "--scenarios", "static", "--policy", "AFILE"], "has no sidecar"),
+    (["compare", "--controllers", "ekf", "--scenarios", "static", "--sensor", "TMP"], "is a directory"),
+    (["compare", "--rerun", "OUTDIR.txt"], "--rerun must name a .rrd file"),
+    (["compare", "--rerun", "TMP"], "--rerun must name a .rrd file"),
+    (["compare", "--rerun", "UNDERFILE/c.rrd"], "--rerun UNDERFILE/c.rrd cannot be created: AFILE is a file"),
+    (["compare", "--rerun", "OUTDIR.rrd", "--rerun-image-every", "-1"], "--rerun-image-every must be >= 0, got -1"),
+    (["compare", "--json", "TMP"], "--json TMP is a directory; pass a file path"),
+    (["compare", "--json", "UNDERFILE/c.json"], "--json UNDERFILE/c.json cannot be created: AFILE is a file"),
+    (["compare", "--plot", "OUTDIR.txt"], "--plot must name a .png, .pdf or .svg file"),
+    (["compare", "--plot", "UNDERFILE/c.png"], "--plot UNDERFILE/c.png cannot be created: AFILE is a file"),
+    # piston train-rl: the other flags
+    (["train-rl", "--timesteps", "-5", "--out", "RUNDIR"], "--timesteps must be >= 1, got -5"),
+    (["train-rl", "--n-envs", "-1", "--out", "RUNDIR"], "n_envs = -1 is out of range"),
+    (["train-rl", "--n-envs", "100000000", "--out", "RUNDIR"], "--n-envs must be an integer in [1, 1024]"),
+    (["train-rl", "--seed", "-1", "--out", "RUNDIR"], "--seed must be an integer in [0, 4294967295], got -1"),
+    (["train-rl", "--seed", str(2**32), "--out", "RUNDIR"], "--seed must be an integer in [0, 4294967295]"),
+    (["train-rl", "--flux", "nan", "--out", "RUNDIR"], "photon_flux = nan"),
+    (["train-rl", "--flux", "inf", "--out", "RUNDIR"], "photon_flux = inf"),
+    (["train-rl", "--lr", "0", "--out", "RUNDIR"], "--lr must be > 0 and finite, got 0.0"),
+    (["train-rl", "--lr", "nan", "--out", "RUNDIR"], "--lr must be > 0 and finite, got nan"),
+    (["train-rl", "--lr", "inf", "--out", "RUNDIR"], "--lr must be > 0 and finite, got inf"),
+    (["train-rl", "--gamma", "0", "--out", "RUNDIR"], "gamma = 0.0 is out of range: allowed (0, 1]"),
+    (["train-rl", "--gamma", "nan", "--out", "RUNDIR"], "gamma = nan is out of range"),
+    (["train-rl", "--history-frames", "0", "--out", "RUNDIR"], "history_frames = 0 is out of range"),
+    (["train-rl", "--history-frames", "65", "--out", "RUNDIR"], "history_frames = 65 is out of range"),
+    (["train-rl", "--eval-every", "-1", "--out", "RUNDIR"], "eval_every = -1 is out of range"),
+    (["train-rl", "--eval-episodes", "-1", "--out", "RUNDIR"], "eval_episodes = -1 is out of range"),
+    (["train-rl", "--checkpoint-every", "-1", "--out", "RUNDIR"], "checkpoint_every = -1 is out of range"),
+    (["train-rl", "--scenarios", ",", "--out", "RUNDIR"], "scenarios is empty"),
+    (["train-rl", "--scenarios", "static,static", "--out", "RUNDIR"], "--scenarios names ['static'] more than once"),
+    (["train-rl", "--out", "AFILE"], "--out AFILE is an existing file, not a directory"),
+    (["train-rl", "--out", "UNDERFILE/run"], "--out UNDERFILE/run cannot be created: AFILE is a file"),
+]
+# Flags argparse itself rejects (wrong type, bad choice, missing value, a value given to a switch).
+PARSE_CASES: list[tuple[list[str], str]] = [
+    (["psf", "--zoom", "abc"], "argument --zoom: invalid int value: 'abc'"),
+    (["psf", "--seed", "1.5"], "argument --seed: invalid int value: '1.5'"),
+    (["psf", "--piston-waves"], "argument --piston-waves: expected at least one argument"),
+    (["train-odnn"], "the following arguments are required: --out"),
+    (["train-odnn", "--out", "s.pt", "--epochs", "abc"], "argument --epochs: invalid int value: 'abc'"),
+    (["train-odnn", "--out", "s.pt", "--loss", "hinge"], "argument --loss: invalid choice: 'hinge'"),
+    (["train-odnn", "--out", "s.pt", "--resume=no"], "argument --resume: ignored explicit argument 'no'"),
+    (["train-odnn", "--out", "s.pt", "--no-cosine=1"], "argument --no-cosine: ignored explicit argument '1'"),
+    (["train-odnn", "--out", "s.pt", "--region-size", "4.5"], "argument --region-size: invalid int value: '4.5'"),
+    (["evaluate-odnn", "--samples", "many"], "argument --samples: invalid int value: 'many'"),
+    (["evaluate-odnn", "--axial-shift-m", "1mm"], "argument --axial-shift-m: invalid float value: '1mm'"),
+    (["export-masks"], "the following arguments are required: --out"),
+    (["export-masks", "--out", "OUTDIR", "--refractive-index", "glass"],
+     "argument --refractive-index: invalid float value: 'glass'"),
+    (["export-masks", "--out", "OUTDIR", "--sensor"], "argument --sensor: expected one argument"),
+    (["reproduce", "--out"], "argument --out: expected one argument"),
+    (["reproduce", "--quick=yes"], "argument --quick: ignored explicit argument 'yes'"),
+    (["reproduce", "--no-progress=1"], "argument --no-progress: ignored explicit argument '1'"),
+    (["reproduce", "--device"], "argument --device: expected one argument"),
+    (["compare", "--episodes", "abc"], "argument --episodes: invalid int value: 'abc'"),
+    (["compare", "--seed", "1.5"], "argument --seed: invalid int value: '1.5'"),
+    (["compare", "--flux", "bright"], "argument --flux: invalid float value: 'bright'"),
+    (["compare", "--rerun-image-every", "often"], "argument --rerun-image-every: invalid int value: 'often'"),
+    (["compare", "--controllers"], "argument --controllers: expected one argument"),
+    (["train-rl", "--algo", "dqn"], "argument --algo: invalid choice: 'dqn'"),
+    (["train-rl", "--reward", "huge"], "argument --reward: invalid choice: 'huge'"),
+    (["train-rl", "--n-envs", "2.5"], "argument --n-envs: invalid int value: '2.5'"),
+    (["train-rl", "--gamma", "high"], "argument --gamma: invalid float value: 'high'"),
+    (["train-rl", "--ship=yes"], "argument --ship: ignored explicit argument 'yes'"),
+    (["train-rl", "--scenario-context=no"], "ignored explicit argument 'no'"),
 ]
 FILE_FLAGS = [["evaluate-odnn", "--sensor"], ["export-masks", "--out", "OUTDIR", "--sensor"],
-              ["compare", "--controllers", "ekf", "--scenarios", "static", "--episodes", "1", "--sensor"]]
+              ["compare", "--controllers", "ekf", "--scenarios", "static", "--episodes", "1", "--sensor"],
+              ["reproduce", "--out", "OUTDIR", "--sensor"], ["train-rl", "--out", "RUNDIR", "--sensor"]]
+#: Commands for which a valid sensor of another geometry is an error (the environment's telescope is fixed).
+GEOMETRY_BOUND = ("compare", "train-rl")
 FILE_KINDS = {"missing": "does not exist", "empty": "empty", "text": "corrupt, truncated",
               "truncated": "corrupt, truncated", "other_format": "not an odnn sensor file",
               "other_geometry": "geometry"}
 
 
+def _placeholders(tmp_path: Path) -> dict[str, str]:
+    """Placeholders of the tables: RUNDIR, OUTDIR (not there yet), AFILE (a plain file), UNDERFILE
+    (a path below that file) and TMP (an existing directory)."""
+    (tmp_path / "afile").write_text("a file, not a directory\n")
+    return {"RUNDIR": str(tmp_path / "run"), "OUTDIR": str(tmp_path / "out"), "AFILE": str(tmp_path / "afile"),
+            "UNDERFILE": str(tmp_path / "afile"), "TMP": str(tmp_path)}
+
+
+def _substitute(text: str, names: dict[str, str]) -> str:
+    # One pass, so that a placeholder-like word in a substituted path is left alone.
+    return re.sub("|".join(names), lambda m: names[m.group()], text)
+
+
 def _run(argv: list[str], tmp_path: Path, capsys: pytest.CaptureFixture) -> str:
-    argv = [str(tmp_path / "run") if a == "RUNDIR" else str(tmp_path / "out") if a == "OUTDIR" else a for a in argv]
+    names = _placeholders(tmp_path)
+    argv = [_substitute(a, names) for a in argv]
+    before = sorted(tmp_path.iterdir())
     assert main(argv) == 2, argv
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    assert err.startswith(f"piston {argv[0]}: error: "), err
+    assert sorted(tmp_path.iterdir()) == before, "a rejected command must not write anything"
     return err
 
 
 @pytest.mark.parametrize(("argv", "message"), CLI_CASES, ids=[" ".join(a) for a, _ in CLI_CASES])
 def test_cli_rejects_bad_flags(argv: list[str], message: str, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     err = _run(argv, tmp_path, capsys)
-    assert message in err, err
+    assert _substitute(message, _placeholders(tmp_path)) in err, err
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="CUDA is available here, so --device cuda is valid")
+@pytest.mark.parametrize("command", [["reproduce", "--out", "OUTDIR"], ["evaluate-odnn"],
+                                     ["train-odnn", "--out", "s.pt"]], ids=lambda c: c[0])
+def test_cli_rejects_cuda_without_cuda(command: list[str], tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    err = _run([*command, "--device", "cuda"], tmp_path, capsys)
+    assert "CUDA is not available; use --device cpu" in err, err
+
+
+@pytest.mark.parametrize(("argv", "message"), PARSE_CASES, ids=[" ".join(a) for a, _ in PARSE_CASES])
+def test_cli_parser_rejects_malformed_flags(argv: list[str], message: str, tmp_path: Path,
+                                            capsys: pytest.CaptureFixture) -> None:
+    argv = [_substitute(a, _placeholders(tmp_path)) for a in argv]
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    assert info.value.code == 2, argv
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("usage: piston ") and "Traceback" not in err, err
+    last = err.splitlines()[-1]
+    assert last.startswith(f"piston {argv[0]}: error: ") and message in last, err
 
 
 @pytest.mark.parametrize("kind", sorted(FILE_KINDS))
 @pytest.mark.parametrize("flags", FILE_FLAGS, ids=[f[0] for f in FILE_FLAGS])
 def test_cli_rejects_bad_sensor_files(flags: list[str], kind: str, bad_files: dict[str, Path], tmp_path: Path,
                                       capsys: pytest.CaptureFixture) -> None:
-    if kind == "other_geometry" and flags[0] != "compare":
-        pytest.skip("evaluating or exporting a valid sensor of another geometry is legitimate")
+    if kind == "other_geometry" and flags[0] not in GEOMETRY_BOUND:
+        pytest.skip("evaluating, exporting or reproducing with a valid sensor of another geometry is legitimate")
     err = _run([*flags, str(bad_files[kind])], tmp_path, capsys)
     assert FILE_KINDS[kind] in err, err
 
@@ -144,4 +329,216 @@ CONSTRUCTOR_CASES: list[tuple[type, dict, type]] = [
 def test_constructors_reject_bad_values(cls: type, kwargs: dict, exc: type) -> None:
     with pytest.raises(exc) as info:
         cls(**kwargs)
-    assert next(iter(kwargs)).split("_")[0] in str(info.value) or str(info.value)
+    assert next(iter(kwargs)).split("_")[0] in str(info.value), str(info.value)
+
+
+# Piston-v0 and its vector twin: constructor keywords (gymnasium.make, PistonEnv, PistonVectorEnv,
+# gymnasium.make_vec), reset options and seeds, and the fields of DisturbanceConfig.
+FAST_TURBULENCE = DisturbanceConfig(turbulence_rms_m=1e-8, turbulence_coherence_time_s=1e-4)
+ENV_CASES: list[tuple[str, dict, type, str]] = [
+    # scenario
+    ("make", {"scenario": "Static"}, ValueError, "scenario = 'Static' is not a preset: allowed ['drift', 'mixed'"),
+    ("make", {"scenario": None}, TypeError, "scenario must be a preset name"),
+    ("make", {"scenario": ["static"]}, TypeError, "got ['static'] of type list"),
+    ("make", {"scenario": {"turbulence_rms_m": 1e-8}}, TypeError, "DisturbanceConfig(**fields)"),
+    ("make", {"scenario": FAST_TURBULENCE}, ValueError,
+     "turbulence_coherence_time_s = 0.0001 is out of range at frame_rate_hz = 1000.0"),
+    ("vector", {"num_envs": 2, "scenario": "earthquake"}, ValueError, "scenario = 'earthquake' is not a preset"),
+    # photon_flux
+    ("make", {"photon_flux": -1e-3}, ValueError, "photon_flux = -0.001 is out of range: allowed >= 0 photons"),
+    ("make", {"photon_flux": math.inf}, ValueError, "photon_flux = inf is out of range: allowed a finite number"),
+    ("env", {"photon_flux": math.nan}, ValueError, "photon_flux = nan is out of range: allowed a finite number"),
+    ("make", {"photon_flux": "1e5"}, TypeError, "photon_flux must be a real number, got '1e5' of type str"),
+    ("make", {"photon_flux": True}, TypeError, "photon_flux must be a real number, got True of type bool"),
+    ("env", {"photon_flux": None}, TypeError, "photon_flux must be a real number, got None"),
+    ("vector", {"num_envs": 2, "photon_flux": -5.0}, ValueError, "photon_flux = -5.0 is out of range"),
+    ("make_vec", {"num_envs": 2, "photon_flux": math.nan}, ValueError, "photon_flux = nan is out of range"),
+    # sensor
+    ("make", {"sensor": "/nonexistent/piston.pt"}, ValueError, "sensor file /nonexistent/piston.pt does not exist"),
+    ("make", {"sensor": str(Path(__file__).parent)}, ValueError, "is a directory; pass the .pt file"),
+    ("make", {"sensor": [1, 2]}, TypeError, "sensor must be a sensor file path, an odnn DiffractiveNetwork"),
+    ("vector", {"num_envs": 2, "sensor": 3.5}, TypeError, "got float"),
+    # actuator
+    ("make", {"actuator": {"max_step": 1e-8}}, TypeError, "the fields of ActuatorConfig are ['max_step_m'"),
+    ("make", {"actuator": {"max_step_m": "big"}}, TypeError, "max_step_m must be a real number, got 'big'"),
+    ("make", {"actuator": {"max_step_m": -6e-8}}, ValueError, "max_step_m = -6e-08 is out of range: allowed > 0 m"),
+    ("make", {"actuator": {"latency_frames": 1.5}}, TypeError, "latency_frames must be an integer, got 1.5"),
+    ("make", {"actuator": {"latency_frames": 5000}}, ValueError, "latency_frames = 5000 is out of range"),
+    ("make", {"actuator": {"stroke_limit_m": math.nan}}, ValueError, "stroke_limit_m = nan is out of range"),
+    ("make", {"actuator": {"dac_bits": 60}}, ValueError, "dac_bits = 60 is out of range: allowed integers in [2, 52]"),
+    ("make", {"actuator": {1: 2}}, TypeError, "keywords must be strings"),
+    ("make", {"actuator": 5}, TypeError, "actuator must be a ActuatorConfig, a dict of its fields or None, got int"),
+    ("env", {"actuator": PhotodiodeConfig()}, TypeError, "got PhotodiodeConfig"),
+    # photodiodes
+    ("make", {"photodiodes": {"qe": 0.5}}, TypeError, "the fields of PhotodiodeConfig are ['quantum_efficiency'"),
+    ("make", {"photodiodes": {"quantum_efficiency": 0.0}}, ValueError, "quantum_efficiency = 0.0 is out of range"),
+    ("make", {"photodiodes": {"adc_bits": 2.5}}, TypeError, "adc_bits must be an integer, got 2.5"),
+    ("make", {"photodiodes": {"read_noise_e": math.nan}}, ValueError, "read_noise_e = nan is out of range"),
+    ("make", {"photodiodes": {"gain_e_per_dn": -1.0}}, ValueError, "gain_e_per_dn = -1.0 is out of range"),
+    ("make", {"photodiodes": {"dark_current_e_per_s": "low"}}, TypeError, "dark_current_e_per_s must be a real"),
+    ("make", {"photodiodes": {"photon_noise": "yes"}}, TypeError, "photon_noise must be True or False"),
+    ("make", {"photodiodes": ["qe"]}, TypeError, "photodiodes must be a PhotodiodeConfig, a dict of its fields"),
+    ("env", {"photodiodes": ActuatorConfig()}, TypeError, "got ActuatorConfig"),
+    # frame_rate_hz
+    ("make", {"frame_rate_hz": 0}, ValueError, "frame_rate_hz = 0 is out of range: allowed > 0 Hz"),
+    ("make", {"frame_rate_hz": -1000.0}, ValueError, "frame_rate_hz = -1000.0 is out of range: allowed > 0 Hz"),
+    ("make", {"frame_rate_hz": math.nan}, ValueError, "frame_rate_hz = nan is out of range: allowed a finite number"),
+    ("env", {"frame_rate_hz": math.inf}, ValueError, "frame_rate_hz = inf is out of range"),
+    ("make", {"frame_rate_hz": "1kHz"}, TypeError, "frame_rate_hz must be a real number, got '1kHz'"),
+    ("make", {"frame_rate_hz": 1.0}, ValueError, "turbulence_coherence_time_s = 0.05 is out of range at frame_rate_hz"),
+    ("vector", {"num_envs": 2, "frame_rate_hz": -1.0}, ValueError, "frame_rate_hz = -1.0 is out of range"),
+    # aberrations
+    ("make", {"aberration_rms_waves": -0.01}, ValueError, "aberration_rms_waves = -0.01 is out of range: allowed [0.0"),
+    ("make", {"aberration_rms_waves": math.nan}, ValueError, "aberration_rms_waves = nan is out of range"),
+    ("make", {"aberration_rms_waves": math.inf}, ValueError, "aberration_rms_waves = inf is out of range"),
+    ("make", {"aberration_rms_waves": "0.05"}, TypeError, "aberration_rms_waves must be a real number"),
+    ("make", {"aberration_pool_size": 2.5}, TypeError, "aberration_pool_size must be an integer, got 2.5"),
+    ("make", {"aberration_pool_size": True}, TypeError, "aberration_pool_size must be an integer, got True"),
+    ("make", {"aberration_pool_size": "8"}, TypeError, "aberration_pool_size must be an integer, got '8'"),
+    ("make", {"aberration_pool_size": 10**6}, ValueError, "aberration_pool_size = 1000000 is out of range"),
+    ("make", {"aberration_pool_seed": -1}, ValueError, "aberration_pool_seed = -1 is out of range: allowed integers"),
+    ("make", {"aberration_pool_seed": 2**63}, ValueError, f"aberration_pool_seed = {2**63} is out of range"),
+    ("make", {"aberration_pool_seed": 1.0}, TypeError, "aberration_pool_seed must be an integer, got 1.0"),
+    # render_mode, switches, unknown keywords
+    ("env", {"render_mode": "RGB_ARRAY"}, ValueError, "render_mode = 'RGB_ARRAY' is not supported"),
+    ("env", {"render_mode": 1}, ValueError, "render_mode = 1 is not supported: allowed None or 'rgb_array'"),
+    ("vector", {"num_envs": 2, "render_mode": "rgb"}, ValueError, "render_mode = 'rgb' is not supported"),
+    ("make", {"brute_force": 1}, TypeError, "brute_force must be True or False, got 1"),
+    ("make", {"terminate_on_loss_of_lock": None}, TypeError, "terminate_on_loss_of_lock must be True or False"),
+    ("make", {"colour": "red"}, TypeError, "unexpected keyword argument 'colour'"),
+    ("vector", {"num_envs": 2, "colour": "red"}, TypeError, "unexpected keyword argument 'colour'"),
+    # num_envs and max_episode_steps of the vector environment
+    ("vector", {"num_envs": 0}, ValueError, "num_envs = 0 is out of range: allowed integers in [1, 10000000]"),
+    ("vector", {"num_envs": -3}, ValueError, "num_envs = -3 is out of range"),
+    ("vector", {"num_envs": 2.0}, TypeError, "num_envs must be an integer, got 2.0 of type float"),
+    ("vector", {"num_envs": "4"}, TypeError, "num_envs must be an integer, got '4'"),
+    ("vector", {"num_envs": True}, TypeError, "num_envs must be an integer, got True"),
+    ("vector", {"num_envs": 10**8}, ValueError, "num_envs = 100000000 is out of range"),
+    ("make_vec", {"num_envs": 0}, ValueError, "num_envs = 0 is out of range"),
+    ("vector", {"num_envs": 2, "max_episode_steps": 0}, ValueError, "max_episode_steps = 0 is out of range"),
+    ("vector", {"num_envs": 2, "max_episode_steps": 1.5}, TypeError, "max_episode_steps must be an integer"),
+    # reset(options=...) of both environments, and the vector environment's seeds
+    ("reset", {"options": {"scenario": 5}}, TypeError, "scenario must be a preset name"),
+    ("reset", {"options": {"scenario": None}}, TypeError, "scenario must be a preset name"),
+    ("reset", {"options": {"scenario": FAST_TURBULENCE}}, ValueError, "turbulence_coherence_time_s = 0.0001"),
+    ("reset", {"options": {"photon_flux": math.nan}}, ValueError, "photon_flux = nan is out of range"),
+    ("reset", {"options": {"photon_flux": "high"}}, TypeError, "photon_flux must be a real number, got 'high'"),
+    ("reset", {"options": {"photon_flux": True}}, TypeError, "photon_flux must be a real number, got True"),
+    ("reset", {"options": {"seed": 3}}, ValueError, "unknown reset options ['seed']: allowed ['scenario', 'photon"),
+    ("reset", {"options": {"Scenario": "static"}}, ValueError, "unknown reset options ['Scenario']"),
+    ("reset", {"options": []}, TypeError, "options must be a dict or None, got [] of type list"),
+    ("reset", {"options": "static"}, TypeError, "options must be a dict or None, got 'static'"),
+    ("reset", {"options": 0}, TypeError, "options must be a dict or None, got 0 of type int"),
+    ("vector_reset", {"options": {"photon_flux": math.inf}}, ValueError, "photon_flux = inf is out of range"),
+    ("vector_reset", {"options": {"scenario": "windy"}}, ValueError, "scenario = 'windy' is not a preset"),
+    ("vector_reset", {"options": {"flux": 1.0}}, ValueError, "unknown reset options ['flux']"),
+    ("vector_reset", {"options": ""}, TypeError, "options must be a dict or None, got ''"),
+    ("vector_reset", {"seed": 1.5}, TypeError, "seed must be None, an integer >= 0 or a list of 2 of them"),
+    ("vector_reset", {"seed": "ab"}, TypeError, "got 'ab' of type str"),
+    ("vector_reset", {"seed": True}, TypeError, "got True of type bool"),
+    ("vector_reset", {"seed": [1, 2, 3]}, ValueError, "seed lists need one seed per sub-environment (2), got 3"),
+    ("vector_reset", {"seed": [0, -1]}, ValueError, "seed[1] = -1 is out of range: allowed integers >= 0 or None"),
+    ("vector_reset", {"seed": [0, 1.5]}, TypeError, "seed[1] must be an integer >= 0 or None, got 1.5"),
+    # DisturbanceConfig fields (test_env_bad_input.py has the first few of each kind)
+    ("disturbance", {"static_offset_range_m": -1e-9}, ValueError, "static_offset_range_m = -1e-09 is out of range"),
+    ("disturbance", {"static_offset_range_m": "1e-7"}, TypeError, "static_offset_range_m must be a real number"),
+    ("disturbance", {"static_offset_range_m": True}, TypeError, "static_offset_range_m must be a real number, got Tr"),
+    ("disturbance", {"static_offset_range_m": 1.0}, ValueError,
+     "static_offset_range_m = 1.0 is out of range: allowed [0.0, 0.001] m"),
+    ("disturbance", {"drift_start_range_m": -1.0}, ValueError, "drift_start_range_m = -1.0 is out of range"),
+    ("disturbance", {"drift_start_range_m": math.nan}, ValueError, "drift_start_range_m = nan is out of range"),
+    ("disturbance", {"drift_start_range_m": 0.5}, ValueError, "drift_start_range_m = 0.5 is out of range: allowed [0"),
+    ("disturbance", {"drift_rate_m_per_sqrt_s": -1e-9}, ValueError, "drift_rate_m_per_sqrt_s = -1e-09 is out of range"),
+    ("disturbance", {"drift_rate_m_per_sqrt_s": math.inf}, ValueError, "drift_rate_m_per_sqrt_s = inf is out of range"),
+    ("disturbance", {"drift_rate_m_per_sqrt_s": 1e300}, ValueError, "allowed [0.0, 0.001] m/sqrt(s)"),
+    ("disturbance", {"vibration_amplitudes_m": 1e-8, "vibration_frequencies_hz": 17.0}, TypeError,
+     "vibration_amplitudes_m must be a sequence of numbers, got 1e-08"),
+    ("disturbance", {"vibration_amplitudes_m": "1e-8", "vibration_frequencies_hz": "1"}, TypeError,
+     "vibration_amplitudes_m must be a sequence of numbers, got '1e-8'"),
+    ("disturbance", {"vibration_amplitudes_m": (1e-8,), "vibration_frequencies_hz": 17.0}, TypeError,
+     "vibration_frequencies_hz must be a sequence of numbers, got 17.0"),
+    ("disturbance", {"vibration_amplitudes_m": (-1e-8,), "vibration_frequencies_hz": (17.0,)}, ValueError,
+     "vibration_amplitudes_m[0] = -1e-08 is out of range"),
+    ("disturbance", {"vibration_amplitudes_m": (1e-8, math.nan), "vibration_frequencies_hz": (17.0, 53.0)}, ValueError,
+     "vibration_amplitudes_m[1] = nan is out of range"),
+    ("disturbance", {"vibration_amplitudes_m": (1e-2,), "vibration_frequencies_hz": (17.0,)}, ValueError,
+     "vibration_amplitudes_m[0] = 0.01 is out of range: allowed [0.0, 0.001] m"),
+    ("disturbance", {"vibration_amplitudes_m": (True,), "vibration_frequencies_hz": (17.0,)}, TypeError,
+     "vibration_amplitudes_m[0] must be a real number, got True"),
+    ("disturbance", {"vibration_amplitudes_m": (1e-8,), "vibration_frequencies_hz": (math.inf,)}, ValueError,
+     "vibration_frequencies_hz[0] = inf is out of range"),
+    ("disturbance", {"vibration_amplitudes_m": (1e-8,), "vibration_frequencies_hz": (0.0,)}, ValueError,
+     "vibration_frequencies_hz[0] = 0.0 is out of range: allowed > 0 Hz"),
+    ("disturbance", {"vibration_amplitudes_m": (1e-8,), "vibration_frequencies_hz": ("17",)}, TypeError,
+     "vibration_frequencies_hz[0] must be a real number, got '17'"),
+    ("disturbance", {"vibration_amplitudes_m": (1e-8, 1e-8), "vibration_frequencies_hz": (17.0,)}, ValueError,
+     "vibration_amplitudes_m has 2 entries but vibration_frequencies_hz has 1"),
+    ("disturbance", {"turbulence_rms_m": math.nan}, ValueError, "turbulence_rms_m = nan is out of range"),
+    ("disturbance", {"turbulence_rms_m": "0"}, TypeError, "turbulence_rms_m must be a real number, got '0'"),
+    ("disturbance", {"turbulence_rms_m": 2e-3}, ValueError, "turbulence_rms_m = 0.002 is out of range: allowed [0.0"),
+    ("disturbance", {"turbulence_coherence_time_s": -1.0}, ValueError, "turbulence_coherence_time_s = -1.0 is out of"),
+    ("disturbance", {"turbulence_coherence_time_s": math.inf}, ValueError, "turbulence_coherence_time_s = inf is out"),
+    ("disturbance", {"turbulence_coherence_time_s": None}, TypeError, "turbulence_coherence_time_s must be a real"),
+    ("disturbance", {"wind_m": 3e-8}, TypeError, "unexpected keyword argument 'wind_m'"),
+]
+
+
+@pytest.fixture(scope="module")
+def envs() -> dict[str, object]:
+    env, venv = PistonEnv(sensor=SENSOR), PistonVectorEnv(num_envs=2, sensor=SENSOR)
+    env.reset(seed=0)
+    venv.reset(seed=0)
+    return {"reset": env.reset, "vector_reset": venv.reset}
+
+
+def _sensor(kwargs: dict) -> dict:
+    return kwargs if "sensor" in kwargs else {"sensor": SENSOR, **kwargs}
+
+
+BUILDERS: dict[str, Callable[..., object]] = {
+    "make": lambda **kw: gym.make(phasing_env.ENV_ID, **_sensor(kw)),
+    "env": lambda **kw: PistonEnv(**_sensor(kw)),
+    "vector": lambda **kw: PistonVectorEnv(**_sensor(kw)),
+    "make_vec": lambda **kw: gym.make_vec(phasing_env.ENV_ID, vectorization_mode="vector_entry_point", **_sensor(kw)),
+    "disturbance": lambda **kw: DisturbanceConfig(**kw),
+}
+
+
+@pytest.mark.parametrize(("target", "kwargs", "exc", "message"), ENV_CASES,
+                         ids=[f"{t}-{'-'.join(k)}-{i}" for i, (t, k, _, _) in enumerate(ENV_CASES)])
+def test_environment_rejects_bad_arguments(target: str, kwargs: dict, exc: type, message: str,
+                                           envs: dict[str, Callable[..., object]]) -> None:
+    call = envs[target] if target in envs else BUILDERS[target]
+    with pytest.raises(exc) as info:
+        call(**kwargs)
+    assert message in str(info.value), str(info.value)
+
+
+@pytest.mark.parametrize(("target", "kwargs"), [
+    ("vector_reset", {"seed": np.array([3, 4])}), ("vector_reset", {"seed": np.int64(3)}),
+    ("vector_reset", {"seed": [None, 2]}), ("reset", {"options": {}}),
+    ("disturbance", {"static_offset_range_m": 1e-3, "vibration_amplitudes_m": [1e-3], "vibration_frequencies_hz": [1]}),
+], ids=["numpy-seeds", "numpy-int-seed", "seed-list-with-None", "empty-options", "largest-static-offset"])
+def test_environment_accepts_the_edges_of_the_ranges(target: str, kwargs: dict,
+                                                     envs: dict[str, Callable[..., object]]) -> None:
+    (envs[target] if target in envs else BUILDERS[target])(**kwargs)
+
+
+@pytest.mark.parametrize("index", [1.0, 0.5, math.nan, math.inf, "1.5"])
+def test_export_masks_checks_the_refractive_index_before_creating_anything(index: object, tmp_path: Path) -> None:
+    from odnn.export import export_masks
+
+    net = DiffractiveNetwork(TelescopeConfig(grid_n=64), NetworkConfig(pad_factor=6.0,
+                             regions=RegionLayout(size_px=4, radius_px=13)), torch.Generator().manual_seed(0))
+    with pytest.raises(ValueError, match="refractive_index"):
+        export_masks(net, tmp_path / "masks", refractive_index=index)
+    assert not (tmp_path / "masks").exists()
+
+
+def test_policy_feature_config_states_the_allowed_history_range() -> None:
+    from agents.features import FeatureConfig
+
+    with pytest.raises(ValueError, match=r"history_frames = 65 is out of range: allowed integers in \[1, 64\]"):
+        FeatureConfig(history_frames=65)
+    with pytest.raises(ValueError, match=r"action_frames = -1 is out of range: allowed integers in \[0, 64\]"):
+        FeatureConfig(action_frames=-1)
