@@ -72,6 +72,11 @@ class NetworkConfig:
         return self.layer_spacing_m if self.output_distance_m is None else self.output_distance_m
 
 
+#: Padded field per chunk of a gradient-free CPU pass (measured best on the development machine:
+#: 2 to 6 samples at the paper's grids; ``benchmarks/bench_optics.py``).
+CPU_CHUNK_BYTES = 12 * 2**20
+
+
 def quantize_phase(phase: torch.Tensor, levels: int) -> torch.Tensor:
     """Nearest of ``levels`` equally spaced phases ``2 pi q / levels`` (values in [0, 2 pi))."""
     step = 2 * math.pi / levels
@@ -210,9 +215,26 @@ class DiffractiveNetwork(nn.Module):
             raise TypeError(f"field must be complex, got {field.dtype}")
         t = self.layer_transmissions().to(field.dtype)
         h = self.transfer_double if field.dtype == torch.complex128 else self.transfer
+        flat = field.reshape(-1, n, n)
+        chunk = self._cpu_chunk(h.shape[-1], field.element_size())
+        if chunk < flat.shape[0] and not torch.is_grad_enabled():
+            # A few samples at a time stay in the CPU's cache: about twice as fast at 400 x 400 here, and
+            # bit for bit the same (each sample's FFTs are computed alike). With autograd the batch goes
+            # at once, so the gradients keep the summation order of one batch.
+            return torch.cat([self._propagate(part, t, h) for part in flat.split(chunk)]).reshape(field.shape)
+        return self._propagate(field, t, h)
+
+    def _propagate(self, field: torch.Tensor, t: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
         for i in range(self.config.n_layers):
             field = apply_transfer_function(field * t[i], h[i])
         return field
+
+    def _cpu_chunk(self, n_padded: int, element_bytes: int) -> int:
+        """Samples per chunk of a gradient-free CPU pass (``CPU_CHUNK_BYTES`` of padded field); a
+        GPU takes the whole batch."""
+        if self.phase.device.type != "cpu":
+            return 1 << 62
+        return max(1, CPU_CHUNK_BYTES // (n_padded * n_padded * element_bytes))
 
     def region_energies(self, output_field: torch.Tensor) -> torch.Tensor:
         """Energy on each region ``(..., n_regions)`` of an output field ``(..., N, N)``."""

@@ -94,7 +94,8 @@ def test_markdown_tables_scale_with_grid_and_env_count() -> None:
         (["--from-json", "x.json"], "--from-json needs --markdown"),
         (["--sensor", "missing.pt"], "--sensor missing.pt does not exist"),
         (["--device", "nonsense"], "--device"),
-        (["--json", "afile/out.json"], "is not a writable directory"),
+        (["--json", "afile/out.json"], "afile is a file, not a directory"),
+        (["--markdown", "."], "--markdown must name a .md file"),
     ],
 )
 def test_bench_bad_input_is_one_line_and_exit_2(args: list[str], message: str, tmp_path: Path,

@@ -135,3 +135,21 @@ def test_network_rejects_bad_input() -> None:
                           ({"phase_levels": 1}, "phase_levels must be >= 2"), ({"pad_factor": 0.5}, "pad_factor")]:
         with pytest.raises(ValueError, match=match):
             NetworkConfig(**kwargs)
+
+
+@pytest.mark.parametrize("dtype", [torch.complex64, torch.complex128])
+def test_gradient_free_cpu_pass_in_chunks_is_bit_identical_to_one_batch(dtype: torch.dtype,
+                                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    import odnn.network as network
+
+    net = DiffractiveNetwork(SMALL_TEL, SMALL_NET, torch.Generator().manual_seed(5))
+    gen = torch.Generator().manual_seed(6)
+    field = torch.randn(3, 4, 100, 100, dtype=dtype, generator=gen)
+    padded_bytes = 400 * 400 * field.element_size()
+    monkeypatch.setattr(network, "CPU_CHUNK_BYTES", 5 * padded_bytes)  # chunks of 5 samples, the last of 2
+    assert net._cpu_chunk(400, field.element_size()) == 5
+    with torch.no_grad():
+        chunked = net(field)
+    whole = net(field).detach()  # autograd on: one batch
+    assert chunked.shape == field.shape
+    assert torch.equal(chunked, whole)

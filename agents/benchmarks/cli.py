@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import os
 import shlex
 from pathlib import Path
 
-from odnn.cli import UserError
+from odnn.cli import UserError, check_output
 
 from . import SECTIONS
 
@@ -49,10 +48,7 @@ def _check_output(path: Path | None, suffix: str, flag: str) -> None:
         return
     if path.suffix != suffix:
         raise UserError(f"{flag} must name a {suffix} file, got {path}")
-    parent = path.parent if str(path.parent) else Path(".")
-    existing = next((p for p in (parent, *parent.parents) if p.exists()), Path("."))
-    if not existing.is_dir() or not os.access(existing, os.W_OK):
-        raise UserError(f"{flag} {path}: {existing} is not a writable directory")
+    check_output(flag, path, example=f"performance{suffix}")
 
 
 def run_bench(args: argparse.Namespace) -> None:
