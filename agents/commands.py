@@ -11,8 +11,6 @@ from odnn.cli import UserError, check_finite, check_output, check_seed
 
 #: Plot formats ``piston compare --plot`` writes (from the file's suffix).
 PLOT_SUFFIXES = (".png", ".pdf", ".svg")
-#: Most environments ``piston train-rl`` steps together (in one process, so more only cost memory).
-MAX_TRAIN_ENVS = 1024
 #: stable-baselines3 seeds numpy's legacy generator, which takes 32-bit seeds.
 MAX_RL_SEED = 2**32 - 1
 
@@ -146,9 +144,6 @@ def run_train_rl(args: argparse.Namespace) -> None:
 
     if args.timesteps < 1:
         raise UserError(f"--timesteps must be >= 1, got {args.timesteps}")
-    if args.n_envs > MAX_TRAIN_ENVS:
-        raise UserError(f"--n-envs must be an integer in [1, {MAX_TRAIN_ENVS}], got {args.n_envs}; the environments "
-                        "are stepped in one process: a few per CPU core suffice (default 8)")
     check_seed("--seed", args.seed, MAX_RL_SEED)
     check_finite("--lr", args.lr, 0.0, low_open=True, fix="pass the initial learning rate, e.g. 3e-4")
     _no_repeats("--scenarios", args.scenarios)

@@ -121,6 +121,11 @@ class FeatureObservation(gym.Wrapper):
         return self.features.observe(obs[:self._k]), float(reward), terminated, truncated, info
 
 
+#: Most environments one training run steps together (SB3's DummyVecEnv, one process: the
+#: vector env's own ceiling, PistonVectorEnv's 8192, would only cost memory here).
+MAX_TRAIN_ENVS = 8192
+
+
 @dataclass(frozen=True)
 class TrainRLConfig:
     """One ``piston train-rl`` run.
@@ -184,10 +189,11 @@ class TrainRLConfig:
     def __post_init__(self) -> None:
         if self.algo not in ALGORITHMS:
             raise ValueError(f"algo = {self.algo!r} is not supported: allowed {list(ALGORITHMS)}")
-        for name in ("timesteps", "n_envs"):
+        for name, high in (("timesteps", None), ("n_envs", MAX_TRAIN_ENVS)):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name} = {v!r} is out of range: allowed integers >= 1")
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1 or (high is not None and v > high):
+                allowed = "integers >= 1" if high is None else f"integers in [1, {high}]"
+                raise ValueError(f"{name} = {v!r} is out of range: allowed {allowed}")
         for name in ("eval_every", "checkpoint_every", "eval_episodes"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:

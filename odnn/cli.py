@@ -48,6 +48,10 @@ def check_output(flag: str, path: Path, directory: bool = False, example: str = 
                         "(it is created if missing)")
     if not directory and path.is_dir():
         raise UserError(f"{flag} {path} is a directory; pass a file path, e.g. {path / example}")
+    if directory and path.is_dir():
+        if not os.access(path, os.W_OK | os.X_OK):
+            raise UserError(f"{flag} {path} is not a writable directory; choose a writable location")
+        return path
     ancestor = path.parent
     while not ancestor.exists() and ancestor != ancestor.parent:
         ancestor = ancestor.parent
@@ -180,7 +184,8 @@ def add_sensor_commands(sub: argparse._SubParsersAction) -> None:
     x.set_defaults(func=run_export)
 
 
-def _parse_device(name: str) -> torch.device:
+def parse_device(name: str) -> torch.device:
+    """``--device``: auto, cpu, cuda or cuda:N, refused now when it cannot run here."""
     from .training import pick_device
 
     if name not in ("auto", "cpu") and not re.fullmatch(r"cuda(:[0-9]+)?", name):
@@ -223,7 +228,7 @@ def run_train(args: argparse.Namespace) -> None:
     for flag, n in (("--eval-samples", args.eval_samples), ("--eval-aberrated-samples", args.eval_aberrated_samples)):
         if n != 0 and n < 10:
             raise UserError(f"{flag} must be 0 (skip) or >= 10, got {n}; pass a number of test pistons")
-    device = _parse_device(args.device)
+    device = parse_device(args.device)
     # A smaller grid keeps the 15 um neurons and shrinks the pupil grid with it (lambda f / (N dx)).
     telescope = TelescopeConfig(grid_n=args.grid) if args.grid != 400 else TelescopeConfig()
     regions = RegionLayout.for_grid(args.grid, args.region_size, args.region_radius)
@@ -281,7 +286,7 @@ def run_evaluate(args: argparse.Namespace) -> None:
         check_output("--figures", args.figures, directory=True)
     if args.json is not None:
         check_output("--json", args.json, example="metrics.json")
-    device = _parse_device(args.device)
+    device = parse_device(args.device)
     config = EvalConfig(samples=args.samples, seed=args.seed, aberration_waves=args.aberration_waves,
                         shift_neurons=args.shift_neurons, shift_layer=args.shift_layer,
                         axial_shift_m=args.axial_shift_m)
@@ -305,13 +310,15 @@ def run_evaluate(args: argparse.Namespace) -> None:
 
 def run_export(args: argparse.Namespace) -> None:
     """``piston export-masks``."""
-    from .export import export_masks
+    from .export import check_refractive_index, export_masks
     from .sensor_io import load_network
 
-    n = args.refractive_index
-    if not (math.isfinite(n) and n > 1):
-        raise UserError(f"--refractive-index must be a finite number > 1 (a material denser than air), got {n}; "
-                        "pass the mask material's index at the design wavelength (fused silica: 1.46)")
+    try:
+        n = check_refractive_index(args.refractive_index)
+    except ValueError:
+        raise UserError(f"--refractive-index must be a finite number > 1 (a material denser than air), got "
+                        f"{args.refractive_index}; pass the mask material's index at the design wavelength "
+                        "(fused silica: 1.46)") from None
     check_output("--out", args.out, directory=True)
     for path in export_masks(load_network(args.sensor), args.out, n):
         print(f"wrote {path}")
@@ -334,7 +341,7 @@ def run_reproduce(args: argparse.Namespace) -> None:
     from .report import reproduce
     from .sensor_io import sensor_metadata
 
-    device = _parse_device(args.device)
+    device = parse_device(args.device)
     if args.quick and args.sensor is not None:
         raise UserError(f"--sensor {args.sensor} has no effect with --quick (which trains its own small sensors); "
                         "drop one of the two")

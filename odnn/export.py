@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from numbers import Real
 from pathlib import Path
 
 import numpy as np
@@ -18,11 +19,21 @@ from .network import DiffractiveNetwork
 from .plotting import layers_figure, save_figure
 
 
-def height_map_m(levels: np.ndarray, n_levels: int, wavelength_m: float, refractive_index: float) -> np.ndarray:
-    """Etch depth in metres of each level for a mask of ``refractive_index`` in air."""
-    if not (isinstance(refractive_index, (int, float)) and math.isfinite(refractive_index) and refractive_index > 1):
+def check_refractive_index(refractive_index: object) -> float:
+    """``refractive_index`` as a float, or ``TypeError`` / ``ValueError`` saying what is allowed."""
+    if isinstance(refractive_index, bool) or not isinstance(refractive_index, Real):
+        raise TypeError(f"refractive_index must be a real number, got {refractive_index!r} of type "
+                        f"{type(refractive_index).__name__}")
+    n = float(refractive_index)
+    if not (math.isfinite(n) and n > 1):
         raise ValueError(f"refractive_index = {refractive_index!r} is out of range: allowed a finite number > 1; "
                          "the mask material must be optically denser than air (fused silica: 1.46)")
+    return n
+
+
+def height_map_m(levels: np.ndarray, n_levels: int, wavelength_m: float, refractive_index: float) -> np.ndarray:
+    """Etch depth in metres of each level for a mask of ``refractive_index`` in air."""
+    check_refractive_index(refractive_index)
     return levels.astype(np.float64) * wavelength_m / (n_levels * (refractive_index - 1))
 
 

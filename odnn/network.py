@@ -72,8 +72,9 @@ class NetworkConfig:
         return self.layer_spacing_m if self.output_distance_m is None else self.output_distance_m
 
 
-#: Padded field per chunk of a gradient-free CPU pass (measured best on the development machine:
-#: 2 to 6 samples at the paper's grids; ``benchmarks/bench_optics.py``).
+#: Padded field per chunk of a gradient-free CPU pass: 6, 2 and 1 complex64 samples at grids of 200,
+#: 400 and 800 (chunks of 2 to 4 were fastest on the 2-core development machine at 200 and 400;
+#: ``piston bench --sections optics`` shows the effect as odnn's batch-16 forward against the loop).
 CPU_CHUNK_BYTES = 12 * 2**20
 
 
@@ -216,7 +217,7 @@ class DiffractiveNetwork(nn.Module):
         t = self.layer_transmissions().to(field.dtype)
         h = self.transfer_double if field.dtype == torch.complex128 else self.transfer
         flat = field.reshape(-1, n, n)
-        chunk = self._cpu_chunk(h.shape[-1], field.element_size())
+        chunk = self._cpu_chunk(field.device, h.shape[-1], field.element_size())
         if chunk < flat.shape[0] and not torch.is_grad_enabled():
             # A few samples at a time stay in the CPU's cache: about twice as fast at 400 x 400 here, and
             # bit for bit the same (each sample's FFTs are computed alike). With autograd the batch goes
@@ -229,10 +230,11 @@ class DiffractiveNetwork(nn.Module):
             field = apply_transfer_function(field * t[i], h[i])
         return field
 
-    def _cpu_chunk(self, n_padded: int, element_bytes: int) -> int:
+    @staticmethod
+    def _cpu_chunk(device: torch.device, n_padded: int, element_bytes: int) -> int:
         """Samples per chunk of a gradient-free CPU pass (``CPU_CHUNK_BYTES`` of padded field); a
         GPU takes the whole batch."""
-        if self.phase.device.type != "cpu":
+        if device.type != "cpu":
             return 1 << 62
         return max(1, CPU_CHUNK_BYTES // (n_padded * n_padded * element_bytes))
 

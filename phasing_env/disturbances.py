@@ -64,7 +64,8 @@ _ONE_OVER_E_LAG = 2.146193220620583
 #: Largest exponent ``rows * T / tau_f`` the closed-form block recursion accepts (``exp(600)`` < 1e261).
 _MAX_BLOCK_EXPONENT = 600.0
 #: Largest size of any part of a disturbance (1 mm, about 1700 waves, a hundred times the default
-#: actuator stroke): beyond it the phase the sensor reads, modulo 2 pi, would be rounding noise.
+#: actuator stroke): a sanity bound that catches unit mistakes (a size given in nm or um as metres
+#: is far beyond it), not a limit of the arithmetic.
 MAX_DISTURBANCE_M: float = 1e-3
 
 

@@ -38,8 +38,9 @@ Speed: a batch steps with a few dozen array operations whatever ``n``, and batch
 frame on Python floats instead: a numpy call on a 10-element array costs about 0.5 us, so the
 batched path would spend most of a single step in call overhead. It performs the same IEEE
 operations in the same order (``+ - * /``, ``sqrt``, ``floor`` and round-half-even are exact;
-``cos`` and ``sin`` are the C library's in both), which a test checks bit for bit against the
-batched path; dim light (exact Poisson draws) and ``brute_force`` go through the batched path.
+``cos`` and ``sin`` are the C library's in both, which :func:`libm_matches_numpy` checks once, the
+single env taking the batched path where they are not), and a test checks it bit for bit against
+the batched path; dim light (exact Poisson draws) and ``brute_force`` go through the batched path.
 
 Array layout: per-environment scalars are ``(n,)`` float64; photodiode arrays are ``(n, K)``;
 the normal deviates of a block are ``(n, NOISE_BLOCK_FRAMES, 2 (K + 1))`` float32 (as drawn,
@@ -49,6 +50,7 @@ one environment after the other); the disturbance and prepared float64 terms are
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -98,6 +100,18 @@ class Settings:
     brute_force: bool
     observe_command: bool
     terminate_on_loss_of_lock: bool
+
+
+@functools.cache
+def libm_matches_numpy() -> bool:
+    """Whether ``math.cos``/``math.sin`` equal ``np.cos``/``np.sin`` bit for bit on this machine
+    (numpy builds with their own vectorised float64 sine and cosine may differ by an ulp); where
+    they do not, :meth:`PistonKernel.step_one` takes the batched path to stay bit-identical."""
+    x = np.random.default_rng(0).uniform(-8.0, 8.0, 4096)
+    x[:8] = (0.0, -0.0, 1e-300, -1e-300, 0.5 * math.pi, math.pi, 1e-12, -7.9)
+    cos, sin = np.cos(x), np.sin(x)
+    return all(math.cos(v) == c and math.sin(v) == s for v, c, s in zip(x.tolist(), cos.tolist(), sin.tolist(),
+                                                                       strict=True))
 
 
 def _clip(x: np.ndarray, low: float, high: float) -> np.ndarray:
@@ -355,7 +369,8 @@ class PistonKernel:
         self._floor_e[idx] = (self._alpha[idx] - np.hypot(self._kb[idx], self._kc[idx])).min(axis=1)
         self._all_bright = bool(self._floor_e.min() >= EXACT_POISSON_BELOW) and not self.settings.brute_force
         self._py_episode = None
-        self._scalar_ok = self.n == 1 and not self.settings.brute_force and (self._all_bright or not self._photon_noise)
+        self._scalar_ok = (self.n == 1 and not self.settings.brute_force
+                           and (self._all_bright or not self._photon_noise) and libm_matches_numpy())
         scale = self._gain / max(electrons, 1.0)  # normalise by the expected total (at least 1 e-)
         self._obs_scale[idx] = scale
         self._dn_clip[idx] = min(self._max_dn, SIGNAL_HIGH / scale * (1 - 1e-12))
@@ -464,7 +479,11 @@ class PistonKernel:
         command, mirror, _, psi0, _ = (state if state is not None else
                                        (self._command.item(0), self._mirror.item(0), 0.0, self._psi.item(0), False))
         command = max(min(command + action * self._max_step_m, self._stroke_m), -self._stroke_m)
-        drive = command if self._inv_dac_step is None else round(command * self._inv_dac_step) * self._dac_step_m
+        if self._inv_dac_step is None:
+            drive = command
+        else:  # np.rint keeps the sign of a zero, Python's round does not
+            level = round(command * self._inv_dac_step)
+            drive = level * self._dac_step_m if level else math.copysign(0.0, command)
         if self._latency:
             slot = self._queue_slot
             self._queue_slot = (slot + 1) % self._latency

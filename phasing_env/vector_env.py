@@ -126,7 +126,8 @@ class PistonVectorEnv(PlantAttributes, VectorEnv):
             seeds: list[int | None] = [None] * self.num_envs
         elif isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
             seeds = [int(seed) + i for i in range(self.num_envs)]
-        elif isinstance(seed, (Sequence, np.ndarray)) and not isinstance(seed, str):
+        elif (isinstance(seed, (Sequence, np.ndarray)) and not isinstance(seed, (str, bytes, bytearray))
+              and np.ndim(seed) == 1):
             seeds = list(seed)
             if len(seeds) != self.num_envs:
                 raise ValueError(f"seed lists need one seed per sub-environment ({self.num_envs}), got {len(seeds)}")

@@ -171,7 +171,7 @@ CLI_CASES: list[tuple[list[str], str]] = [
     # piston train-rl: the other flags
     (["train-rl", "--timesteps", "-5", "--out", "RUNDIR"], "--timesteps must be >= 1, got -5"),
     (["train-rl", "--n-envs", "-1", "--out", "RUNDIR"], "n_envs = -1 is out of range"),
-    (["train-rl", "--n-envs", "100000000", "--out", "RUNDIR"], "--n-envs must be an integer in [1, 1024]"),
+    (["train-rl", "--n-envs", "100000000", "--out", "RUNDIR"], "n_envs = 100000000 is out of range"),
     (["train-rl", "--seed", "-1", "--out", "RUNDIR"], "--seed must be an integer in [0, 4294967295], got -1"),
     (["train-rl", "--seed", str(2**32), "--out", "RUNDIR"], "--seed must be an integer in [0, 4294967295]"),
     (["train-rl", "--flux", "nan", "--out", "RUNDIR"], "photon_flux = nan"),
@@ -524,15 +524,20 @@ def test_environment_accepts_the_edges_of_the_ranges(target: str, kwargs: dict,
     (envs[target] if target in envs else BUILDERS[target])(**kwargs)
 
 
-@pytest.mark.parametrize("index", [1.0, 0.5, math.nan, math.inf, "1.5"])
-def test_export_masks_checks_the_refractive_index_before_creating_anything(index: object, tmp_path: Path) -> None:
-    from odnn.export import export_masks
+@pytest.mark.parametrize(("index", "error"), [(1.0, ValueError), (0.5, ValueError), (math.nan, ValueError),
+                                             (math.inf, ValueError), ("1.5", TypeError), (True, TypeError)])
+def test_export_masks_checks_the_refractive_index_before_creating_anything(index: object, error: type,
+                                                                           tmp_path: Path) -> None:
+    import numpy as np
+
+    from odnn.export import check_refractive_index, export_masks
 
     net = DiffractiveNetwork(TelescopeConfig(grid_n=64), NetworkConfig(pad_factor=6.0,
                              regions=RegionLayout(size_px=4, radius_px=13)), torch.Generator().manual_seed(0))
-    with pytest.raises(ValueError, match="refractive_index"):
+    with pytest.raises(error, match="refractive_index"):
         export_masks(net, tmp_path / "masks", refractive_index=index)
     assert not (tmp_path / "masks").exists()
+    assert check_refractive_index(np.float32(1.46)) == pytest.approx(1.46)  # any real number type is fine
 
 
 def test_policy_feature_config_states_the_allowed_history_range() -> None:
@@ -542,3 +547,12 @@ def test_policy_feature_config_states_the_allowed_history_range() -> None:
         FeatureConfig(history_frames=65)
     with pytest.raises(ValueError, match=r"action_frames = -1 is out of range: allowed integers in \[0, 64\]"):
         FeatureConfig(action_frames=-1)
+
+
+@pytest.mark.parametrize("seed", [b"ab", np.array(3), np.array([[1, 2]]), "12"])
+def test_vector_env_rejects_seeds_that_are_not_integers_or_lists_of_them(seed: object) -> None:
+    from phasing_env import PistonVectorEnv
+
+    venv = PistonVectorEnv(num_envs=2)
+    with pytest.raises((TypeError, ValueError), match="seed"):
+        venv.reset(seed=seed)

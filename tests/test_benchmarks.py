@@ -116,6 +116,13 @@ def test_bench_rejects_unknown_sections_and_non_reports(tmp_path: Path, capsys: 
     other.write_text(json.dumps({"results": []}))
     assert main(["bench", "--from-json", str(other), "--markdown", str(tmp_path / "p.md")]) == 2
     assert "not a piston bench report" in capsys.readouterr().err
+    incomplete = tmp_path / "incomplete.json"
+    incomplete.write_text(json.dumps({"format": "piston-bench/1", "records": []}))
+    assert main(["bench", "--from-json", str(incomplete), "--markdown", str(tmp_path / "p.md")]) == 2
+    assert "incomplete piston bench report" in capsys.readouterr().err
+    assert main(["bench", "--from-json", str(incomplete), "--markdown", str(tmp_path / "p.md"),
+                 "--json", str(tmp_path / "x.json")]) == 2
+    assert "drop --json" in capsys.readouterr().err
     broken = tmp_path / "broken.json"
     broken.write_text("{")
     assert main(["bench", "--from-json", str(broken), "--markdown", str(tmp_path / "p.md")]) == 2

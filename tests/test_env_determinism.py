@@ -92,7 +92,9 @@ def run_single_and_vector(n: int, steps: int, max_steps: int, seed: int, actions
             done[i] = term or trunc
             assert np.array_equal(obs, v_obs[i]), (t, i)
             assert (reward, term, trunc) == (v_reward[i], v_term[i], v_trunc[i]), (t, i)
-            for key in ("residual_m", "disturbance_m", "actuator_m", "command_m", "loss_of_lock", "aberration_index"):
+            for key in ("residual_m", "disturbance_m", "actuator_m", "command_m"):  # bytes: the sign of zero too
+                assert np.float64(info[key]).tobytes() == np.float64(v_info[key][i]).tobytes(), (t, i, key)
+            for key in ("loss_of_lock", "aberration_index"):
                 assert info[key] == v_info[key][i], (t, i, key)
             assert np.array_equal(info["photon_counts"], v_info["photon_counts"][i]), (t, i)
 
@@ -138,6 +140,8 @@ def test_gymnasium_sync_vector_env_of_piston_v0_equals_the_native_vector_env() -
     [
         # No DAC, no lag, no latency, stroke saturation within a few frames.
         ({"dac_bits": None, "lag_time_constant_s": 0.0, "latency_frames": 0, "stroke_limit_m": 2e-7}, {}, {}),
+        # A DAC so coarse that small commands round to (signed) zero, no lag.
+        ({"dac_bits": 4, "lag_time_constant_s": 0.0, "stroke_limit_m": 1e-6}, {}, {}),
         # Coarse DAC, long latency, gain and a small ADC that saturates.
         ({"dac_bits": 8, "latency_frames": 3, "lag_time_constant_s": 1e-3}, {"gain_e_per_dn": 2.5, "adc_bits": 9}, {}),
         # No photon noise, no read noise, dark current; no command in the observation.
@@ -160,4 +164,17 @@ def test_single_env_takes_the_scalar_path_in_bright_light_and_the_batched_path_i
     env.reset(seed=0)
     assert env.kernel._scalar_ok
     env.reset(seed=0, options={"photon_flux": 150.0})
+    assert not env.kernel._scalar_ok
+
+
+def test_single_env_takes_the_batched_path_where_libm_and_numpy_differ(monkeypatch: pytest.MonkeyPatch) -> None:
+    import phasing_env.kernel as kernel
+
+    assert kernel.libm_matches_numpy() in (True, False)
+    monkeypatch.setattr(kernel, "libm_matches_numpy", lambda: False)
+    n, steps = 2, 60
+    actions = np.random.default_rng(8).uniform(-1, 1, (steps, n, 1)).astype(np.float32)
+    run_single_and_vector(n, steps, 50, 21, actions)
+    env = gym.make("Piston-v0", sensor=SENSOR).unwrapped
+    env.reset(seed=0)
     assert not env.kernel._scalar_ok

@@ -147,7 +147,7 @@ def test_gradient_free_cpu_pass_in_chunks_is_bit_identical_to_one_batch(dtype: t
     field = torch.randn(3, 4, 100, 100, dtype=dtype, generator=gen)
     padded_bytes = 400 * 400 * field.element_size()
     monkeypatch.setattr(network, "CPU_CHUNK_BYTES", 5 * padded_bytes)  # chunks of 5 samples, the last of 2
-    assert net._cpu_chunk(400, field.element_size()) == 5
+    assert net._cpu_chunk(field.device, 400, field.element_size()) == 5
     with torch.no_grad():
         chunked = net(field)
     whole = net(field).detach()  # autograd on: one batch

@@ -6,7 +6,7 @@ import argparse
 import shlex
 from pathlib import Path
 
-from odnn.cli import UserError, check_output
+from odnn.cli import UserError, check_output, parse_device
 
 from . import SECTIONS
 
@@ -53,8 +53,6 @@ def _check_output(path: Path | None, suffix: str, flag: str) -> None:
 
 def run_bench(args: argparse.Namespace) -> None:
     """``piston bench``."""
-    import torch
-
     from . import run
     from .report import read_json, write_json, write_markdown
 
@@ -63,6 +61,8 @@ def run_bench(args: argparse.Namespace) -> None:
     if args.from_json is not None:
         if args.markdown is None:
             raise UserError("--from-json needs --markdown (the file to regenerate)")
+        if args.json is not None:
+            raise UserError("--from-json regenerates --markdown only; drop --json (the report exists already)")
         if not args.from_json.is_file():
             raise UserError(f"--from-json {args.from_json} does not exist")
         write_markdown(read_json(args.from_json), args.markdown)
@@ -70,13 +70,7 @@ def run_bench(args: argparse.Namespace) -> None:
         return
     if args.sensor is not None and not args.sensor.is_file():
         raise UserError(f"--sensor {args.sensor} does not exist")
-    try:
-        device = torch.device("cuda" if args.device == "auto" and torch.cuda.is_available() else
-                              "cpu" if args.device == "auto" else args.device)
-    except RuntimeError as exc:
-        raise UserError(f"--device {args.device!r}: {exc}") from None
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise UserError(f"--device {args.device}: CUDA is not available here; use --device cpu or auto")
+    device = parse_device(args.device)
     report = run(args.sections, quick=args.quick, sensor=args.sensor, device=device,
                  command="piston " + shlex.join(args.argv))
     print(f"{len(report['records'])} figures in {report['duration_s']:.0f} s")

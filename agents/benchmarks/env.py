@@ -20,7 +20,7 @@ from gymnasium.envs.classic_control.cartpole import CartPoleEnv, CartPoleVectorE
 
 from phasing_env import PistonEnv, PistonVectorEnv
 
-from .timing import Record, median_spread, paired, repeated
+from .timing import Record, median_spread, paired
 
 
 def single(sensor: Path | None, repeats: int, calls: int) -> Record:
@@ -65,10 +65,8 @@ def brute_force(sensor: Path | None, repeats: int) -> Record:
     fast.reset(seed=0)
     brute.reset(seed=0)
     action = np.full(1, 0.3, dtype=np.float32)
-    tb = repeated(lambda: brute.step(action), 1, repeats)
-    tf = repeated(lambda: fast.step(action), 2000, repeats)
+    tb, tf, ratios = paired(lambda: brute.step(action), lambda: fast.step(action), 1, 2000, repeats)
     med, spread = median_spread(tb, 1e3)
-    ratios = [b / f for b, f in zip(tb, tf, strict=True)]
     rmed, rspread = median_spread(ratios)
     return Record("env", "Piston-v0 step, brute_force=True", med, "ms/step", spread, baseline="fast path step",
                   baseline_value=median_spread(tf, 1e3)[0], ratio=rmed, ratio_spread=rspread,

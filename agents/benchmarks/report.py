@@ -14,6 +14,8 @@ import torch
 from odnn._io import atomic_write_text
 
 FORMAT = "piston-bench/1"
+#: Keys every report has (see :func:`agents.benchmarks.run`).
+REPORT_KEYS = ("command", "quick", "sections", "plan", "machine", "started_utc", "duration_s", "records")
 
 
 def _cpu_model() -> str:
@@ -68,6 +70,9 @@ def read_json(path: str | os.PathLike[str]) -> dict[str, Any]:
         raise ValueError(f"{path} is not a piston bench report (invalid JSON: {exc})") from None
     if not isinstance(report, dict) or report.get("format") != FORMAT:
         raise ValueError(f"{path} is not a piston bench report (format {FORMAT!r} expected)")
+    missing = [k for k in REPORT_KEYS if k not in report]
+    if missing:
+        raise ValueError(f"{path} is an incomplete piston bench report: {missing} missing; rerun piston bench")
     return report
 
 
@@ -127,7 +132,8 @@ def markdown(report: dict[str, Any]) -> str:
                        f"{_f(r['baseline_value'])} | {_ratio(r)} | {r['ratio_meaning']} |")
     if by["optics"]:
         out += ["", "## Optics: one pass of the paper's three-layer network", "",
-                "`odnn` is `DiffractiveNetwork` (batched, cached transfer functions, complex64); `per-sample` "
+                "`odnn` is `DiffractiveNetwork` (cached transfer functions, complex64; the batch goes at once "
+                "with autograd and a few samples at a time without, on a CPU); `per-sample` "
                 "a straightforward implementation in `agents/benchmarks/optics.py` (textbook transfer "
                 "function, one sample at a time); `torchoptics` the public library on the identical network "
                 "(same phases, distances and padding). Agreement is against `odnn`'s complex128 pass, which "

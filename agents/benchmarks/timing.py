@@ -22,7 +22,7 @@ class Record:
     """One measured figure.
 
     Attributes:
-        section: ``env``, ``optics``, ``training``, ``controllers`` or ``scaling``.
+        section: ``env``, ``optics``, ``training`` or ``controllers``.
         name: What was timed.
         value: Median of the figure.
         unit: Its unit (``us/step``, ``ms/pass``, ``M env-steps/s``, ``samples/s`` ...).

@@ -2,8 +2,9 @@
 
 A training step on a batch of pistons costs two network passes with the linearity theorem (the
 sub-aperture fields, combined exactly for every piston) and one pass per sample when each
-sample's combined field is propagated. Both compute the same loss and gradient; the record
-carries their agreement.
+sample's combined field is propagated (here in a loop, one field at a time, the gradients
+accumulating: on a CPU that is faster than one autograd batch of them). Both compute the same
+loss and gradient; the record carries their agreement.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from odnn.sensor import PistonSensor
 from odnn.training import TrainConfig, batch_loss, region_logits
 
 from .optics import paper_network
-from .timing import Record, median_spread, repeated
+from .timing import Record, median_spread, paired
 
 
 def run(grids: tuple[int, ...], batch: int, repeats: int, device: torch.device,
@@ -50,27 +51,30 @@ def _grid(n: int, batch: int, repeats: int, device: torch.device) -> Record:
         loss.backward()
         result["linear"] = loss.detach()
 
-    def brute_step() -> None:
+    def brute_step() -> None:  # each sample's combined field propagated alone; gradients accumulate
         net.zero_grad(set_to_none=True)
-        energies = sensor.region_energies(waves * sensor.wavelength_m).double()
-        loss = torch.nn.functional.cross_entropy(region_logits(energies, cfg.ce_temperature).float(), labels)
-        loss = loss - cfg.efficiency_weight * torch.log(energies.sum(-1)).mean()
-        loss.backward()
-        result["brute"] = loss.detach()
+        total = 0.0
+        for i in range(batch):
+            energies = sensor.region_energies(waves[i:i + 1] * sensor.wavelength_m).double()
+            ce = torch.nn.functional.cross_entropy(region_logits(energies, cfg.ce_temperature).float(), labels[i:i + 1])
+            loss = (ce - cfg.efficiency_weight * torch.log(energies.sum())) / batch
+            loss.backward()
+            total += loss.item()
+        result["brute"] = torch.tensor(total)
 
-    lt = repeated(linear_step, 1, repeats, device)
+    # The per-sample gradient is checked once, outside the timing.
+    linear_step()
     lin_grad = net.phase.grad.clone()
-    bt = repeated(brute_step, 1, max(1, repeats // 2) if n >= 800 else repeats, device)
+    brute_step()
     grad_diff = ((net.phase.grad - lin_grad).norm() / lin_grad.norm()).item()
+    lt, bt, ratios = paired(linear_step, brute_step, 1, 1, max(1, repeats // 2) if n >= 800 else repeats, device)
     rates = [batch / t for t in lt]
-    brute_rates = [batch / t for t in bt]
     med, spread = median_spread(rates)
-    bmed = median_spread(brute_rates)[0]
-    # The two steps are timed in separate blocks; the spread of the ratio combines both spreads.
-    ratio_spread = (min(rates) / max(brute_rates), max(rates) / min(brute_rates))
+    rmed, rspread = median_spread([1 / r for r in ratios])
     return Record("training", "training step, linearity theorem", med, "samples/s", spread,
-                  baseline="training step, per-sample propagation", baseline_value=bmed, ratio=med / bmed,
-                  ratio_spread=ratio_spread, ratio_meaning="samples/s / per-sample samples/s",
+                  baseline="training step, per-sample propagation (a loop)",
+                  baseline_value=median_spread([batch / t for t in bt])[0], ratio=rmed, ratio_spread=rspread,
+                  ratio_meaning="samples/s / per-sample samples/s",
                   params={"grid": n, "batch": batch},
                   extra={"loss, linearity theorem": result["linear"].item(),
                          "loss, per-sample": result["brute"].item(),
