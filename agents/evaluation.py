@@ -47,6 +47,7 @@ class Episode:
         reward: Reward (Strehl proxy).
         loss_of_lock: Whether ``|residual| > lambda / 2``.
         compute_s: Wall time of each ``predict``.
+        env_step_s: Wall time of each ``env.step`` it drove.
         initial_residual_waves: Residual of the first observation's frame.
         initial_loss_of_lock: Whether it had lost lock already.
         frame_period_s: Duration of a frame.
@@ -60,6 +61,7 @@ class Episode:
     reward: np.ndarray
     loss_of_lock: np.ndarray
     compute_s: np.ndarray
+    env_step_s: np.ndarray
     initial_residual_waves: float
     initial_loss_of_lock: bool
     frame_period_s: float
@@ -86,7 +88,7 @@ def rollout(controller: Any, env: gym.Env, seed: int | None = None, options: dic
     initial = float(info["residual_waves"])
     initial_lost = bool(info["loss_of_lock"])
     rows: dict[str, list[float]] = {k: [] for k in ("residual", "disturbance", "command", "estimate", "reward",
-                                                     "lost", "compute")}
+                                                     "lost", "compute", "env_step")}
     state = None
     start = np.ones((1,), dtype=bool)
     clock = time.perf_counter
@@ -96,7 +98,9 @@ def rollout(controller: Any, env: gym.Env, seed: int | None = None, options: dic
         rows["compute"].append(clock() - t0)
         rows["estimate"].append(float(getattr(controller, "estimate_waves", math.nan)))
         start = np.zeros((1,), dtype=bool)
+        t1 = clock()
         obs, reward, terminated, truncated, info = env.step(np.asarray(action, dtype=np.float32).reshape(1))
+        rows["env_step"].append(clock() - t1)
         rows["residual"].append(info["residual_waves"])
         rows["disturbance"].append(info["disturbance_m"] / wavelength)
         rows["command"].append(info["command_m"] / wavelength)
@@ -106,7 +110,7 @@ def rollout(controller: Any, env: gym.Env, seed: int | None = None, options: dic
             break
     arr = {k: np.asarray(v, dtype=bool if k == "lost" else np.float64) for k, v in rows.items()}
     return Episode(arr["residual"], arr["disturbance"], arr["command"], arr["estimate"], arr["reward"], arr["lost"],
-                   arr["compute"], initial, initial_lost, float(u.frame_period_s), wavelength)
+                   arr["compute"], arr["env_step"], initial, initial_lost, float(u.frame_period_s), wavelength)
 
 
 def rollouts(controller: Any, env: gym.Env, episodes: int, seed: int = 0, options: dict | None = None

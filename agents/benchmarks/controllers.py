@@ -2,35 +2,16 @@
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from pathlib import Path
 
 import gymnasium as gym
-import numpy as np
 
 import phasing_env
+from agents.evaluation import rollout
 from agents.registry import CONTROLLER_NAMES, make
 
 from .timing import Record, median_spread
-
-
-def _episode(controller: object, env: gym.Env, steps: int, seed: int) -> tuple[float, float]:
-    """Seconds per ``predict`` and per ``env.step`` over one episode of ``steps`` frames."""
-    obs, _ = env.reset(seed=seed)
-    controller.reset()
-    predict_s = step_s = 0.0
-    start = np.array([True])
-    for _ in range(steps):
-        t0 = time.perf_counter()
-        action, _ = controller.predict(obs, episode_start=start)
-        t1 = time.perf_counter()
-        obs, *_ = env.step(action)
-        t2 = time.perf_counter()
-        predict_s += t1 - t0
-        step_s += t2 - t1
-        start = np.array([False])
-    return predict_s / steps, step_s / steps
 
 
 def run(sensor: Path | None, steps: int, repeats: int, log: Callable[[Record], None]) -> list[Record]:
@@ -40,11 +21,12 @@ def run(sensor: Path | None, steps: int, repeats: int, log: Callable[[Record], N
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        env = gym.make(phasing_env.ENV_ID, scenario="mixed", sensor=sensor, max_episode_steps=steps + 1)
+        env = gym.make(phasing_env.ENV_ID, scenario="mixed", sensor=sensor, max_episode_steps=steps)
         records = []
         for name in CONTROLLER_NAMES:
             controller = make(name, env)
-            rows = [_episode(controller, env, steps, seed=r) for r in range(repeats)]
+            episodes = [rollout(controller, env, seed=r) for r in range(repeats)]
+            rows = [(float(ep.compute_s.mean()), float(ep.env_step_s.mean())) for ep in episodes]
             med, spread = median_spread([r[0] for r in rows], 1e6)
             ratios = [p / s for p, s in rows]
             rmed, rspread = median_spread(ratios)

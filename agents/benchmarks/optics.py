@@ -21,7 +21,6 @@ A fast wrong answer shows up there.
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Callable
 from functools import partial
 
@@ -32,7 +31,7 @@ from odnn.propagation import minimum_pad_factor
 from odnn.regions import RegionLayout
 from odnn.telescope import Telescope, TelescopeConfig
 
-from .timing import Record, median_spread, sync
+from .timing import Record, median_spread, round_robin
 
 #: Batches timed.
 BATCHES = (1, 16)
@@ -192,7 +191,7 @@ def _grid(n: int, repeats: int, device: torch.device, have_torchoptics: bool,
         for backward in (False, True):
             calls = {name: partial(_pass, fn, inputs[name], params, weights, backward)
                      for name, (fn, params) in contenders.items()}
-            times = _round_robin(calls, repeats, device)
+            times = round_robin(calls, repeats, device)
             mode = "forward + backward" if backward else "forward"
             base = times["odnn"]
             for name, ts in times.items():
@@ -207,18 +206,3 @@ def _grid(n: int, repeats: int, device: torch.device, have_torchoptics: bool,
                 records.append(rec)
                 log(rec)
     return records
-
-
-def _round_robin(fns: dict[str, Callable[[], None]], repeats: int, device: torch.device) -> dict[str, list[float]]:
-    """Seconds per call of each function, timed in turn within each of ``repeats`` rounds."""
-    for fn in fns.values():  # warm up (plans, allocator)
-        fn()
-    times: dict[str, list[float]] = {name: [] for name in fns}
-    for _ in range(repeats):
-        for name, fn in fns.items():
-            sync(device)
-            t0 = time.perf_counter()
-            fn()
-            sync(device)
-            times[name].append(time.perf_counter() - t0)
-    return times

@@ -92,22 +92,25 @@ def block_seconds(fn: Callable[[], object], calls: int, device: torch.device | N
     return (time.perf_counter() - t0) / calls
 
 
-def repeated(fn: Callable[[], object], calls: int, repeats: int, device: torch.device | None = None) -> list[float]:
-    """Seconds per call in each of ``repeats`` blocks of ``calls``, after one warm-up block."""
-    block_seconds(fn, max(1, calls // 4), device)
-    return [block_seconds(fn, calls, device) for _ in range(repeats)]
+def round_robin(fns: dict[str, Callable[[], object]], repeats: int, device: torch.device | None = None,
+                calls: dict[str, int] | None = None) -> dict[str, list[float]]:
+    """Seconds per call of each function in ``repeats`` rounds; within a round each function runs
+    a block of ``calls[name]`` calls (default 1) in turn, after one warm-up block of a quarter."""
+    calls = calls if calls is not None else dict.fromkeys(fns, 1)
+    for name, fn in fns.items():
+        block_seconds(fn, max(1, calls[name] // 4), device)
+    times: dict[str, list[float]] = {name: [] for name in fns}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            times[name].append(block_seconds(fn, calls[name], device))
+    return times
 
 
 def paired(a: Callable[[], object], b: Callable[[], object], calls_a: int, calls_b: int, repeats: int,
            device: torch.device | None = None) -> tuple[list[float], list[float], list[float]]:
     """Alternating blocks of ``a`` and ``b``: seconds per call of each, and the per-pair ratios a / b."""
-    block_seconds(a, max(1, calls_a // 4), device)
-    block_seconds(b, max(1, calls_b // 4), device)
-    ta, tb = [], []
-    for _ in range(repeats):
-        ta.append(block_seconds(a, calls_a, device))
-        tb.append(block_seconds(b, calls_b, device))
-    return ta, tb, [x / y for x, y in zip(ta, tb, strict=True)]
+    t = round_robin({"a": a, "b": b}, repeats, device, {"a": calls_a, "b": calls_b})
+    return t["a"], t["b"], [x / y for x, y in zip(t["a"], t["b"], strict=True)]
 
 
 def median_spread(values: list[float], scale: float = 1.0) -> tuple[float, tuple[float, float]]:
