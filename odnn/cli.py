@@ -11,6 +11,7 @@ import argparse
 import math
 import os
 import re
+from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -147,6 +148,19 @@ def add_sensor_commands(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--aberration-groups", type=int, default=4,
                    help="distinct aberration realisations per batch")
     t.add_argument("--samples-per-subrange", type=int, default=1000)
+    t.add_argument("--init-sensor", default=None,
+                   help="warm start from this sensor file's layers (a path or a shipped name, e.g. paper-model)")
+    add_pixel_arguments(t, default="square")
+    t.add_argument("--pad-factor", type=float, default=None,
+                   help="propagation window over layer width (default: the smallest wrap-free one, a multiple "
+                        "of 0.25, for the gaps and their errors; at least 2 in the point model)")
+    v = t.add_argument_group("vaccination (random bench errors per aberration group and step; all off by default)")
+    v.add_argument("--shift-neurons", type=float, default=0.0, help="lateral shift of each layer, +- neurons (x and y)")
+    v.add_argument("--gap-error-m", type=float, default=0.0, help="error of each gap, +- metres")
+    v.add_argument("--image-motion-neurons", type=float, default=0.0, help="image motion, +- neurons (x and y)")
+    v.add_argument("--level-error", type=float, default=0.0, help="relative depth error of each layer's levels, +-")
+    v.add_argument("--phase-noise-rad", type=float, default=0.0, help="RMS per-neuron phase error, radians")
+    v.add_argument("--wavelength-error-m", type=float, default=0.0, help="wavelength detuning, +- metres")
     t.add_argument("--grid", type=int, default=400, help="neurons per side (paper: 400)")
     t.add_argument("--layers", type=int, default=3)
     t.add_argument("--layer-spacing-m", type=float, default=0.11)
@@ -164,13 +178,26 @@ def add_sensor_commands(sub: argparse._SubParsersAction) -> None:
     e = sub.add_parser("evaluate-odnn", help="evaluate a trained sensor (accuracy, RMSE/MAE, continuous readout)",
                        description="Accuracy, confusion matrix, bin-centre RMSE and MAE (plain and wrapped), "
                                    "continuous readout under photon noise, figures.")
-    e.add_argument("--sensor", type=Path, default=None, help="sensor file (default: the shipped one)")
+    e.add_argument("--sensor", default=None,
+                   help="sensor file, or a shipped name (robust, paper-model); default: the shipped sensor")
     e.add_argument("--samples", type=int, default=2000)
     e.add_argument("--seed", type=int, default=1)
     e.add_argument("--aberration-waves", type=float, default=0.0)
-    e.add_argument("--shift-neurons", type=int, default=0, help="lateral shift of one layer along x")
+    add_pixel_arguments(e, default=None)
+    e.add_argument("--shift-neurons", type=float, default=0.0,
+                   help="lateral shift of one layer in neurons (fractions where the pixel model represents them)")
     e.add_argument("--shift-layer", type=int, default=1, help="which layer is shifted (0 = first)")
-    e.add_argument("--axial-shift-m", type=float, default=0.0, help="change of each inter-layer gap (m)")
+    e.add_argument("--shift-axis", choices=("x", "y"), default="x", help="x: along the baseline; y: across it")
+    e.add_argument("--axial-shift-m", type=float, default=0.0, help="change of the gaps named by --axial-gap (m)")
+    e.add_argument("--axial-gap", default="all",
+                   help="which gaps --axial-shift-m changes: all (between layers), 1, 2, ... or out (to the photodiodes)")
+    e.add_argument("--tilt-neurons", type=float, nargs=2, default=(0.0, 0.0), metavar=("DX", "DY"),
+                   help="image motion of the focal field, neurons")
+    e.add_argument("--pupil-distance-m", type=float, default=None,
+                   help="sub-apertures this far in front of the lens (0: at the lens) instead of the paper's "
+                        "front focal plane (adds the lens's quadratic phase)")
+    e.add_argument("--rezero", action="store_true",
+                   help="score the argmax against the piston plus the measured piston bias")
     e.add_argument("--figures", type=Path, default=None, help="directory for the figures")
     e.add_argument("--json", type=Path, default=None, help="write the metrics as JSON")
     e.add_argument("--device", default="auto")
@@ -182,6 +209,39 @@ def add_sensor_commands(sub: argparse._SubParsersAction) -> None:
     x.add_argument("--refractive-index", type=float, default=1.46,
                    help="index of the mask material at the design wavelength (default 1.46, fused silica)")
     x.set_defaults(func=run_export)
+
+
+def add_pixel_arguments(parser: argparse.ArgumentParser, default: str | None) -> None:
+    """``--pixels`` and ``--subpixels`` (``default`` None: the sensor file's own model)."""
+    from .network import PIXEL_MODELS
+
+    parser.add_argument("--pixels", choices=PIXEL_MODELS, default=default,
+                        help="pixel model: square (physical pixels), point (the paper's one sample per neuron), "
+                             "block (plain m x m sampling, a cross-check)"
+                             + ("" if default else "; default: the model the sensor was trained in"))
+    parser.add_argument("--subpixels", type=int, default=None,
+                        help="samples per neuron side (default: 1 for point, else the file's or 2, where the "
+                             "square model is converged)")
+
+
+def pixel_model(args: argparse.Namespace, file_pixels: str | None = None, file_subpixels: int | None = None
+                ) -> tuple[str, int]:
+    """The ``(pixels, subpixels)`` asked for (falling back on a file's model), checked."""
+    pixels = args.pixels or file_pixels or "square"
+    if args.subpixels is not None:
+        subpixels = args.subpixels
+    elif pixels == "point":
+        subpixels = 1
+    elif file_pixels == pixels and file_subpixels is not None:
+        subpixels = file_subpixels
+    else:
+        subpixels = 2
+    if not 1 <= subpixels <= 16:
+        raise UserError(f"--subpixels must be an integer in 1..16, got {subpixels}")
+    if pixels == "point" and subpixels != 1:
+        raise UserError(f"--subpixels {subpixels} with --pixels point: the point model samples each neuron once; "
+                        "pass --pixels square for physical pixels")
+    return pixels, subpixels
 
 
 def parse_device(name: str) -> torch.device:
@@ -234,15 +294,35 @@ def run_train(args: argparse.Namespace) -> None:
     regions = RegionLayout.for_grid(args.grid, args.region_size, args.region_radius)
     check_finite("--layer-spacing-m", args.layer_spacing_m, 0.0, low_open=True,
                  fix="pass the gap between layers in metres (paper: 0.11)")
-    pad = minimum_pad_factor(telescope.grid_n, telescope.focal_pitch_m, telescope.wavelength_m, args.layer_spacing_m)
+    for flag in ("--shift-neurons", "--gap-error-m", "--image-motion-neurons", "--level-error", "--phase-noise-rad",
+                 "--wavelength-error-m"):
+        check_finite(flag, getattr(args, flag[2:].replace("-", "_")), 0.0,
+                     fix="pass a non-negative range (0 turns it off)")
+    init_sensor = None
+    if args.init_sensor is not None:
+        from .sensor_io import resolve_sensor, sensor_metadata
+
+        init_sensor = str(resolve_sensor(args.init_sensor))
+        sensor_metadata(init_sensor)  # a missing or corrupt file fails here, before any work
+    pixels, subpixels = pixel_model(args)
+    # Room for the light over the longest gap: the vaccinated gap error and the 1.25 mm axial study.
+    longest = args.layer_spacing_m + max(args.gap_error_m, 1.5e-3)
+    if args.pad_factor is not None:
+        pad = check_finite("--pad-factor", args.pad_factor, 1.0, fix="pass the window over the layer width, e.g. 2")
+    else:
+        pad = minimum_pad_factor(subpixels * telescope.grid_n, telescope.focal_pitch_m / subpixels,
+                                 telescope.wavelength_m, longest, at_least=2.0 if pixels == "point" else 1.0)
     net_cfg = NetworkConfig(n_layers=args.layers, layer_spacing_m=args.layer_spacing_m, regions=regions,
-                            pad_factor=pad)
+                            pad_factor=pad, pixels=pixels, subpixels=subpixels)
     cfg = TrainConfig(
         epochs=args.epochs, batch_size=args.batch_size, learning_rate=args.lr, cosine_decay=not args.no_cosine,
         loss=args.loss, ce_temperature=args.ce_temperature, edge_weight=args.edge_weight,
         efficiency_weight=args.efficiency_weight, init_phase_range=args.init_phase_range,
-        aberration_waves=args.aberration_waves,
+        init_sensor=init_sensor, aberration_waves=args.aberration_waves,
         aberration_groups=args.aberration_groups, samples_per_subrange=args.samples_per_subrange, seed=args.seed,
+        shift_neurons=args.shift_neurons, gap_error_m=args.gap_error_m,
+        image_motion_neurons=args.image_motion_neurons, level_error=args.level_error,
+        phase_noise_rad=args.phase_noise_rad, wavelength_error_m=args.wavelength_error_m,
     )
     result = train(telescope, net_cfg, cfg, device=device, checkpoint=checkpoint, resume=args.resume,
                    progress=not args.no_progress)
@@ -263,7 +343,15 @@ def run_train(args: argparse.Namespace) -> None:
         "seconds": result.seconds,
         "machine": machine_description(),
         "device": str(device),
+        "model": net_cfg.describe(),
     }
+    if init_sensor is not None:
+        from .sensor_io import sensor_metadata
+
+        source = sensor_metadata(init_sensor)
+        training["init_sensor"] = {"path": init_sensor, "sha256": source["sha256"],
+                                   "command": source["training"].get("command"),
+                                   "seconds": source["training"].get("seconds")}
     digest = save_network(result.network, args.out, metrics=metrics, training=training)
     summary = {"out": str(args.out), "sha256": digest, "seconds": round(result.seconds, 1)}
     if "evaluation" in metrics:
@@ -279,7 +367,8 @@ def run_evaluate(args: argparse.Namespace) -> None:
     from ._io import atomic_write_text
     from .evaluation import EvalConfig, evaluate
     from .report import write_evaluation_figures
-    from .sensor_io import load_sensor
+    from .sensor import PistonSensor
+    from .sensor_io import load_sensor, read_sensor_file, resolve_sensor
 
     check_seed("--seed", args.seed)
     if args.figures is not None:
@@ -287,14 +376,33 @@ def run_evaluate(args: argparse.Namespace) -> None:
     if args.json is not None:
         check_output("--json", args.json, example="metrics.json")
     device = parse_device(args.device)
+    path = resolve_sensor(args.sensor)
+    stored = read_sensor_file(path)["network"]  # a missing, corrupt or unknown sensor fails here
+    pixels, subpixels = pixel_model(args, stored.get("pixels", "point"), stored.get("subpixels", 1))
+    check_finite("--shift-neurons", args.shift_neurons)
+    check_finite("--axial-shift-m", args.axial_shift_m)
+    for t in args.tilt_neurons:
+        check_finite("--tilt-neurons", t)
+    if args.pupil_distance_m is not None:
+        check_finite("--pupil-distance-m", args.pupil_distance_m, 0.0, fix="pass the pupil-to-lens distance in metres")
     config = EvalConfig(samples=args.samples, seed=args.seed, aberration_waves=args.aberration_waves,
-                        shift_neurons=args.shift_neurons, shift_layer=args.shift_layer,
-                        axial_shift_m=args.axial_shift_m)
-    sensor = load_sensor(args.sensor, device=device)
+                        shift_neurons=args.shift_neurons, shift_layer=args.shift_layer, shift_axis=args.shift_axis,
+                        axial_shift_m=args.axial_shift_m, axial_gap=args.axial_gap,
+                        tilt_neurons=tuple(args.tilt_neurons), rezero=args.rezero)
+    sensor = load_sensor(path, device=device, pixels=pixels, subpixels=subpixels)
+    if args.pupil_distance_m is not None:
+        telescope = replace(sensor.network.telescope, pupil_distance_m=args.pupil_distance_m)
+        sensor = PistonSensor(sensor.network.clone(telescope=telescope), device=device)
+    # A layer or gap that does not exist, or a shift the pixel model cannot represent, fails before any work.
+    sensor.network.check_perturbation(config.perturbation(sensor.network.config.n_layers))
     result = evaluate(sensor, config)
     m = result.metrics
-    print(f"accuracy {m['accuracy']:.4f}  RMSE {m['rmse_waves']:.4f} (wrapped {m['rmse_wrapped_waves']:.4f})  "
-          f"MAE {m['mae_waves']:.4f} (wrapped {m['mae_wrapped_waves']:.4f})  waves")
+    print(f"{sensor.network.config.describe()}: accuracy {m['accuracy']:.4f}  RMSE {m['rmse_waves']:.4f} "
+          f"(wrapped {m['rmse_wrapped_waves']:.4f})  MAE {m['mae_waves']:.4f} (wrapped {m['mae_wrapped_waves']:.4f})"
+          "  waves")
+    print(f"piston bias {m['piston_bias_waves']:+.4f} waves; accuracy re-zeroed {m['accuracy_rezeroed']:.4f}")
+    print(f"light on the regions {m['light_on_regions'] * 100:.2f} %  modulation {m['modulation_mean']:.3f}  "
+          f"crb_ratio {m['crb_ratio']:.2f}")
     print(f"continuous readout RMSE {m['continuous_rmse_waves']:.2e} waves without noise; "
           f"bin-centre floor {m['bin_floor_rmse_waves']:.4f}")
     for row in m["photon_noise"]:

@@ -26,6 +26,7 @@ import torch
 from ._checks import require_in_range, require_int, require_non_negative, require_real
 from .data import bin_center_waves, label_of, wrap_waves
 from .readout import cramer_rao_rms_waves, fit_phase, poisson_weights
+from .perturbation import Perturbation
 from .sensor import PistonSensor
 
 BIN_FLOOR_RMSE_WAVES = 0.1 / math.sqrt(12)
@@ -39,9 +40,17 @@ class EvalConfig:
         samples: Test pistons, spread equally over the subranges (paper: 2000).
         seed: Seed of pistons, aberrations and photon noise.
         aberration_waves: RMS Zernike aberration per sub-aperture, drawn per sample.
-        shift_neurons: Lateral shift of one layer along x, in neurons.
+        shift_neurons: Lateral shift of one layer, in neurons (whole neurons in the point model,
+            multiples of ``1 / subpixels`` in the block model, any value with square pixels).
         shift_layer: Index of the shifted layer (0 = the focal-plane layer).
-        axial_shift_m: Change of every gap between successive layers, metres.
+        shift_axis: ``"x"`` (along the baseline) or ``"y"`` (across it).
+        axial_shift_m: Change of the gaps named by ``axial_gap``, metres.
+        axial_gap: ``"all"`` (every gap between layers, the paper's Fig. 6), ``"1"``, ``"2"``, ...
+            (the gap after that layer) or ``"out"`` (last layer to the photodiodes).
+        tilt_neurons: ``(dx, dy)`` image motion of the focal field, neurons.
+        rezero: Also score the argmax against the piston plus the measured piston bias (a
+            sensor re-zeroed on the bench: the bias of a layer-1 or image shift along the
+            baseline is a zero-point error, not a failure).
         photon_counts: Photons entering the telescope per reading, for the noise study.
         batch: Samples per brute-force batch when aberrations are drawn per sample.
     """
@@ -49,23 +58,60 @@ class EvalConfig:
     samples: int = 2000
     seed: int = 1
     aberration_waves: float = 0.0
-    shift_neurons: int = 0
+    shift_neurons: float = 0.0
     shift_layer: int = 1
+    shift_axis: str = "x"
     axial_shift_m: float = 0.0
+    axial_gap: str = "all"
+    tilt_neurons: tuple[float, float] = (0.0, 0.0)
+    rezero: bool = False
     photon_counts: tuple[float, ...] = (1e3, 1e4, 1e5, 1e6)
     batch: int = 8
 
     def __post_init__(self) -> None:
         require_int("samples", self.samples, minimum=10)
         require_in_range("aberration_waves", self.aberration_waves, 0.0, 0.5)
-        require_int("shift_neurons", self.shift_neurons, minimum=-50, maximum=50)
+        require_in_range("shift_neurons", self.shift_neurons, -50.0, 50.0)
         require_int("shift_layer", self.shift_layer, minimum=0)
+        if self.shift_axis not in ("x", "y"):
+            raise ValueError(f"shift_axis must be 'x' (along the baseline) or 'y', got {self.shift_axis!r}")
         require_real("axial_shift_m", self.axial_shift_m)
         if abs(self.axial_shift_m) > 0.05:
             raise ValueError(f"axial_shift_m must be within +-0.05 m, got {self.axial_shift_m}")
+        if self.axial_gap != "all" and self.axial_gap != "out" and not self.axial_gap.isdigit():
+            raise ValueError(f"axial_gap must be 'all', 'out' or a layer number 1, 2, ..., got {self.axial_gap!r}")
+        if len(self.tilt_neurons) != 2:
+            raise ValueError(f"tilt_neurons must be a (dx, dy) pair in neurons, got {self.tilt_neurons!r}")
+        for t in self.tilt_neurons:
+            require_in_range("tilt_neurons entry", t, -50.0, 50.0)
         for n in self.photon_counts:
             require_non_negative("photon_counts entry", n)
         require_int("batch", self.batch, minimum=1)
+
+    def perturbation(self, n_layers: int) -> Perturbation:
+        """The bench state this configuration describes, for a network of ``n_layers`` layers."""
+        if self.shift_layer >= n_layers:
+            raise ValueError(f"shift_layer {self.shift_layer} does not exist; the network has layers "
+                             f"0..{n_layers - 1}")
+        shifts = [(0.0, 0.0)] * n_layers
+        if self.shift_neurons:
+            shifts[self.shift_layer] = (0.0, self.shift_neurons) if self.shift_axis == "x" else (self.shift_neurons, 0.0)
+        gaps = [0.0] * n_layers
+        if self.axial_shift_m:
+            if self.axial_gap == "all":
+                gaps[:-1] = [self.axial_shift_m] * (n_layers - 1)
+            elif self.axial_gap == "out":
+                gaps[-1] = self.axial_shift_m
+            else:
+                gap = int(self.axial_gap)
+                if not 1 <= gap <= n_layers - 1:
+                    raise ValueError(f"axial_gap {gap} does not exist; the gaps between layers are 1..{n_layers - 1} "
+                                     "(and 'out' to the photodiodes)")
+                gaps[gap - 1] = self.axial_shift_m
+        dx, dy = self.tilt_neurons
+        return Perturbation(layer_shifts_neurons=tuple(shifts) if self.shift_neurons else (),
+                            gap_errors_m=tuple(gaps) if self.axial_shift_m else (),
+                            image_shift_neurons=(float(dy), float(dx)))
 
 
 @dataclass
@@ -80,16 +126,12 @@ class EvalResult:
 
 
 def configure_misalignment(sensor: PistonSensor, config: EvalConfig) -> PistonSensor:
-    """A copy of ``sensor`` with the misalignment of ``config`` applied (or ``sensor`` itself)."""
-    if config.shift_neurons == 0 and config.axial_shift_m == 0:
+    """A copy of ``sensor`` with the bench state of ``config`` applied (or ``sensor`` itself)."""
+    perturbation = config.perturbation(sensor.network.config.n_layers)
+    if perturbation.is_nominal:
         return sensor
-    m = sensor.network.config.n_layers
-    if config.shift_layer >= m:
-        raise ValueError(f"shift_layer {config.shift_layer} does not exist; the network has layers 0..{m - 1}")
     network = sensor.network.clone()
-    gaps = tuple([config.axial_shift_m] * (m - 1) + [0.0])
-    shifts = {config.shift_layer: (0, config.shift_neurons)} if config.shift_neurons else {}
-    network.set_misalignment(shifts, gaps)
+    network.set_perturbation(perturbation)
     return PistonSensor(network, device=sensor.device, dtype=sensor.dtype)
 
 
@@ -112,7 +154,7 @@ def region_energies_for(sensor: PistonSensor, waves: torch.Tensor, aberration_wa
     brute force, one pass per sample (cheaper than two passes per distinct realisation).
     """
     if aberration_waves == 0:
-        return sensor.calibrate().energies(2 * math.pi * waves.to(sensor.device)).cpu()
+        return sensor.calibrate().energies(sensor.phase_rad(waves * sensor.wavelength_m).to(sensor.device)).cpu()
     out = []
     for start in range(0, waves.numel(), batch):
         chunk = waves[start:start + batch]
@@ -143,23 +185,48 @@ def classification_metrics(true_waves: torch.Tensor, energies: torch.Tensor) -> 
     }
 
 
+def measured_piston_bias_waves(sensor: PistonSensor, device_under_test: PistonSensor, waves: torch.Tensor) -> float:
+    """Zero-point error of a perturbed sensor: the circular mean, over ``waves``, of what the design's
+    calibration reads from the perturbed sensor's (noise-free, unaberrated) energies, minus the truth."""
+    nominal = sensor.calibrate()
+    nominal = type(nominal)(nominal.a.cpu(), nominal.b.cpu(), nominal.c.cpu())
+    energies = device_under_test.calibrate().energies(device_under_test.phase_rad(waves * sensor.wavelength_m)).cpu()
+    error = fit_phase(energies, nominal) - 2 * math.pi * waves
+    return math.atan2(torch.sin(error).mean().item(), torch.cos(error).mean().item()) / (2 * math.pi)
+
+
 def evaluate(sensor: PistonSensor, config: EvalConfig | None = None) -> EvalResult:
-    """Evaluate ``sensor`` on a freshly drawn test set; see the module docstring."""
+    """Evaluate ``sensor`` on a freshly drawn test set; see the module docstring.
+
+    Besides the paper's metrics, ``metrics`` holds the photon budget of the device under test:
+    ``light_on_regions`` (fraction of the entering light on the photodiodes), ``modulation_mean``,
+    ``crb_ratio`` (the Cramer-Rao bound of the continuous readout over the ideal two-beam limit
+    ``1 / (2 pi sqrt(N))`` waves; independent of N for Poisson light), ``piston_bias_waves`` (the
+    zero-point error under the configured bench state, read with the design's calibration) and
+    ``accuracy_rezeroed`` (argmax accuracy against the piston plus that bias).
+    """
     config = config or EvalConfig()
     gen = torch.Generator().manual_seed(config.seed)
     device_under_test = configure_misalignment(sensor, config)
     k = device_under_test.n_regions
     waves = draw_test_pistons(config.samples, k, gen)
     energies = region_energies_for(device_under_test, waves, config.aberration_waves, gen, config.batch)
-    metrics = classification_metrics(waves, energies)
-    calibration = device_under_test.calibrate()
+    bias = 0.0 if device_under_test is sensor else measured_piston_bias_waves(sensor, device_under_test, waves)
+    truth = wrap_waves(waves + bias) if config.rezero else waves
+    metrics = classification_metrics(truth, energies)
+    metrics["piston_bias_waves"] = bias
+    metrics["accuracy_rezeroed"] = (energies.argmax(-1) == label_of(waves + bias, k)).double().mean().item()
+    metrics["accuracy_raw"] = (energies.argmax(-1) == label_of(waves, k)).double().mean().item()
+    calibration = device_under_test.calibrate()  # calibrated in place: the bias is part of it
     calibration = type(calibration)(calibration.a.cpu(), calibration.b.cpu(), calibration.c.cpu())
     phi = fit_phase(energies, calibration)
     cont_err = wrap_waves(phi / (2 * math.pi) - waves)
     metrics["continuous_rmse_waves"] = cont_err.pow(2).mean().sqrt().item()
     metrics["continuous_mae_waves"] = cont_err.abs().mean().item()
-    metrics["light_on_regions_mean"] = energies.sum(-1).mean().item()
+    metrics["light_on_regions"] = energies.sum(-1).mean().item()
     metrics["modulation_mean"] = calibration.modulation.mean().item()
+    # Poisson light: the bound scales as 1 / sqrt(N), so its ratio to 1 / (2 pi sqrt(N)) is read at N = 1.
+    metrics["crb_ratio"] = cramer_rao_rms_waves(calibration, 1.0) * 2 * math.pi
     noise = []
     for photons in config.photon_counts:
         counts = torch.poisson(energies * photons, generator=gen)
@@ -167,15 +234,19 @@ def evaluate(sensor: PistonSensor, config: EvalConfig | None = None) -> EvalResu
         err_n = wrap_waves(phi_n / (2 * math.pi) - waves)
         noise.append({
             "photons": photons,
-            "accuracy": (counts.argmax(-1) == label_of(waves, k)).double().mean().item(),
+            "accuracy": (counts.argmax(-1) == label_of(truth, k)).double().mean().item(),
             "continuous_rmse_waves": err_n.pow(2).mean().sqrt().item(),
             "cramer_rao_rms_waves": cramer_rao_rms_waves(calibration, photons),
         })
     metrics["photon_noise"] = noise
+    net_cfg = sensor.network.config
     metrics["config"] = {
         "samples": config.samples, "seed": config.seed, "aberration_waves": config.aberration_waves,
-        "shift_neurons": config.shift_neurons, "shift_layer": config.shift_layer,
-        "axial_shift_m": config.axial_shift_m,
+        "shift_neurons": config.shift_neurons, "shift_layer": config.shift_layer, "shift_axis": config.shift_axis,
+        "axial_shift_m": config.axial_shift_m, "axial_gap": config.axial_gap,
+        "tilt_neurons": list(config.tilt_neurons), "rezero": config.rezero,
+        "pixels": net_cfg.pixels, "subpixels": net_cfg.subpixels,
+        "pupil_distance_m": sensor.network.telescope.pupil_distance_m,
     }
-    return EvalResult(metrics=metrics, true_waves=waves, true_labels=label_of(waves, k), energies=energies,
+    return EvalResult(metrics=metrics, true_waves=truth, true_labels=label_of(truth, k), energies=energies,
                       extras={"calibration": calibration, "sensor": device_under_test})

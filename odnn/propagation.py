@@ -41,25 +41,26 @@ def minimum_pad_factor(n: int, pitch_m: float, wavelength_m: float, distance_m: 
                        at_least: float = 2.0) -> float:
     """Smallest pad factor (a multiple of 0.25, at least ``at_least``) that passes :func:`check_padding`."""
     spread_m = max_diffraction_spread_m(pitch_m, wavelength_m, distance_m)
-    return max(at_least, math.ceil((1 + 2 * spread_m / (n * pitch_m)) * 4) / 4)
+    return max(at_least, math.ceil((1 + spread_m / (n * pitch_m)) * 4 + 1e-9) / 4)
 
 
 def check_padding(n: int, pitch_m: float, wavelength_m: float, distance_m: float, pad_factor: float) -> None:
-    """Raise ``ValueError`` if zero padding cannot hold the light spreading over ``distance_m``.
+    """Raise ``ValueError`` if light can wrap around the padded FFT window onto the ``n``-sample field.
 
-    The padded window must leave, on each side of the ``n``-sample field, at least the lateral
-    reach of the steepest propagating wave the grid can carry; otherwise light from the field's
-    edge wraps around the periodic FFT window.
+    The FFT makes the propagation periodic with the padded window's width ``P``. Light from a
+    point of the ``n``-sample field can reach the (cropped) field again through the periodic
+    copy only after travelling ``P - n`` samples sideways, so the window is wrap-free when ``P - n``
+    exceeds the lateral reach of the steepest wave the grid carries (:func:`max_diffraction_spread_m`).
     """
-    margin_m = (pad_factor - 1) * n * pitch_m / 2
+    n_padded = round(n * pad_factor)
     spread_m = max_diffraction_spread_m(pitch_m, wavelength_m, distance_m)
-    if spread_m > margin_m:
-        needed = 1 + 2 * spread_m / (n * pitch_m)
+    if spread_m >= (n_padded - n) * pitch_m:
+        needed = 1 + spread_m / (n * pitch_m)
         raise ValueError(
-            f"pad_factor={pad_factor} leaves a margin of {margin_m * 1e3:.3g} mm per side, but light "
-            f"spreads up to {spread_m * 1e3:.3g} mm over distance_m={distance_m} (grid pitch "
-            f"{pitch_m} m, wavelength {wavelength_m} m); increase pad_factor to at least "
-            f"{math.ceil(needed * 4) / 4} or shorten the distance"
+            f"pad_factor={pad_factor} pads {n} samples to {n_padded}, but light spreads up to "
+            f"{spread_m * 1e3:.3g} mm over distance_m={distance_m} (grid pitch {pitch_m} m, wavelength "
+            f"{wavelength_m} m) and would wrap around the {n_padded * pitch_m * 1e3:.3g} mm window; increase "
+            f"pad_factor to at least {math.ceil(needed * 4 + 1e-9) / 4} or shorten the distance"
         )
 
 
@@ -74,11 +75,11 @@ def _validate(n: int, pitch_m: float, wavelength_m: float, distance_m: float, pa
     return round(n * pad_factor)
 
 
-@lru_cache(maxsize=64)
-def _transfer_function_cpu64(
+def build_transfer_function_cpu64(
     n_padded: int, pitch_m: float, wavelength_m: float, distance_m: float, band_limit: bool
 ) -> torch.Tensor:
-    """Angular-spectrum transfer function in complex128 on the CPU, fftshift-free layout."""
+    """Angular-spectrum transfer function in complex128 on the CPU, fftshift-free layout (not cached:
+    :func:`transfer_function` caches it; perturbed gaps and wavelengths call this directly)."""
     f = torch.fft.fftfreq(n_padded, d=pitch_m, dtype=torch.float64)  # cycles / m, FFT order
     fy, fx = torch.meshgrid(f, f, indexing="ij")
     k = 2 * math.pi / wavelength_m
@@ -93,6 +94,9 @@ def _transfer_function_cpu64(
         f_limit = 1.0 / (wavelength_m * math.sqrt((2 * df * abs(distance_m)) ** 2 + 1))
         h = h * ((fx.abs() <= f_limit) & (fy.abs() <= f_limit))
     return h
+
+
+_transfer_function_cpu64 = lru_cache(maxsize=64)(build_transfer_function_cpu64)
 
 
 def band_limit_active(n: int, pitch_m: float, wavelength_m: float, distance_m: float, pad_factor: float = 2.0) -> bool:
@@ -297,6 +301,7 @@ __all__ = [
     "angular_spectrum",
     "apply_transfer_function",
     "band_limit_active",
+    "build_transfer_function_cpu64",
     "centered_coordinates",
     "check_padding",
     "crop_to",

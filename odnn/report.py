@@ -205,7 +205,7 @@ def _report_markdown(r: dict) -> str:
               f"{row['accuracy'] * 100:.2f} % |" for row in c["photon_noise"]]
     lines += [
         "",
-        f"- Light on the ten regions: {c['light_on_regions_mean'] * 100:.1f} % of the light entering; mean "
+        f"- Light on the ten regions: {c['light_on_regions'] * 100:.1f} % of the light entering; mean "
         f"fringe modulation of the regions {c['modulation_mean']:.2f}.",
         "- Lateral shift: the paper does not say which layer moved; every layer is shown, shifted by one "
         "neuron along x (the vacated column is an unpatterned substrate).",

@@ -17,11 +17,13 @@ realisation; pistons are ``(batch,)`` or ``(batch, T)`` phases in radians.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 
 import torch
 
 from .network import DiffractiveNetwork
+from .perturbation import Perturbation
 from .telescope import Telescope
 
 
@@ -66,6 +68,11 @@ class SensorResponse:
 class PistonSensor:
     """A two-aperture telescope feeding a diffractive network, read out by its regions.
 
+    The telescope samples the focal field where the network's pixel model wants it
+    (:attr:`DiffractiveNetwork.input_sampling`). The network's :attr:`~DiffractiveNetwork.perturbation`
+    (or one given per call) applies to both: image motion and detuning to the telescope, the rest
+    to the layers.
+
     Args:
         network: The trained (or untrained) network; its telescope config defines the optics.
         device: Torch device for the optics (defaults to the network's device).
@@ -85,8 +92,17 @@ class PistonSensor:
             )
         self.device = torch.device(device) if device is not None else network.phase.device
         self.network = network.to(self.device)
-        self.telescope = Telescope(network.telescope, dtype=dtype, device=self.device)
         self.dtype = dtype
+        self._telescopes: dict[float, Telescope] = {}
+        self.telescope = self.telescope_at(network.telescope.wavelength_m)
+
+    def telescope_at(self, wavelength_m: float) -> Telescope:
+        """The telescope sampled for the network, at a wavelength (cached; the design's by default)."""
+        if wavelength_m not in self._telescopes:
+            config = replace(self.network.telescope, wavelength_m=wavelength_m)
+            self._telescopes[wavelength_m] = Telescope(config, dtype=self.dtype, device=self.device,
+                                                       sampling=self.network.input_sampling)
+        return self._telescopes[wavelength_m]
 
     @property
     def n_regions(self) -> int:
@@ -95,19 +111,45 @@ class PistonSensor:
 
     @property
     def wavelength_m(self) -> float:
-        """Wavelength in metres."""
+        """Design wavelength in metres."""
         return self.network.telescope.wavelength_m
 
-    def phase_rad(self, differential_piston_m: torch.Tensor) -> torch.Tensor:
-        """Piston phase ``2 pi p / lambda`` (float64) of a differential piston in metres."""
-        return torch.as_tensor(differential_piston_m, dtype=torch.float64) * (2 * math.pi / self.wavelength_m)
+    def wavelength_of(self, perturbation: Perturbation | None = None) -> float:
+        """Wavelength of the light under ``perturbation`` (default: the network's)."""
+        p = self.network.perturbation if perturbation is None else perturbation
+        return self.wavelength_m if p.wavelength_m is None else p.wavelength_m
 
-    def subaperture_outputs(self, aberrations_m: torch.Tensor | None = None) -> torch.Tensor:
-        """Output fields ``(batch, 2, N, N)`` of each sub-aperture alone (two network passes each)."""
-        return self.network(self.telescope.subaperture_fields(aberrations_m))
+    def phase_rad(self, differential_piston_m: torch.Tensor, perturbation: Perturbation | None = None) -> torch.Tensor:
+        """Piston phase ``2 pi p / lambda`` (float64) of a differential piston in metres, at the
+        wavelength of ``perturbation`` (default: the network's)."""
+        return torch.as_tensor(differential_piston_m, dtype=torch.float64) * (
+            2 * math.pi / self.wavelength_of(perturbation))
+
+    def subaperture_fields(self, aberrations_m: torch.Tensor | None = None,
+                           perturbation: Perturbation | Sequence[Perturbation] | None = None) -> torch.Tensor:
+        """Focal fields ``(batch, 2, n, n)`` of each sub-aperture alone, with the image motion and
+        wavelength of ``perturbation`` (one, or one per aberration realisation)."""
+        dx = self.network.telescope.focal_pitch_m
+        if perturbation is None or isinstance(perturbation, Perturbation):
+            p = self.network.perturbation if perturbation is None else perturbation
+            shift = tuple(s * dx for s in p.image_shift_neurons)
+            return self.telescope_at(self.wavelength_of(p)).subaperture_fields(aberrations_m, shift)
+        draws = list(perturbation)
+        if aberrations_m is not None and aberrations_m.shape[0] != len(draws):
+            raise ValueError(f"{len(draws)} perturbations for {aberrations_m.shape[0]} aberration realisations; "
+                             "give one per realisation")
+        return torch.cat([
+            self.telescope_at(self.wavelength_of(p)).subaperture_fields(
+                None if aberrations_m is None else aberrations_m[i:i + 1], tuple(s * dx for s in p.image_shift_neurons))
+            for i, p in enumerate(draws)])
+
+    def subaperture_outputs(self, aberrations_m: torch.Tensor | None = None,
+                            perturbation: Perturbation | Sequence[Perturbation] | None = None) -> torch.Tensor:
+        """Output fields ``(batch, 2, n, n)`` of each sub-aperture alone (two network passes each)."""
+        return self.network(self.subaperture_fields(aberrations_m, perturbation), perturbation)
 
     def response_from_outputs(self, outputs: torch.Tensor) -> SensorResponse:
-        """Calibrated :class:`SensorResponse` from sub-aperture outputs ``(batch, 2, N, N)``."""
+        """Calibrated :class:`SensorResponse` from sub-aperture outputs ``(batch, 2, n, n)``."""
         masks = self.network.region_masks.to(torch.float64)
         o0 = outputs[:, 0].to(torch.complex128)
         o1 = outputs[:, 1].to(torch.complex128)
@@ -118,16 +160,21 @@ class PistonSensor:
         return SensorResponse(a, b, c)
 
     @torch.no_grad()
-    def calibrate(self, aberrations_m: torch.Tensor | None = None) -> SensorResponse:
-        """Exact response to every piston for each aberration realisation (or none)."""
-        return self.response_from_outputs(self.subaperture_outputs(aberrations_m))
+    def calibrate(self, aberrations_m: torch.Tensor | None = None,
+                  perturbation: Perturbation | Sequence[Perturbation] | None = None) -> SensorResponse:
+        """Exact response to every piston phase (at the light's wavelength) for each aberration
+        realisation (or none)."""
+        return self.response_from_outputs(self.subaperture_outputs(aberrations_m, perturbation))
 
     def output_field(self, differential_piston_m: torch.Tensor, aberrations_m: torch.Tensor | None = None
                      ) -> torch.Tensor:
-        """Brute force: propagate the combined focal field, ``(batch, N, N)`` output field."""
+        """Brute force: propagate the combined focal field, ``(batch, n, n)`` output field."""
         p = torch.as_tensor(differential_piston_m, dtype=torch.float64).reshape(-1)
         pistons = torch.stack([torch.zeros_like(p), p], dim=1)
-        return self.network(self.telescope.focal_field(pistons, aberrations_m))
+        bench = self.network.perturbation
+        shift = tuple(s * self.network.telescope.focal_pitch_m for s in bench.image_shift_neurons)
+        focal = self.telescope_at(self.wavelength_of(bench)).focal_field(pistons, aberrations_m, shift)
+        return self.network(focal)
 
     def region_energies(self, differential_piston_m: torch.Tensor, aberrations_m: torch.Tensor | None = None
                         ) -> torch.Tensor:

@@ -3,8 +3,10 @@
 A sensor file is a ``torch.save`` dictionary holding only tensors and plain values (loaded
 with ``weights_only=True``):
 
-* ``format`` = ``"odnn-sensor"``, ``format_version`` = 1;
-* ``telescope`` and ``network``: the full configurations (dicts of SI values);
+* ``format`` = ``"odnn-sensor"``, ``format_version`` = 2 (1 is read too);
+* ``telescope`` and ``network``: the full configurations (dicts of SI values), including the
+  pixel model the sensor was trained in (``pixels``, ``subpixels``; version-1 files predate them
+  and were all trained in the paper's point model);
 * ``levels``: ``(M, N, N)`` uint8 fabrication levels (the phases are ``2 pi q / L``);
 * ``amplitude``: ``(M, N, N)`` float32 transmissions, or ``None`` for phase-only networks;
 * ``metrics``, ``training``: what the training command measured and how it was run;
@@ -17,7 +19,7 @@ import hashlib
 import json
 import math
 import os
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -31,17 +33,42 @@ from .sensor import PistonSensor
 from .telescope import TelescopeConfig
 
 FORMAT = "odnn-sensor"
-FORMAT_VERSION = 1
-SHIPPED_SENSOR = "sensor_paper.pt"
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
 
 
 class SensorFileError(ValueError):
     """A sensor file that is missing, corrupt, truncated, of another format or mismatched."""
 
 
-def shipped_sensor_path() -> Path:
-    """Path of the trained sensor shipped with the package."""
-    return Path(str(resources.files("odnn") / "data" / SHIPPED_SENSOR))
+#: The sensors shipped with the package, by name. ``paper-model`` is the first-round sensor, trained in
+#: the paper's point model (one sample per neuron, perfect alignment); the reproduction reads it.
+SHIPPED_SENSORS = {"paper-model": "sensor_paper.pt"}
+#: The name :func:`load_sensor` and the environment use when given no sensor.
+DEFAULT_SENSOR = "paper-model"
+
+
+def shipped_sensor_path(name: str = DEFAULT_SENSOR) -> Path:
+    """Path of a sensor shipped with the package (by default the one everything uses).
+
+    Raises:
+        SensorFileError: ``name`` is not one of :data:`SHIPPED_SENSORS`.
+    """
+    if name not in SHIPPED_SENSORS:
+        raise SensorFileError(f"no shipped sensor is named {name!r}; the names are "
+                              f"{', '.join(sorted(SHIPPED_SENSORS))} (or pass a sensor file's path)")
+    return Path(str(resources.files("odnn") / "data" / SHIPPED_SENSORS[name]))
+
+
+def resolve_sensor(path_or_name: str | os.PathLike[str] | None) -> Path:
+    """A sensor file's path from a path, a shipped name (:data:`SHIPPED_SENSORS`) or ``None`` (the
+    default shipped sensor). An existing file wins over a name."""
+    if path_or_name is None:
+        return shipped_sensor_path()
+    path = Path(path_or_name)
+    if not path.exists() and str(path_or_name) in SHIPPED_SENSORS:
+        return shipped_sensor_path(str(path_or_name))
+    return path
 
 
 def _checksum(telescope: dict, network: dict, levels: torch.Tensor, amplitude: torch.Tensor | None) -> str:
@@ -102,6 +129,8 @@ def _telescope_from_dict(d: dict) -> TelescopeConfig:
 def _network_from_dict(d: dict) -> NetworkConfig:
     d = dict(d)
     d["regions"] = RegionLayout(**d["regions"])
+    d.setdefault("pixels", "point")  # version-1 files: every one was trained in the point model
+    d.setdefault("subpixels", 1)
     return NetworkConfig(**d)
 
 
@@ -123,10 +152,10 @@ def read_sensor_file(path: str | os.PathLike[str]) -> dict:
         ) from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise SensorFileError(f"{path} is not an odnn sensor file (format {FORMAT!r} missing)")
-    if payload.get("format_version") != FORMAT_VERSION:
+    if payload.get("format_version") not in READABLE_VERSIONS:
         raise SensorFileError(
             f"{path} has sensor format version {payload.get('format_version')!r}; this odnn reads "
-            f"version {FORMAT_VERSION}"
+            f"versions {', '.join(map(str, READABLE_VERSIONS))}"
         )
     for key in ("telescope", "network", "levels", "sha256"):
         if key not in payload:
@@ -137,13 +166,21 @@ def read_sensor_file(path: str | os.PathLike[str]) -> dict:
     return payload
 
 
-def load_network(path: str | os.PathLike[str] | None = None, device: torch.device | str | None = None
-                 ) -> DiffractiveNetwork:
-    """Rebuild the network stored in a sensor file (default: the shipped sensor)."""
-    payload = read_sensor_file(path if path is not None else shipped_sensor_path())
+def load_network(path: str | os.PathLike[str] | None = None, device: torch.device | str | None = None,
+                 pixels: str | None = None, subpixels: int | None = None) -> DiffractiveNetwork:
+    """Rebuild the network stored in a sensor file (a path, a shipped name, or None: the default
+    shipped sensor), in the pixel model it was trained in unless ``pixels`` / ``subpixels`` say
+    otherwise (the layers are the same; only the optics that reads them changes)."""
+    path = resolve_sensor(path)
+    payload = read_sensor_file(path)
     try:
         telescope = _telescope_from_dict(payload["telescope"])
         config = _network_from_dict(payload["network"])
+        if pixels is not None or subpixels is not None:
+            pixels = config.pixels if pixels is None else pixels
+            if subpixels is None:  # the file's sampling, or 2 (converged) when leaving the point model
+                subpixels = 1 if pixels == "point" else (2 if config.pixels == "point" else config.subpixels)
+            config = replace(config, pixels=pixels, subpixels=subpixels)
     except (TypeError, KeyError, ValueError) as exc:
         raise SensorFileError(f"sensor file {path} holds an invalid configuration: {exc}") from None
     n = telescope.grid_n
@@ -169,17 +206,23 @@ def load_sensor(
     device: torch.device | str | None = None,
     dtype: torch.dtype = torch.complex64,
     expect_telescope: TelescopeConfig | None = None,
+    pixels: str | None = None,
+    subpixels: int | None = None,
 ) -> PistonSensor:
     """Load a trained sensor (default: the one shipped with the package).
 
     Args:
-        path: A sensor file written by :func:`save_network` (``piston train-odnn``).
+        path: A sensor file written by :func:`save_network` (``piston train-odnn``), or the name
+            of a shipped one (:data:`SHIPPED_SENSORS`).
         device: Torch device.
         dtype: Complex dtype of the optics.
         expect_telescope: If given, raise :class:`SensorFileError` unless the file was trained
             for exactly this telescope geometry.
+        pixels: Read the layers in this pixel model instead of the one they were trained in.
+        subpixels: ... with this many samples per neuron side (default: the file's, or 2 when
+            moving a point-model sensor to physical pixels).
     """
-    network = load_network(path, device)
+    network = load_network(path, device, pixels, subpixels)
     if expect_telescope is not None and network.telescope != expect_telescope:
         raise SensorFileError(
             f"sensor file {path} was trained for another telescope geometry ({network.telescope}) "
@@ -190,6 +233,6 @@ def load_sensor(
 
 def sensor_metadata(path: str | os.PathLike[str] | None = None) -> dict:
     """The ``metrics`` and ``training`` records of a sensor file (default: the shipped one)."""
-    payload = read_sensor_file(path if path is not None else shipped_sensor_path())
+    payload = read_sensor_file(resolve_sensor(path))
     return {"metrics": payload.get("metrics", {}), "training": payload.get("training", {}),
             "sha256": payload["sha256"]}

@@ -29,6 +29,7 @@ import torch
 
 from ._checks import require_int, require_non_negative, require_positive, require_real
 from .fourier import centered_coordinates, centered_fft2
+from .propagation import pad_to
 from .zernike import DEFAULT_NOLL_INDICES, random_zernike_coefficients, zernike_basis
 
 
@@ -48,6 +49,11 @@ class TelescopeConfig:
             each pixel's transmission is its covered area fraction, so results change
             smoothly with sub-pixel geometry.
         noll_indices: Zernike modes available for aberrations (paper: Noll 2..15).
+        pupil_distance_m: Distance from the sub-apertures to the lens, metres. ``None`` (the
+            paper's model) puts them in the front focal plane, where the focal field is a pure
+            Fourier transform; any other distance ``d`` adds the quadratic phase
+            ``pi (1 - d / f) rho^2 / (lambda f)`` at focal radius ``rho`` (Goodman, *Introduction
+            to Fourier Optics*, eq. 5-19); ``0`` is sub-apertures at the lens (2.6 rad at 1 mm).
     """
 
     wavelength_m: float = 600e-9
@@ -58,8 +64,11 @@ class TelescopeConfig:
     focal_pitch_m: float = 15e-6
     supersample: int = 8
     noll_indices: tuple[int, ...] = field(default=DEFAULT_NOLL_INDICES)
+    pupil_distance_m: float | None = None
 
     def __post_init__(self) -> None:
+        if self.pupil_distance_m is not None:
+            require_non_negative("pupil_distance_m", self.pupil_distance_m, "m")
         require_positive("wavelength_m", self.wavelength_m, "m", "The paper uses 600e-9.")
         require_positive("focal_length_m", self.focal_length_m, "m", "The paper uses 2.0.")
         require_positive("focal_pitch_m", self.focal_pitch_m, "m", "The paper uses 15e-6.")
@@ -184,16 +193,40 @@ def circular_aperture(
     return inside.to(x_m.dtype).mean(dim=(-2, -1))
 
 
+@dataclass(frozen=True)
+class FieldSampling:
+    """A centred square grid of focal-plane samples: sample ``i`` sits at ``(i - n // 2) * pitch_m +
+    offset_m`` along x and along y (metres).
+
+    The point model of the network samples the focal field once per neuron (``n = grid_n``,
+    ``pitch_m = focal_pitch_m``); physical pixels sample it finer, over a padded window.
+    """
+
+    n: int
+    pitch_m: float
+    offset_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        require_int("n", self.n, minimum=2)
+        require_positive("pitch_m", self.pitch_m, "m")
+        require_real("offset_m", self.offset_m)
+
+
 class Telescope:
     """A sparse-aperture telescope that produces focal fields on the first layer's grid.
 
     Pupil masks and Zernike bases are computed once per instance (on ``device`` in
-    ``real_dtype``) and reused by every call.
+    ``real_dtype``), on the smallest centred square of the pupil grid that holds every
+    sub-aperture, and reused by every call; fields are that pupil zero-padded to the full grid
+    and Fourier transformed, so any focal sampling is exact (no interpolation).
 
     Args:
         config: Geometry; the paper's two-aperture system by default.
         dtype: Complex dtype of the fields (``torch.complex64`` or ``torch.complex128``).
         device: Torch device for cached maps and outputs.
+        sampling: Focal-plane samples to produce (default: one per neuron of ``config``, i.e.
+            ``grid_n`` samples at ``focal_pitch_m``). The pupil is sampled at
+            ``lambda f / (n pitch)`` so that the FFT lands on exactly these samples.
     """
 
     def __init__(
@@ -201,6 +234,7 @@ class Telescope:
         config: TelescopeConfig | None = None,
         dtype: torch.dtype = torch.complex64,
         device: torch.device | str | None = None,
+        sampling: FieldSampling | None = None,
     ) -> None:
         if dtype not in (torch.complex64, torch.complex128):
             raise ValueError(f"dtype must be torch.complex64 or torch.complex128, got {dtype}")
@@ -209,19 +243,31 @@ class Telescope:
         self.real_dtype = torch.float32 if dtype == torch.complex64 else torch.float64
         self.device = torch.device(device) if device is not None else torch.device("cpu")
         cfg = self.config
-        coords = centered_coordinates(cfg.grid_n, cfg.pupil_pitch_m)
-        y_m, x_m = torch.meshgrid(coords, coords, indexing="ij")  # (N, N) each, float64
+        self.sampling = sampling if sampling is not None else FieldSampling(cfg.grid_n, cfg.focal_pitch_m)
+        pitch = self.pupil_pitch_m
+        reach = max(max(abs(c[0]), abs(c[1])) + d / 2
+                    for d, c in zip(cfg.aperture_diameters_m, cfg.aperture_centers_m, strict=True))
+        if reach > (self.sampling.n // 2 - 1) * pitch:
+            raise ValueError(
+                f"the sub-apertures reach {reach:.4g} m from the axis but a focal sampling of {self.sampling.n} "
+                f"samples at {self.sampling.pitch_m:.4g} m spans a pupil of only +-{self.sampling.n // 2 * pitch:.4g} m; "
+                "sample the focal plane finer"
+            )
+        # The compact pupil grid: every sub-aperture plus two samples of margin, centred like the full grid.
+        n_c = min(self.sampling.n, 2 * (math.ceil(reach / pitch) + 2))
+        coords = centered_coordinates(n_c, pitch)
+        y_m, x_m = torch.meshgrid(coords, coords, indexing="ij")  # (n_c, n_c) each, float64
         coverage = torch.stack([
-            circular_aperture(x_m, y_m, c, d, cfg.pupil_pitch_m, cfg.supersample)
+            circular_aperture(x_m, y_m, c, d, pitch, cfg.supersample)
             for d, c in zip(cfg.aperture_diameters_m, cfg.aperture_centers_m, strict=True)
-        ])  # (n_apertures, N, N), area fraction of each pixel inside each sub-aperture
+        ])  # (n_apertures, n_c, n_c), area fraction of each pixel inside each sub-aperture
         # Normalise so that the full pupil carries unit energy; FFT is unitary ("ortho").
         pupils = coverage / coverage.pow(2).sum().sqrt()
         if cfg.n_modes:
             basis = torch.stack([
-                zernike_basis(cfg.noll_indices, x_m, y_m, c, d, cfg.pupil_pitch_m, cfg.supersample)
+                zernike_basis(cfg.noll_indices, x_m, y_m, c, d, pitch, cfg.supersample)
                 for d, c in zip(cfg.aperture_diameters_m, cfg.aperture_centers_m, strict=True)
-            ])  # (n_apertures, n_modes, N, N)
+            ])  # (n_apertures, n_modes, n_c, n_c)
             # A sampled mode's RMS over the grey-edged pupil differs from the continuous 1 by
             # up to ~1 % for Noll 11 on 50 samples across; rescale each so that the RMS on the
             # grid, which is what the light sees, is exactly 1. The correction is kept for tests.
@@ -229,11 +275,38 @@ class Telescope:
             rms = torch.einsum("amyx,ayx->am", basis**2, w).sqrt()
             basis = basis / rms[..., None, None]
         else:
-            basis = torch.zeros(cfg.n_apertures, 0, cfg.grid_n, cfg.grid_n, dtype=torch.float64)
+            basis = torch.zeros(cfg.n_apertures, 0, n_c, n_c, dtype=torch.float64)
             rms = torch.ones(cfg.n_apertures, 0, dtype=torch.float64)
         self.zernike_sampling_rms = rms  # (n_apertures, n_modes), RMS of the analytic modes on the grid
-        self.pupil = pupils.to(self.device, self.real_dtype)  # (n_apertures, N, N)
-        self.zernike_basis = basis.to(self.device, self.real_dtype)  # (n_apertures, n_modes, N, N)
+        self.pupil_coordinates_m = coords  # (n_c,) float64, the compact pupil grid along x and y
+        self.pupil = pupils.to(self.device, self.real_dtype)  # (n_apertures, n_c, n_c)
+        self.zernike_basis = basis.to(self.device, self.real_dtype)  # (n_apertures, n_modes, n_c, n_c)
+        self._lens_phase: torch.Tensor | None = None
+
+    @property
+    def pupil_pitch_m(self) -> float:
+        """Pupil sample pitch ``lambda f / (n pitch)`` that makes the FFT land on :attr:`sampling`."""
+        return self.config.wavelength_m * self.config.focal_length_m / (self.sampling.n * self.sampling.pitch_m)
+
+    def focal_coordinates_m(self) -> torch.Tensor:
+        """``(n,)`` float64 positions of the focal samples along x (and y), metres."""
+        s = self.sampling
+        return centered_coordinates(s.n, s.pitch_m) + s.offset_m
+
+    def lens_phase(self) -> torch.Tensor | None:
+        """``(n, n)`` phasor of the lens's quadratic phase on the focal samples (Goodman eq. 5-19),
+        ``exp(i pi (1 - d / f) rho^2 / (lambda f))`` for a pupil ``d`` in front of the lens; ``None``
+        when the pupil sits in the front focal plane (the paper's pure Fourier transform)."""
+        cfg = self.config
+        if cfg.pupil_distance_m is None:
+            return None
+        if self._lens_phase is None:
+            c = self.focal_coordinates_m()
+            rho2 = c[None, :] ** 2 + c[:, None] ** 2
+            phase = math.pi * (1 - cfg.pupil_distance_m / cfg.focal_length_m) * rho2 / (
+                cfg.wavelength_m * cfg.focal_length_m)
+            self._lens_phase = torch.polar(torch.ones_like(phase), phase).to(self.device, self.dtype)
+        return self._lens_phase
 
     def aperture_opd_m(self, aberrations_m: torch.Tensor) -> torch.Tensor:
         """Optical path difference map of each sub-aperture from Zernike coefficients.
@@ -248,26 +321,46 @@ class Telescope:
         coeff = aberrations_m.to(self.device, self.real_dtype)
         return torch.einsum("bam,amyx->bayx", coeff, self.zernike_basis)
 
-    def subaperture_fields(self, aberrations_m: torch.Tensor | None = None) -> torch.Tensor:
+    def subaperture_fields(self, aberrations_m: torch.Tensor | None = None,
+                           image_shift_m: torch.Tensor | tuple[float, float] | None = None) -> torch.Tensor:
         """Focal field of each sub-aperture alone (zero piston), for the linearity theorem.
 
         Args:
             aberrations_m: ``(batch, n_apertures, n_modes)`` Zernike coefficients in metres
                 of OPD, or ``None`` for a perfect telescope (batch of 1).
+            image_shift_m: ``(dy, dx)`` motion of the image in metres (tip/tilt common to every
+                sub-aperture, exact: a linear phase on the pupil), shared or ``(batch, 2)``.
 
         Returns:
-            ``(batch, n_apertures, N, N)`` complex fields; summed over apertures (with piston
-            phases) they carry unit total energy.
+            ``(batch, n_apertures, n, n)`` complex fields on :attr:`sampling`; summed over
+            apertures (with piston phases) they carry unit total energy.
         """
         cfg = self.config
-        pupil = self.pupil.to(self.dtype)[None]  # (1, n_apertures, N, N)
+        pupil = self.pupil.to(self.dtype)[None]  # (1, n_apertures, n_c, n_c)
         if aberrations_m is not None:
             phase = (2 * math.pi / cfg.wavelength_m) * self.aperture_opd_m(aberrations_m)
             pupil = pupil * torch.polar(torch.ones_like(phase), phase)
-        return centered_fft2(pupil)
+        # Sampling at u + offset is the image moved by -offset: U(u - s) has the pupil times
+        # exp(+i 2 pi xi . s / (lambda f)) (far-field kernel exp(-i 2 pi xi u / (lambda f))).
+        shift = torch.zeros(1, 2, dtype=torch.float64) if image_shift_m is None else (
+            torch.as_tensor(image_shift_m, dtype=torch.float64).reshape(-1, 2))
+        if not torch.isfinite(shift).all():
+            raise ValueError("image_shift_m contains NaN or inf; pass a finite (dy, dx) in metres")
+        shift = shift - self.sampling.offset_m
+        if bool((shift != 0).any()):
+            xi = self.pupil_coordinates_m * (2 * math.pi / (cfg.wavelength_m * cfg.focal_length_m))
+            phase_y = shift[:, 0, None] * xi[None, :]  # (b, n_c)
+            phase_x = shift[:, 1, None] * xi[None, :]
+            tilt = torch.polar(torch.ones_like(phase_y), phase_y)[:, :, None] * torch.polar(
+                torch.ones_like(phase_x), phase_x)[:, None, :]  # (b, n_c, n_c)
+            pupil = pupil * tilt[:, None].to(self.device, self.dtype)
+        fields = centered_fft2(pad_to(pupil, self.sampling.n))
+        lens = self.lens_phase()
+        return fields if lens is None else fields * lens
 
     def focal_field(
-        self, pistons_m: torch.Tensor, aberrations_m: torch.Tensor | None = None
+        self, pistons_m: torch.Tensor, aberrations_m: torch.Tensor | None = None,
+        image_shift_m: torch.Tensor | tuple[float, float] | None = None,
     ) -> torch.Tensor:
         """Combined focal field for given pistons (and aberrations).
 
@@ -275,6 +368,7 @@ class Telescope:
             pistons_m: ``(batch, n_apertures)`` piston of each sub-aperture, metres of OPD.
             aberrations_m: ``(batch, n_apertures, n_modes)`` in metres, or ``(1, ...)`` shared
                 by the batch, or ``None``.
+            image_shift_m: Image motion, as in :meth:`subaperture_fields`.
 
         Returns:
             ``(batch, N, N)`` complex focal field with unit energy.
@@ -287,7 +381,7 @@ class Telescope:
             )
         if not torch.isfinite(pistons_m).all():
             raise ValueError("pistons_m contains NaN or inf; pass finite pistons in metres")
-        fields = self.subaperture_fields(aberrations_m)  # (b or 1, n_ap, N, N)
+        fields = self.subaperture_fields(aberrations_m, image_shift_m)  # (b or 1, n_ap, n, n)
         # Phase in float64 first: 2 pi p / lambda can be large for big pistons.
         phase = (2 * math.pi / self.config.wavelength_m) * pistons_m.to(torch.float64)
         phasor = torch.polar(torch.ones_like(phase), phase).to(self.device, self.dtype)

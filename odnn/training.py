@@ -40,8 +40,9 @@ from tqdm.auto import tqdm
 
 from ._checks import require_in_range, require_int, require_non_negative, require_positive
 from ._io import atomic_path
-from .data import PistonDataset, make_dataset
+from .data import PistonDataset, label_of, make_dataset
 from .network import DiffractiveNetwork, NetworkConfig
+from .perturbation import Perturbation, PerturbationRanges, draw_perturbations, predicted_piston_bias_waves
 from .sensor import PistonSensor, SensorResponse
 from .telescope import TelescopeConfig
 
@@ -67,7 +68,22 @@ class TrainConfig:
         train_fraction: Training share of each subrange (paper: 0.8).
         init_phase_range: Initial phases are uniform in ``[0, init_phase_range * 2 pi)``: 1 is
             fully random (light scattered over the whole window), 0 starts from flat layers.
+        init_sensor: Start from the layers of this sensor file instead (a warm start, e.g. from
+            a sensor trained in a cheaper model); ``None`` for the random or flat start.
         seed: Seed of initial phases, data, batch order and aberrations.
+        shift_neurons: Vaccination (all ranges off by default, the paper's recipe): every
+            aberration group of every step sees its own bench state, with each layer shifted by
+            up to this many neurons along x and y (uniform; whole neurons in the point model,
+            multiples of ``1 / subpixels`` in the block model, continuous for square pixels).
+        gap_error_m: ... each gap changed by up to this many metres.
+        image_motion_neurons: ... the focal image moved by up to this many neurons along x and y.
+        level_error: ... each layer's levels etched up to this fraction too deep or too shallow.
+        phase_noise_rad: ... an independent Gaussian phase error of this RMS on every neuron.
+        wavelength_error_m: ... the wavelength detuned by up to this many metres.
+
+    A shift of layer 1 or of the image along the baseline reads as a piston (docs/PHYSICS.md); for
+    those draws the target subrange is that of the piston plus its predicted bias, so the network
+    learns to absorb everything else the shift does.
     """
 
     epochs: int = 12
@@ -83,7 +99,14 @@ class TrainConfig:
     samples_per_subrange: int = 1000
     train_fraction: float = 0.8
     init_phase_range: float = 1.0
+    init_sensor: str | None = None
     seed: int = 0
+    shift_neurons: float = 0.0
+    gap_error_m: float = 0.0
+    image_motion_neurons: float = 0.0
+    level_error: float = 0.0
+    phase_noise_rad: float = 0.0
+    wavelength_error_m: float = 0.0
 
     def __post_init__(self) -> None:
         require_int("epochs", self.epochs, minimum=1)
@@ -103,6 +126,13 @@ class TrainConfig:
             )
         require_int("samples_per_subrange", self.samples_per_subrange, minimum=2)
         require_in_range("init_phase_range", self.init_phase_range, 0.0, 1.0)
+        self.perturbation_ranges  # validates the vaccination ranges
+
+    @property
+    def perturbation_ranges(self) -> PerturbationRanges:
+        """The vaccination ranges as one record."""
+        return PerturbationRanges(self.shift_neurons, self.gap_error_m, self.image_motion_neurons,
+                                  self.level_error, self.phase_noise_rad, self.wavelength_error_m)
 
 
 @dataclass
@@ -142,17 +172,20 @@ def batch_loss(
     group: torch.Tensor,
     config: TrainConfig,
     progress: float = 1.0,
+    edges_rad: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Loss and region energies of a batch from the sub-aperture outputs (linearity theorem).
 
     Args:
         sensor: The sensor being trained.
-        outputs: ``(G, 2, N, N)`` outputs of each group's sub-aperture fields.
-        phi_rad: ``(B,)`` piston phases.
+        outputs: ``(G, 2, n, n)`` outputs of each group's sub-aperture fields.
+        phi_rad: ``(B,)`` piston phases of the light (at its wavelength).
         labels: ``(B,)`` target regions.
         group: ``(B,)`` index of each sample's aberration realisation in ``outputs``.
         config: Loss settings.
         progress: Fraction of the run done, in [0, 1] (ramps the edge term).
+        edges_rad: ``(G, K)`` phase of the light at each subrange's upper edge for each group's
+            bench state (default: the design's, :func:`subrange_edges_rad`).
     """
     response = sensor.response_from_outputs(outputs)
     a, b, c = response.a[group], response.b[group], response.c[group]  # (B, K)
@@ -160,7 +193,7 @@ def batch_loss(
     energies = a + b * cos + c * sin  # (B, K), exact
     efficiency = -config.efficiency_weight * torch.log(energies.sum(-1).clamp_min(1e-12)).mean()
     if config.edge_weight:
-        efficiency = efficiency + config.edge_weight * progress * edge_offset_loss(response)
+        efficiency = efficiency + config.edge_weight * progress * edge_offset_loss(response, edges_rad)
     if config.loss == "ce":
         logits = region_logits(energies, config.ce_temperature)
         loss = torch.nn.functional.cross_entropy(logits.float(), labels)
@@ -184,7 +217,13 @@ def batch_loss(
     return loss.mean(), energies
 
 
-def edge_offset_loss(response: SensorResponse) -> torch.Tensor:
+def subrange_edges_rad(k: int, device: torch.device | None = None, dtype: torch.dtype = torch.float64) -> torch.Tensor:
+    """``(K,)`` design phase of the upper edge of each subrange (edge ``k`` between ``k`` and ``k + 1``)."""
+    width = 2 * math.pi / k
+    return -math.pi + width * torch.arange(1, k + 1, device=device, dtype=dtype)
+
+
+def edge_offset_loss(response: SensorResponse, edges_rad: torch.Tensor | None = None) -> torch.Tensor:
     """Mean squared distance, in bin widths, of each subrange edge from where its two regions cross.
 
     With the exact response, the energies of regions ``k`` and ``k + 1`` differ by
@@ -195,7 +234,7 @@ def edge_offset_loss(response: SensorResponse) -> torch.Tensor:
     """
     k = response.a.shape[-1]
     width = 2 * math.pi / k
-    edges = -math.pi + width * torch.arange(1, k + 1, device=response.a.device, dtype=response.a.dtype)
+    edges = subrange_edges_rad(k, response.a.device, response.a.dtype) if edges_rad is None else edges_rad
     nxt = torch.remainder(torch.arange(k, device=response.a.device) + 1, k)  # edge k lies between k, k+1
     da = response.a - response.a[:, nxt]
     db = response.b - response.b[:, nxt]
@@ -207,6 +246,42 @@ def edge_offset_loss(response: SensorResponse) -> torch.Tensor:
     # cross-entropy fixes) neither dominates nor sends huge gradients.
     scale = 0.1
     return (scale**2 * torch.log1p((offset / scale) ** 2)).mean()
+
+
+def shift_step(net_config: NetworkConfig) -> float:
+    """The lateral-shift resolution of a pixel model, in neurons (0: any shift is exact)."""
+    if net_config.pixels == "square":
+        return 0.0
+    return 1.0 / net_config.subpixels
+
+
+def vaccinated_targets(draws: list[Perturbation], telescope: TelescopeConfig, waves: torch.Tensor,
+                       group: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Labels, light phases ``(B,)`` and subrange-edge phases ``(G, K)`` of a batch whose groups see
+    the bench states ``draws``: the target of a piston ``p`` is the subrange of ``p`` plus the
+    piston bias its bench state predicts, and the light's phase is ``2 pi p / lambda``."""
+    (x0, y0), (x1, y1) = telescope.aperture_centers_m[:2]
+    bias = torch.tensor([predicted_piston_bias_waves(d, (x1 - x0, y1 - y0), telescope.focal_pitch_m,
+                                                     telescope.wavelength_m, telescope.focal_length_m)
+                         for d in draws], dtype=torch.float64)  # (G,) waves
+    ratio = torch.tensor([telescope.wavelength_m / (d.wavelength_m or telescope.wavelength_m) for d in draws],
+                         dtype=torch.float64)  # (G,) lambda_design / lambda
+    labels = label_of(waves + bias[group], k)
+    phi = 2 * math.pi * waves * ratio[group]
+    edges = (subrange_edges_rad(k)[None, :] - 2 * math.pi * bias[:, None]) * ratio[:, None]
+    return labels, phi, edges
+
+
+def initial_phases(path: str, network: DiffractiveNetwork) -> torch.Tensor:
+    """The design phases of a sensor file, for a warm start of ``network`` (same grid and layers)."""
+    from .sensor_io import load_network
+
+    source = load_network(path)
+    if source.phase.shape != network.phase.shape or source.config.phase_levels != network.config.phase_levels:
+        raise ValueError(f"init_sensor {path} has layers {tuple(source.phase.shape)} with "
+                         f"{source.config.phase_levels} levels; this network needs {tuple(network.phase.shape)} "
+                         f"with {network.config.phase_levels}")
+    return source.phase.detach()
 
 
 @torch.no_grad()
@@ -292,7 +367,10 @@ def train(
     torch.manual_seed(config.seed)  # entry point: also seeds any library-internal randomness
     network = DiffractiveNetwork(telescope, net_config, torch.Generator().manual_seed(config.seed))
     with torch.no_grad():
-        network.phase.mul_(config.init_phase_range)
+        if config.init_sensor is not None:
+            network.phase.copy_(initial_phases(config.init_sensor, network))
+        else:
+            network.phase.mul_(config.init_phase_range)
     network = network.to(dev)
     sensor = PistonSensor(network, device=dev)
     optimizer = torch.optim.Adam(network.parameters(), lr=config.learning_rate, amsgrad=True)
@@ -321,7 +399,10 @@ def train(
     t0 = time.perf_counter()
     bar = tqdm(total=total_steps, initial=start_epoch * steps_per_epoch, disable=not progress,
                desc="train-odnn", unit="step", file=sys.stderr, dynamic_ncols=True)
-    fixed_fields = sensor.telescope.subaperture_fields() if config.aberration_waves == 0 else None
+    ranges = config.perturbation_ranges
+    vaccinated = ranges.active
+    fixed_fields = sensor.subaperture_fields() if config.aberration_waves == 0 and not vaccinated else None
+    k = net_config.regions.n_regions
     for epoch in range(start_epoch, config.epochs):
         # Per-epoch generators: resuming at an epoch reproduces the same batches and aberrations.
         gen = torch.Generator().manual_seed(config.seed * 100_003 + epoch)
@@ -332,18 +413,26 @@ def train(
             idx = order[step * config.batch_size:(step + 1) * config.batch_size]
             waves = data.train_waves[idx]
             labels = data.train_labels[idx].to(dev)
+            phi = 2 * math.pi * waves
+            edges = None
             if fixed_fields is None:
                 groups = min(config.aberration_groups, idx.numel())
-                aberr = sensor.telescope.random_aberrations(groups, config.aberration_waves, gen)
-                fields = sensor.telescope.subaperture_fields(aberr)
-                group = (torch.arange(idx.numel()) % groups).to(dev)
+                aberr = (sensor.telescope.random_aberrations(groups, config.aberration_waves, gen)
+                         if config.aberration_waves else None)
+                group = torch.arange(idx.numel()) % groups
+                draws = draw_perturbations(ranges, groups, net_config.n_layers, telescope.wavelength_m, gen,
+                                           shift_step(net_config)) if vaccinated else None
+                if draws is not None:
+                    labels, phi, edges = vaccinated_targets(draws, telescope, waves, group, k)
+                    labels = labels.to(dev)
+                outputs = network(sensor.subaperture_fields(aberr, draws), draws)
+                group = group.to(dev)
             else:
-                fields = fixed_fields
+                outputs = network(fixed_fields)
                 group = torch.zeros(idx.numel(), dtype=torch.long, device=dev)
-            outputs = network(fields)
             progress_fraction = (epoch * steps_per_epoch + step) / total_steps
-            loss, energies = batch_loss(sensor, outputs, (2 * math.pi * waves).to(dev), labels, group, config,
-                                        progress_fraction)
+            loss, energies = batch_loss(sensor, outputs, phi.to(dev), labels, group, config, progress_fraction,
+                                        None if edges is None else edges.to(dev))
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()

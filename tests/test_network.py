@@ -3,18 +3,20 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import pytest
 import torch
 
 from odnn.network import DiffractiveNetwork, NetworkConfig, quantize_phase, straight_through_quantize
+from odnn.perturbation import Perturbation
 from odnn.propagation import angular_spectrum
 from odnn.regions import RegionLayout
 from odnn.sensor import PistonSensor
 from odnn.telescope import TelescopeConfig
 
 SMALL_TEL = TelescopeConfig(grid_n=100)
-SMALL_NET = NetworkConfig(pad_factor=4.0, regions=RegionLayout(size_px=6, radius_px=20))
+SMALL_NET = NetworkConfig(pad_factor=4.0, regions=RegionLayout(size_px=6, radius_px=20), pixels="point", subpixels=1)
 
 
 @pytest.fixture(scope="module")
@@ -79,7 +81,8 @@ def test_straight_through_passes_gradient_and_quantises_forward() -> None:
 
 @pytest.mark.parametrize("amplitude", [False, True])
 def test_gradients_reach_every_layer(amplitude: bool) -> None:
-    cfg = NetworkConfig(pad_factor=4.0, regions=RegionLayout(size_px=6, radius_px=20), amplitude=amplitude)
+    cfg = NetworkConfig(pad_factor=4.0, regions=RegionLayout(size_px=6, radius_px=20), amplitude=amplitude,
+                        pixels="point", subpixels=1)
     net = DiffractiveNetwork(SMALL_TEL, cfg, torch.Generator().manual_seed(0))
     sensor = PistonSensor(net)
     energies = sensor.response_from_outputs(sensor.subaperture_outputs()).energies(torch.tensor([0.3, -1.2]))
@@ -106,17 +109,19 @@ def test_regions_are_disjoint_and_of_stated_size() -> None:
         RegionLayout(radius_px=190).masks(400)
 
 
-def test_lateral_shift_moves_the_mask_and_axial_shift_changes_the_gaps() -> None:
+def test_lateral_shift_moves_the_plate_and_gap_errors_change_the_transfer_functions() -> None:
     net = DiffractiveNetwork(SMALL_TEL, SMALL_NET, torch.Generator().manual_seed(4))
-    before = net.layer_phases().detach().clone()
+    before = net.layer_transmissions().detach().clone()
     other = net.clone()
-    other.set_misalignment({1: (0, 1)}, (1.25e-3, 1.25e-3, 0.0))
-    after = other.layer_phases().detach()
+    other.set_perturbation(Perturbation(layer_shifts_neurons=((0, 0), (0, 1), (0, 0)),
+                                        gap_errors_m=(1.25e-3, 1.25e-3, 0.0)))
+    after = other.layer_transmissions().detach()
     torch.testing.assert_close(after[1][:, 1:], before[1][:, :-1])
-    assert (after[1][:, 0] == 0).all()
+    assert (after[1][:, 0] == 0).all()  # the plate moved in its opaque holder: what it left is dark
     torch.testing.assert_close(after[0], before[0])
-    assert other.gaps_m == pytest.approx((0.11125, 0.11125, 0.11))
-    assert net.gaps_m == pytest.approx((0.11, 0.11, 0.11))  # the original is untouched
+    longer = DiffractiveNetwork(SMALL_TEL, replace(SMALL_NET, layer_spacing_m=0.11125, output_distance_m=0.11))
+    torch.testing.assert_close(other.transfer_functions(), longer.transfer_functions())
+    assert net.perturbation.is_nominal  # the original is untouched
     field = torch.ones(100, 100, dtype=torch.complex64)
     assert not torch.allclose(net(field), other(field))
 
@@ -127,12 +132,19 @@ def test_network_rejects_bad_input() -> None:
         net(torch.zeros(1, 64, 64, dtype=torch.complex64))
     with pytest.raises(TypeError, match="complex"):
         net(torch.zeros(100, 100))
-    with pytest.raises(ValueError, match="gap_errors_m needs 3 entries"):
-        net.set_misalignment(None, (0.0,))
+    with pytest.raises(ValueError, match="gap_errors_m has 1 entries but the network has 3 layers"):
+        net.set_perturbation(Perturbation(gap_errors_m=(0.0,)))
+    with pytest.raises(ValueError, match="is not a multiple of 1 neuron"):
+        net.set_perturbation(Perturbation(layer_shifts_neurons=((0, 0.5), (0, 0), (0, 0))))
+    with pytest.raises(ValueError, match="leaves the 100-neuron grid"):
+        net.set_perturbation(Perturbation(layer_shifts_neurons=((0, 0), (0, 100), (0, 0))))
     with pytest.raises(ValueError, match="increase pad_factor"):
-        DiffractiveNetwork(SMALL_TEL, NetworkConfig(pad_factor=2.0, regions=RegionLayout(size_px=6, radius_px=20)))
+        DiffractiveNetwork(SMALL_TEL, NetworkConfig(pad_factor=2.0, regions=RegionLayout(size_px=6, radius_px=20),
+                                                    pixels="point", subpixels=1))
     for kwargs, match in [({"n_layers": 0}, "n_layers must be >= 1"), ({"layer_spacing_m": -0.1}, "layer_spacing_m"),
-                          ({"phase_levels": 1}, "phase_levels must be >= 2"), ({"pad_factor": 0.5}, "pad_factor")]:
+                          ({"phase_levels": 1}, "phase_levels must be >= 2"), ({"pad_factor": 0.5}, "pad_factor"),
+                          ({"pixels": "round"}, "pixels must be one of"), ({"subpixels": 0}, "subpixels must be >= 1"),
+                          ({"pixels": "point", "subpixels": 2}, "the point model samples each neuron once")]:
         with pytest.raises(ValueError, match=match):
             NetworkConfig(**kwargs)
 

@@ -71,7 +71,8 @@ def _small_sensor(seed: int) -> PistonSensor:
     if seed not in _SMALL_SENSORS:
         net = DiffractiveNetwork(TelescopeConfig(grid_n=64),
                                  NetworkConfig(pad_factor=minimum_pad_factor(64, DX, WAVE, 0.11),
-                                               regions=RegionLayout(size_px=4, radius_px=13)),
+                                               regions=RegionLayout(size_px=4, radius_px=13),
+                                               pixels="square", subpixels=1),
                                  torch.Generator().manual_seed(seed))
         _SMALL_SENSORS[seed] = PistonSensor(net, dtype=torch.complex128)
     return _SMALL_SENSORS[seed]

@@ -14,7 +14,7 @@ from odnn.sensor_io import SensorFileError, load_network, load_sensor, save_netw
 from odnn.telescope import TelescopeConfig
 
 SMALL_TEL = TelescopeConfig(grid_n=100)
-SMALL_NET = NetworkConfig(pad_factor=4.0, regions=RegionLayout(size_px=6, radius_px=20))
+SMALL_NET = NetworkConfig(pad_factor=4.0, regions=RegionLayout(size_px=6, radius_px=20), pixels="point", subpixels=1)
 
 
 @pytest.fixture()

@@ -15,7 +15,7 @@ from odnn.telescope import TelescopeConfig
 from odnn.training import TrainConfig, batch_loss, load_checkpoint, train
 
 SMALL_TEL = TelescopeConfig(grid_n=100)
-SMALL_NET = NetworkConfig(pad_factor=4.0, regions=RegionLayout(size_px=6, radius_px=20))
+SMALL_NET = NetworkConfig(pad_factor=4.0, regions=RegionLayout(size_px=6, radius_px=20), pixels="point", subpixels=1)
 
 
 @pytest.mark.parametrize("loss", ["ce", "mse"])
