@@ -190,7 +190,8 @@ def add_sensor_commands(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--shift-axis", choices=("x", "y"), default="x", help="x: along the baseline; y: across it")
     e.add_argument("--axial-shift-m", type=float, default=0.0, help="change of the gaps named by --axial-gap (m)")
     e.add_argument("--axial-gap", default="all",
-                   help="which gaps --axial-shift-m changes: all (between layers), 1, 2, ... or out (to the photodiodes)")
+                   help="which gaps --axial-shift-m changes: all (between layers), 1, 2, ... or out "
+                        "(to the photodiodes)")
     e.add_argument("--tilt-neurons", type=float, nargs=2, default=(0.0, 0.0), metavar=("DX", "DY"),
                    help="image motion of the focal field, neurons")
     e.add_argument("--pupil-distance-m", type=float, default=None,
@@ -438,7 +439,10 @@ def add_reproduce_command(sub: argparse._SubParsersAction) -> None:
                        description="Table of the paper's values against ours, with figures, written to --out.")
     r.add_argument("--out", type=Path, default=Path("docs/reproduction"))
     r.add_argument("--quick", action="store_true", help="small grid and budget: checks the pipeline (CI)")
-    r.add_argument("--sensor", type=Path, default=None, help="sensor for the 11 cm rows (default: shipped)")
+    r.add_argument("--paper-sensor", default=None,
+                   help="the paper-model sensor (a path or shipped name; default: the shipped paper-model)")
+    r.add_argument("--robust-sensor", default=None,
+                   help="the robust sensor (a path or shipped name; default: the shipped robust sensor)")
     r.add_argument("--device", default="auto")
     r.add_argument("--no-progress", action="store_true")
     r.set_defaults(func=run_reproduce)
@@ -450,14 +454,17 @@ def run_reproduce(args: argparse.Namespace) -> None:
     from .sensor_io import sensor_metadata
 
     device = parse_device(args.device)
-    if args.quick and args.sensor is not None:
-        raise UserError(f"--sensor {args.sensor} has no effect with --quick (which trains its own small sensors); "
-                        "drop one of the two")
+    for flag, value in (("--paper-sensor", args.paper_sensor), ("--robust-sensor", args.robust_sensor)):
+        if args.quick and value is not None:
+            raise UserError(f"{flag} {value} has no effect with --quick (which trains its own small sensors); "
+                            "drop one of the two")
     check_output("--out", args.out, directory=True)
-    if args.sensor is not None:
-        sensor_metadata(args.sensor)  # a missing or corrupt file fails here, before --out is created
-    results = reproduce(args.out, quick=args.quick, device=device,
-                        progress=not args.no_progress, sensor_path=args.sensor)
+    if not args.quick:  # a missing or corrupt file fails here, before --out is created
+        sensor_metadata(args.paper_sensor or "paper-model")
+        sensor_metadata(args.robust_sensor or "robust")
+    results = reproduce(args.out, quick=args.quick, device=device, progress=not args.no_progress,
+                        paper_sensor=args.paper_sensor, robust_sensor=args.robust_sensor)
+    keys = list(results["columns"])
     for row in results["rows"]:
-        print(f"{row['quantity']:<48} paper {row['paper']:<22} ours {row['ours']}")
+        print(f"{row['quantity'][:60]:<60} paper {row['paper']:<16} " + " | ".join(row[k] for k in keys))
     print(f"wrote {args.out / 'README.md'} ({results['seconds']:.0f} s)")

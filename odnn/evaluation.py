@@ -25,8 +25,8 @@ import torch
 
 from ._checks import require_in_range, require_int, require_non_negative, require_real
 from .data import bin_center_waves, label_of, wrap_waves
-from .readout import cramer_rao_rms_waves, fit_phase, poisson_weights
 from .perturbation import Perturbation
+from .readout import cramer_rao_rms_waves, fit_phase, poisson_weights
 from .sensor import PistonSensor
 
 BIN_FLOOR_RMSE_WAVES = 0.1 / math.sqrt(12)
@@ -95,7 +95,8 @@ class EvalConfig:
                              f"0..{n_layers - 1}")
         shifts = [(0.0, 0.0)] * n_layers
         if self.shift_neurons:
-            shifts[self.shift_layer] = (0.0, self.shift_neurons) if self.shift_axis == "x" else (self.shift_neurons, 0.0)
+            s = self.shift_neurons
+            shifts[self.shift_layer] = (0.0, s) if self.shift_axis == "x" else (s, 0.0)
         gaps = [0.0] * n_layers
         if self.axial_shift_m:
             if self.axial_gap == "all":

@@ -20,7 +20,6 @@ the free space after layer ``i`` (the last one is the gap to the photodiodes).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields
 
 import torch
@@ -68,7 +67,8 @@ class Perturbation:
                            tuple(require_real(f"gap_errors_m[{i}]", e) for i, e in enumerate(self.gap_errors_m)))
         object.__setattr__(self, "image_shift_neurons", _pair("image_shift_neurons", self.image_shift_neurons))
         object.__setattr__(self, "level_scale", tuple(
-            require_positive(f"level_scale[{i}]", s, hint="1 is the design depth") for i, s in enumerate(self.level_scale)))
+            require_positive(f"level_scale[{i}]", s, hint="1 is the design depth")
+            for i, s in enumerate(self.level_scale)))
         require_non_negative("phase_noise_rad", self.phase_noise_rad, "rad")
         require_int("phase_noise_seed", self.phase_noise_seed, minimum=0)
         if self.wavelength_m is not None:

@@ -3,7 +3,7 @@
 Array layout: fields are ``(..., N, N)`` complex on a square grid of pitch ``pitch_m``;
 row index = y, column index = x. All transfer functions and kernels are built in float64
 and only then cast to the field's dtype: ``kz z`` is about 1.15e6 rad at 11 cm, and building
-it in float32 costs tenths of a radian of phase (PHYSICS.md, "precision trap"). The carrier
+it in float32 costs tenths of a radian of phase (docs/PHYSICS.md, "precision trap"). The carrier
 ``exp(i k z)`` is reduced modulo 2 pi separately and the rest uses ``kz - k = -kt^2 / (k + kz)``.
 
 Two methods:

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import time
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +14,7 @@ import torch
 
 from ._io import atomic_write_text
 from .evaluation import BIN_FLOOR_RMSE_WAVES, EvalConfig, EvalResult, evaluate
-from .network import NetworkConfig
+from .network import DiffractiveNetwork, NetworkConfig
 from .plotting import (
     confusion_figure,
     energy_fraction_figure,
@@ -24,7 +26,7 @@ from .plotting import (
 from .propagation import minimum_pad_factor
 from .regions import RegionLayout
 from .sensor import PistonSensor
-from .sensor_io import load_sensor, sensor_metadata, shipped_sensor_path
+from .sensor_io import load_network, resolve_sensor, sensor_metadata
 from .telescope import TelescopeConfig
 from .training import TrainConfig, machine_description, train
 
@@ -64,7 +66,7 @@ def write_evaluation_figures(result: EvalResult, out_dir: str | os.PathLike[str]
     masks = sensor.network.region_masks.cpu().numpy()
     p = out / f"output_plane{tag}.png"
     save_figure(output_plane_figure([clean, dirty], ["no aberration", "0.05 waves RMS aberration"], masks,
-                                    sensor.network.telescope.focal_pitch_m,
+                                    sensor.network.sample_pitch_m,
                                     "output plane, piston -0.18 waves (subrange P3)"), p)
     paths.append(p)
     p = out / f"layers{tag}.png"
@@ -77,142 +79,278 @@ def write_evaluation_figures(result: EvalResult, out_dir: str | os.PathLike[str]
     return paths
 
 
-def _scaled_configs(grid_n: int, spacing_m: float) -> tuple[TelescopeConfig, NetworkConfig]:
+#: Bench errors of the tolerance rows: one neuron of lateral shift, 1.25 mm of gap (the paper's Fig. 6).
+SHIFT_NEURONS = 1.0
+GAP_ERROR_M = 1.25e-3
+
+
+@dataclass(frozen=True)
+class Column:
+    """One column of the report: a sensor read in one optical model."""
+
+    key: str
+    title: str
+    sensor: PistonSensor
+
+
+def _point_model_configs(grid_n: int, spacing_m: float) -> tuple[TelescopeConfig, NetworkConfig]:
+    """The paper's model at another layer spacing (the Fig. 6 networks), scaled to ``grid_n``."""
     telescope = TelescopeConfig(grid_n=grid_n)
     regions = RegionLayout.for_grid(grid_n)
     # Room for the light spreading over the gap plus the 1.25 mm axial-tolerance study.
     pad = minimum_pad_factor(grid_n, telescope.focal_pitch_m, telescope.wavelength_m, spacing_m + 2e-3)
-    return telescope, NetworkConfig(layer_spacing_m=spacing_m, regions=regions, pad_factor=pad)
+    return telescope, NetworkConfig(layer_spacing_m=spacing_m, regions=regions, pad_factor=pad, pixels="point",
+                                    subpixels=1)
+
+
+def _physical(network: DiffractiveNetwork, subpixels: int = 2, pixels: str = "square") -> DiffractiveNetwork:
+    """The same layers read with physical pixels at ``subpixels``, in a window wide enough for the
+    grid's steepest light over the longest gap and its 1.25 mm error (grown where needed)."""
+    tel, cfg = network.telescope, network.config
+    longest = max(cfg.layer_spacing_m, cfg.output_m) + 1.5e-3
+    pad = max(cfg.pad_factor, minimum_pad_factor(subpixels * tel.grid_n, tel.focal_pitch_m / subpixels,
+                                                 tel.wavelength_m, longest, at_least=1.0))
+    return network.clone(replace(cfg, pixels=pixels, subpixels=subpixels, pad_factor=pad))
+
+
+def _tolerances(column: Column, samples: int, aberrated_samples: int) -> dict:
+    """Every metric of one column: clean, aberrated, each shift and gap, image motion, the lens."""
+    s = column.sensor
+    n_layers = s.network.config.n_layers
+
+    def run(**kw: object) -> dict:
+        kw.setdefault("photon_counts", ())
+        return evaluate(s, EvalConfig(samples=samples, seed=11, **kw)).metrics
+
+    out: dict = {"model": s.network.config.describe()}
+    clean = evaluate(s, EvalConfig(samples=samples, seed=11))
+    out["clean"] = {k: v for k, v in clean.metrics.items() if k != "config"}
+    out["_clean_result"] = clean
+    aberrated = evaluate(s, EvalConfig(samples=aberrated_samples, seed=12, aberration_waves=0.05))
+    out["aberrated"] = {k: v for k, v in aberrated.metrics.items() if k != "config"}
+    out["_aberrated_result"] = aberrated
+    keep = ("accuracy", "accuracy_rezeroed", "piston_bias_waves", "light_on_regions", "modulation_mean")
+    out["shift"] = {f"{layer + 1}{axis}": {k: v for k, v in run(shift_neurons=SHIFT_NEURONS, shift_layer=layer,
+                                                                   shift_axis=axis).items() if k in keep}
+                    for layer in range(n_layers) for axis in ("x", "y")}
+    gaps = [str(g) for g in range(1, n_layers)] + ["out", "all"]
+    out["gap"] = {g: {k: v for k, v in run(axial_shift_m=GAP_ERROR_M, axial_gap=g).items() if k in keep}
+                  for g in gaps}
+    out["image"] = {axis: {k: v for k, v in run(tilt_neurons=(1.0, 0.0) if axis == "x" else (0.0, 1.0)).items()
+                           if k in keep} for axis in ("x", "y")}
+    at_lens = PistonSensor(s.network.clone(telescope=replace(s.network.telescope, pupil_distance_m=0.0)),
+                           device=s.device)
+    out["lens"] = evaluate(at_lens, EvalConfig(samples=samples, seed=11, photon_counts=())).metrics["accuracy"]
+    return out
+
+
+def _convergence(network: DiffractiveNetwork, quick: bool, samples: int) -> list[dict]:
+    """Accuracy and light of one set of layers in the point model and in each pixel model and m."""
+    cases = [("point", 1), ("square", 1), ("square", 2)] + ([] if quick else [("square", 3)])
+    cases += [("block", 2)] + ([] if quick else [("block", 3), ("block", 4)])
+    rows = []
+    for pixels, m in cases:
+        net = (network.clone(replace(network.config, pixels="point", subpixels=1)) if pixels == "point"
+               else _physical(network, m, pixels))
+        metrics = evaluate(PistonSensor(net), EvalConfig(samples=samples, seed=11, photon_counts=())).metrics
+        rows.append({"pixels": pixels, "subpixels": m, "accuracy": metrics["accuracy"],
+                     "light_on_regions": metrics["light_on_regions"], "modulation_mean": metrics["modulation_mean"]})
+    return rows
+
+
+def converged_subpixels(rows: list[dict]) -> int | None:
+    """The smallest m whose next m changes the square model's accuracy by < 0.5 % and light by < 5 %."""
+    square = sorted((r for r in rows if r["pixels"] == "square"), key=lambda r: r["subpixels"])
+    for a, b in itertools.pairwise(square):
+        light_change = abs(b["light_on_regions"] / a["light_on_regions"] - 1)
+        if abs(b["accuracy"] - a["accuracy"]) < 0.005 and light_change < 0.05:
+            return a["subpixels"]
+    return None
 
 
 def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, device: str | torch.device = "auto",
-              progress: bool = True, sensor_path: str | os.PathLike[str] | None = None) -> dict:
-    """Regenerate the reproduction report: a table of paper value versus ours, and figures.
+              progress: bool = True, paper_sensor: str | os.PathLike[str] | None = None,
+              robust_sensor: str | os.PathLike[str] | None = None) -> dict:
+    """Regenerate the reproduction report: the paper's values against three columns (the paper-model
+    sensor in the paper's point model and with physical pixels, the robust sensor with physical
+    pixels), the convergence in m, and figures.
 
-    Full run: the shipped sensor (11 cm) for every row, and two more networks trained with its
-    recorded recipe at 4 and 8 cm spacing for the axial-tolerance row (Fig. 6). ``quick`` trains
-    all three on a 100-neuron grid for two epochs and evaluates 500 pistons: it checks the
-    pipeline end to end (CI), not the paper's numbers.
+    Full run: the shipped sensors (or the files given), and two more point-model networks trained
+    with the paper-model sensor's recipe at 4 and 8 cm spacing for the axial rows (Fig. 6).
+    ``quick`` trains small sensors (100 x 100 neurons, two epochs; the robust one vaccinated) and
+    evaluates 300 pistons: it checks the pipeline end to end (CI), not the paper's numbers.
     """
     t0 = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    samples = 500 if quick else 2000
-    rows: list[dict] = []
-    spacing_results: dict[str, dict] = {}
+    samples = 300 if quick else 2000
+    aberrated_samples = 60 if quick else 2000
+    grid = 100 if quick else 400
 
     if quick:
         recipe = TrainConfig(epochs=2, samples_per_subrange=200)
+        telescope, net_cfg = _point_model_configs(grid, 0.11)
+        paper_net = train(telescope, net_cfg, recipe, device=device, progress=progress).network
+        robust_recipe = replace(recipe, init_phase_range=0.25, aberration_waves=0.05, aberration_groups=2,
+                                shift_neurons=1.5, gap_error_m=1.5e-3)
+        robust_cfg = _physical(paper_net, 1).config
+        robust_net = train(telescope, robust_cfg, robust_recipe, device=device, progress=progress).network
+        sources = {"paper-model": "trained here (quick: 100 x 100 neurons, 2 epochs, point model)",
+                   "robust": "trained here (quick: 100 x 100 neurons, 2 epochs, square pixels m = 1, vaccinated)"}
     else:
-        meta = sensor_metadata(sensor_path)
-        # The 4 and 8 cm networks use the recipe the 11 cm sensor was trained with.
-        recipe = TrainConfig(**meta["training"]["train_config"])
-
-    def trained(spacing_m: float) -> PistonSensor:
-        grid = 100 if quick else 400
-        telescope, net_cfg = _scaled_configs(grid, spacing_m)
-        result = train(telescope, net_cfg, recipe, device=device, progress=progress)
-        return PistonSensor(result.network)
-
-    if quick:
-        sensor = trained(0.11)
-        source = "trained here (quick: 100 x 100 neurons, 2 epochs)"
-    else:
-        sensor = load_sensor(sensor_path)
-        source = f"shipped sensor ({(sensor_path or shipped_sensor_path())}, sha256 {meta['sha256'][:12]})"
-
-    def run(name: str, s: PistonSensor, **kw: float) -> dict:
-        res = evaluate(s, EvalConfig(samples=samples, seed=11, **kw))
-        if name == "clean":
-            write_evaluation_figures(res, out)
-        elif name == "aberrated":
-            write_evaluation_figures(res, out, tag="_aberrated")
-        return res.metrics
-
-    clean = run("clean", sensor)
-    aberrated = run("aberrated", sensor, aberration_waves=0.05)
-    shifted = {layer: run("shift", sensor, shift_neurons=1, shift_layer=layer)
-               for layer in range(sensor.network.config.n_layers)}
-    rows.append({"quantity": "accuracy, no aberration", "paper": "97 %", "ours": f"{clean['accuracy'] * 100:.2f} %"})
-    rows.append({"quantity": "bin-centre RMSE (plain / wrapped)", "paper": "0.024 waves ('RMSE')",
-                 "ours": f"{clean['rmse_waves']:.4f} / {clean['rmse_wrapped_waves']:.4f} waves"})
-    rows.append({"quantity": "bin-centre MAE (plain / wrapped)", "paper": "(not reported)",
-                 "ours": f"{clean['mae_waves']:.4f} / {clean['mae_wrapped_waves']:.4f} waves"})
-    rows.append({"quantity": "continuous readout RMSE, no noise", "paper": "(beyond the paper)",
-                 "ours": f"{clean['continuous_rmse_waves']:.2e} waves"})
-    rows.append({"quantity": "accuracy, 0.05 waves RMS aberration", "paper": "97 %",
-                 "ours": f"{aberrated['accuracy'] * 100:.2f} %"})
-    for layer, res in shifted.items():
-        rows.append({"quantity": f"accuracy, layer {layer + 1} shifted by 1 neuron", "paper": "54 % (layer unstated)",
-                     "ours": f"{res['accuracy'] * 100:.2f} %"})
-    paper_axial = {0.04: "41 %", 0.08: "61 %", 0.11: "92 %"}
-    for spacing in (0.04, 0.08, 0.11):
-        s = sensor if spacing == 0.11 else trained(spacing)
-        base = clean if spacing == 0.11 else run("spacing", s)
-        dev = run("axial", s, axial_shift_m=1.25e-3)
-        spacing_results[f"{spacing:g}"] = {"accuracy_aligned": base["accuracy"],
-                                           "accuracy_axial_1.25mm": dev["accuracy"]}
-        rows.append({"quantity": f"accuracy, {spacing * 100:g} cm spacing, gaps +1.25 mm",
-                     "paper": paper_axial[spacing],
-                     "ours": f"{dev['accuracy'] * 100:.2f} % (aligned {base['accuracy'] * 100:.2f} %)"})
-    seconds = time.perf_counter() - t0
-    results = {
-        "quick": quick, "source": source, "samples": samples, "seconds": seconds,
-        "machine": machine_description(), "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
-        "clean": {k: v for k, v in clean.items() if k != "config"},
-        "aberrated": {k: v for k, v in aberrated.items() if k != "config"},
-        "lateral_shift_1_neuron": {str(k): v["accuracy"] for k, v in shifted.items()},
-        "axial": spacing_results, "rows": rows,
-    }
+        paper_sensor, robust_sensor = paper_sensor or "paper-model", robust_sensor or "robust"
+        paper_meta, robust_meta = sensor_metadata(paper_sensor), sensor_metadata(robust_sensor)
+        recipe = TrainConfig(**paper_meta["training"]["train_config"])
+        paper_net, robust_net = load_network(paper_sensor, device), load_network(robust_sensor, device)
+        sources = {"paper-model": f"{resolve_sensor(paper_sensor).name} (sha256 {paper_meta['sha256'][:12]})",
+                   "robust": f"{resolve_sensor(robust_sensor).name} (sha256 {robust_meta['sha256'][:12]})"}
+    m_eval = 2
+    columns = [
+        Column("paper_point", "paper-model sensor, point model", PistonSensor(paper_net.clone(
+            replace(paper_net.config, pixels="point", subpixels=1)))),
+        Column("paper_pixels", f"paper-model sensor, physical pixels (m = {m_eval})",
+               PistonSensor(_physical(paper_net, m_eval))),
+        Column("robust_pixels", f"robust sensor, physical pixels (m = {m_eval})",
+               PistonSensor(_physical(robust_net, m_eval))),
+    ]
+    results: dict = {"quick": quick, "sources": sources, "samples": samples, "aberrated_samples": aberrated_samples,
+                     "columns": {c.key: c.title for c in columns}}
+    for c in columns:
+        results[c.key] = _tolerances(c, samples, aberrated_samples)
+    write_evaluation_figures(results["robust_pixels"].pop("_clean_result"), out)
+    write_evaluation_figures(results["robust_pixels"].pop("_aberrated_result"), out, tag="_aberrated")
+    for c in columns[:2]:
+        results[c.key].pop("_clean_result")
+        results[c.key].pop("_aberrated_result")
+    results["convergence"] = {"paper-model": _convergence(paper_net, quick, samples),
+                              "robust": _convergence(robust_net, quick, samples)}
+    results["converged_subpixels"] = {k: converged_subpixels(v) for k, v in results["convergence"].items()}
+    axial = {}
+    for spacing in (0.04, 0.08):
+        telescope, net_cfg = _point_model_configs(grid, spacing)
+        net = train(telescope, net_cfg, recipe, device=device, progress=progress).network
+        aligned = evaluate(PistonSensor(net), EvalConfig(samples=samples, seed=11, photon_counts=())).metrics
+        moved = evaluate(PistonSensor(net), EvalConfig(samples=samples, seed=11, photon_counts=(),
+                                                        axial_shift_m=GAP_ERROR_M)).metrics
+        axial[f"{spacing:g}"] = {"accuracy_aligned": aligned["accuracy"], "accuracy_axial_1.25mm": moved["accuracy"]}
+    results["axial_point_model"] = axial
+    results["seconds"] = time.perf_counter() - t0
+    results["machine"] = machine_description()
+    results["date_utc"] = time.strftime("%Y-%m-%d %H:%M", time.gmtime())
+    results["rows"] = _rows(results)
     atomic_write_text(out / "results.json", json.dumps(results, indent=2))
     atomic_write_text(out / "README.md", _report_markdown(results))
     return results
 
 
+def _pct(x: float) -> str:
+    return f"{x * 100:.2f} %"
+
+
+def _rows(r: dict) -> list[dict]:
+    """The table: one row per quantity, the paper's value and each column's."""
+    keys = list(r["columns"])
+    rows = []
+
+    def add(quantity: str, paper: str, fmt) -> None:
+        rows.append({"quantity": quantity, "paper": paper, **{k: fmt(r[k]) for k in keys}})
+
+    add("accuracy, no aberration", "97 %", lambda c: _pct(c["clean"]["accuracy"]))
+    add("accuracy, 0.05 waves RMS aberration", "97 %", lambda c: _pct(c["aberrated"]["accuracy"]))
+    add("bin-centre RMSE, wrapped (plain)", "0.024 waves ('RMSE')",
+        lambda c: f"{c['clean']['rmse_wrapped_waves']:.4f} ({c['clean']['rmse_waves']:.4f})")
+    add("bin-centre MAE, wrapped (plain)", "(not reported)",
+        lambda c: f"{c['clean']['mae_wrapped_waves']:.4f} ({c['clean']['mae_waves']:.4f})")
+    n_layers = len([k for k in r[keys[0]]["shift"] if k.endswith("x")])
+    for layer in range(1, n_layers + 1):
+        for axis in ("x", "y"):
+            key = f"{layer}{axis}"
+            paper = "54 % (layer, axis unstated)"
+            if layer == 1 and axis == "x":
+                add("layer 1 shifted 1 neuron along x (the baseline): piston bias; accuracy re-zeroed", paper,
+                    lambda c: (f"{c['shift']['1x']['piston_bias_waves']:+.3f} waves; "
+                               f"{_pct(c['shift']['1x']['accuracy_rezeroed'])} "
+                               f"({_pct(c['shift']['1x']['accuracy'])} raw)"))
+            else:
+                add(f"layer {layer} shifted 1 neuron along {axis}", paper,
+                    lambda c, key=key: _pct(c["shift"][key]["accuracy"]))
+    names = {"out": "gap to the photodiodes", "all": "all gaps between layers"}
+    for gap in r[keys[0]]["gap"]:
+        label = names.get(gap, f"gap after layer {gap}")
+        add(f"11 cm spacing, {label} +1.25 mm", "92 % (all gaps)" if gap == "all" else "-",
+            lambda c, gap=gap: _pct(c["gap"][gap]["accuracy"]))
+    add("image motion 1 neuron along x: piston bias; accuracy re-zeroed", "-",
+        lambda c: f"{c['image']['x']['piston_bias_waves']:+.3f} waves; {_pct(c['image']['x']['accuracy_rezeroed'])}")
+    add("image motion 1 neuron along y", "-", lambda c: _pct(c["image"]["y"]["accuracy"]))
+    add("sub-apertures at the lens (its quadratic phase), no aberration", "-", lambda c: _pct(c["lens"]))
+    add("light on the ten regions", "-", lambda c: _pct(c["clean"]["light_on_regions"]))
+    add("mean fringe modulation", "-", lambda c: f"{c['clean']['modulation_mean']:.3f}")
+    add("crb_ratio (Cramer-Rao bound / ideal 1 / (2 pi sqrt(N)))", "-", lambda c: f"{c['clean']['crb_ratio']:.2f}")
+    for i, row in enumerate(r[keys[0]]["clean"]["photon_noise"]):
+        if row["photons"] >= 1e4:
+            add(f"accuracy at {row['photons']:.0e} photons", "-",
+                lambda c, i=i: _pct(c["clean"]["photon_noise"][i]["accuracy"]))
+    return rows
+
+
 def _report_markdown(r: dict) -> str:
+    keys = list(r["columns"])
     lines = [
-        "# Reproduction of Ma et al., ODNN piston sensing",
+        "# Reproduction of Ma et al., ODNN piston sensing, and the same sensors on a real bench",
         "",
         f"Generated by `piston reproduce{' --quick' if r['quick'] else ''} --out <dir>` on {r['date_utc']} UTC "
         f"in {r['seconds']:.0f} s on: {r['machine']}.",
         "",
-        f"Sensor: {r['source']}. Every result uses 8-level phases. Test sets are freshly drawn "
-        f"({r['samples']} pistons, equal per subrange, seed 11); aberrations are drawn per sample.",
+        f"Sensors: paper-model {r['sources']['paper-model']}; robust {r['sources']['robust']}. Every result uses "
+        f"8-level phases. Test sets are freshly drawn ({r['samples']} pistons, equal per subrange, seed 11; "
+        f"{r['aberrated_samples']} with aberration, seed 12, drawn per sample).",
         "",
-        "| quantity | paper | ours |",
-        "| --- | --- | --- |",
+        "The paper models each 15 um neuron as one sample (the point model). A fabricated plate is piecewise "
+        "constant over 15 um squares; the physical-pixel columns read the same layers with square pixels "
+        "(docs/PHYSICS.md, 'pixels are squares'), at the converged sampling shown below.",
+        "",
+        "| quantity | paper | " + " | ".join(r["columns"][k] for k in keys) + " |",
+        "| --- | --- | " + " | ".join("---" for _ in keys) + " |",
     ]
-    lines += [f"| {row['quantity']} | {row['paper']} | {row['ours']} |" for row in r["rows"]]
-    c = r["clean"]
+    lines += [f"| {row['quantity']} | {row['paper']} | " + " | ".join(row[k] for k in keys) + " |" for row in r["rows"]]
+    lines += ["", "## Convergence in the pixel sampling m", "",
+              "Accuracy (no aberration) and light on the regions of each sensor's layers read in each model. The "
+              "square model forms every field x plate product alias-free from the plate's exact spectrum; the block "
+              "model samples m x m blocks and folds the steep light back into the band, so it converges from above "
+              "like 1 / m. The converged m is the smallest m whose next m changes the square model's accuracy by "
+              "less than 0.5 % and its light by less than 5 %.", ""]
+    for name, rows in r["convergence"].items():
+        lines += [f"{name} sensor (converged m = {r['converged_subpixels'][name]}):", "",
+                  "| model | m | accuracy | light on the regions | modulation |", "| --- | --- | --- | --- | --- |"]
+        lines += [f"| {row['pixels']} | {row['subpixels']} | {_pct(row['accuracy'])} | "
+                  f"{_pct(row['light_on_regions'])} | {row['modulation_mean']:.3f} |" for row in rows]
+        lines.append("")
+    paper_axial = {"0.04": "41 %", "0.08": "61 %"}
+    lines += ["## Axial tolerance at other layer spacings (the paper's Fig. 6, point model)", "",
+              "Networks trained with the paper-model sensor's recipe at 4 and 8 cm; every gap between layers "
+              "lengthened by 1.25 mm (the 11 cm row is in the table above).", "",
+              "| spacing | paper | aligned | gaps +1.25 mm |", "| --- | --- | --- | --- |"]
+    lines += [f"| {float(k) * 100:g} cm | {paper_axial[k]} | {_pct(v['accuracy_aligned'])} | "
+              f"{_pct(v['accuracy_axial_1.25mm'])} |" for k, v in r["axial_point_model"].items()]
+    pp = r["paper_point"]["shift"]
     lines += [
         "",
         "## Notes",
         "",
+        f"- Which shift reproduces the paper's 54 %: in the point model, layer 1 shifted across the baseline (y) "
+        f"gives {_pct(pp['1y']['accuracy'])}, along it (x) {_pct(pp['1x']['accuracy'])}. Along the baseline a "
+        "one-neuron shift of layer 1 moves the 60 um fringes a quarter period relative to the network, which no "
+        "sensor can tell from a 0.25-wave piston: it is a piston bias (predicted +-0.25 waves), reported with "
+        "the accuracy after re-zeroing (labels shifted by the measured bias). The paper probably shifted across.",
         f"- Bin-centre floor: a piston uniform in a 0.1-wave bin has RMS error 0.1 / sqrt(12) = "
         f"{BIN_FLOOR_RMSE_WAVES:.4f} waves even with every label right (MAE 0.025). The paper's "
-        "'RMSE 0.024 waves' is below that floor: it matches a mean absolute error, so compare it with our MAE.",
-        "- Plain errors count a P0/P9 confusion as 0.9 wave; wrapped errors as the physical 0.1 wave "
-        "(subranges lie on a circle). The paper's comparison is consistent with the wrapped reading: it says "
-        "wrong labels are adjacent, with errors no more than 0.15 wave.",
-        f"- Continuous readout (beyond the paper): the ten energies fitted with the calibrated model "
-        f"E_k = a_k + b_k cos(phi) + c_k sin(phi) give {c['continuous_rmse_waves']:.1e} waves RMS without noise; "
-        "under photon noise:",
+        "'RMSE 0.024 waves' is below that floor: it matches a mean absolute error.",
+        "- crb_ratio: the Cramer-Rao bound of the continuous readout (the ten energies fitted with the "
+        "calibrated E_k = a_k + b_k cos(phi) + c_k sin(phi)) over the shot-noise limit of an ideal two-beam "
+        "phase measurement with all the light, 1 / (2 pi sqrt(N)) waves; independent of N for Poisson light.",
+        "- A shifted layer is the plate moving in its opaque holder; shifts along x are along the baseline.",
         "",
-        "| photons entering | continuous RMSE (waves) | Cramer-Rao bound (waves) | argmax accuracy |",
-        "| --- | --- | --- | --- |",
-    ]
-    lines += [f"| {row['photons']:.0e} | {row['continuous_rmse_waves']:.2e} | {row['cramer_rao_rms_waves']:.2e} | "
-              f"{row['accuracy'] * 100:.2f} % |" for row in c["photon_noise"]]
-    lines += [
-        "",
-        f"- Light on the ten regions: {c['light_on_regions'] * 100:.1f} % of the light entering; mean "
-        f"fringe modulation of the regions {c['modulation_mean']:.2f}.",
-        "- Lateral shift: the paper does not say which layer moved; every layer is shown, shifted by one "
-        "neuron along x (the vacated column is an unpatterned substrate).",
-        "- Axial deviation: every gap between successive layers is lengthened by 1.25 mm; the gap to the "
-        "photodiodes is unchanged.",
-        "",
-        "## Figures",
+        "## Figures (robust sensor, physical pixels)",
         "",
         "![confusion](confusion.png) ![confusion, aberrated](confusion_aberrated.png)",
         "",
@@ -226,4 +364,4 @@ def _report_markdown(r: dict) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["reproduce", "write_evaluation_figures"]
+__all__ = ["converged_subpixels", "reproduce", "write_evaluation_figures"]

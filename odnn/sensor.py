@@ -1,7 +1,7 @@
 """The piston sensor: telescope + diffractive network + photodiode regions, and its exact
 fast path from the linearity theorem.
 
-Linearity theorem (PHYSICS.md): with sub-aperture focal fields ``U0`` and ``U1`` and the
+Linearity theorem (docs/PHYSICS.md): with sub-aperture focal fields ``U0`` and ``U1`` and the
 differential piston phase ``phi = 2 pi (p1 - p0) / lambda``, the network's output is exactly
 ``O(phi) = O0 + exp(i phi) O1`` up to a global phase, so the energy on region ``k`` is
 

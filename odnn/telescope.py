@@ -42,7 +42,7 @@ class TelescopeConfig:
         focal_length_m: Focal length of the combining optics in metres (paper: 2 m).
         aperture_diameters_m: Diameter of each circular sub-aperture in metres (paper: 10 mm).
         aperture_centers_m: ``(x, y)`` centre of each sub-aperture in metres in the pupil;
-            default 20 mm centre to centre along x (PHYSICS.md's choice; the paper is silent).
+            default 20 mm centre to centre along x (docs/PHYSICS.md; the paper is silent).
         grid_n: Samples per side of the focal grid, which is the first layer (paper: 400).
         focal_pitch_m: Focal-plane sample pitch in metres, the neuron size (paper: 15 um).
         supersample: Sub-samples per pupil pixel side used to anti-alias aperture edges:
@@ -250,7 +250,8 @@ class Telescope:
         if reach > (self.sampling.n // 2 - 1) * pitch:
             raise ValueError(
                 f"the sub-apertures reach {reach:.4g} m from the axis but a focal sampling of {self.sampling.n} "
-                f"samples at {self.sampling.pitch_m:.4g} m spans a pupil of only +-{self.sampling.n // 2 * pitch:.4g} m; "
+                f"samples at {self.sampling.pitch_m:.4g} m spans a pupil of only "
+                f"+-{self.sampling.n // 2 * pitch:.4g} m; "
                 "sample the focal plane finer"
             )
         # The compact pupil grid: every sub-aperture plus two samples of margin, centred like the full grid.

@@ -1,7 +1,7 @@
 """Training the diffractive piston sensor with the quantiser in the loop.
 
 The recipe is the paper's (AMSGrad, learning rate 0.01, batch 64, 8000 training pistons) with
-two changes that PHYSICS.md's trial measured to matter: the 8-level quantiser sits in the
+two changes that trials here measured to matter (docs/PHYSICS.md): the 8-level quantiser sits in the
 forward pass (straight-through gradient), and the learning rate decays on a cosine.
 
 Every step uses the linearity theorem: the network sees only the sub-aperture fields of the
@@ -126,7 +126,7 @@ class TrainConfig:
             )
         require_int("samples_per_subrange", self.samples_per_subrange, minimum=2)
         require_in_range("init_phase_range", self.init_phase_range, 0.0, 1.0)
-        self.perturbation_ranges  # validates the vaccination ranges
+        _ = self.perturbation_ranges  # validates the vaccination ranges
 
     @property
     def perturbation_ranges(self) -> PerturbationRanges:

@@ -1,6 +1,6 @@
 """The ODNN sensor as the environment sees it: loaded once, calibrated once, then numpy.
 
-The linearity theorem (``PHYSICS.md``) makes the region energies of a sensor with fixed
+The linearity theorem (``docs/PHYSICS.md``) makes the region energies of a sensor with fixed
 aberrations exactly ``E_k(phi) = a_k + b_k cos(phi) + c_k sin(phi)``, ``phi = 2 pi r / lambda``
 for a differential piston ``r``. Two network passes per aberration realisation give
 ``(a, b, c)``; the environment then steps with numpy alone. Torch appears only here: at load,

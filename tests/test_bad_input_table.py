@@ -77,7 +77,7 @@ CLI_CASES: list[tuple[list[str], str]] = [
     (["evaluate-odnn", "--aberration-waves", "0.9"], "aberration_waves"),
     (["evaluate-odnn", "--shift-neurons", "1000"], "shift_neurons"),
     (["evaluate-odnn", "--axial-shift-m", "1.0"], "axial_shift_m"),
-    (["evaluate-odnn", "--axial-shift-m", "inf"], "axial_shift_m"),
+    (["evaluate-odnn", "--axial-shift-m", "inf"], "--axial-shift-m must be finite, got inf"),
     (["evaluate-odnn", "--shift-neurons", "1", "--shift-layer", "7"], "shift_layer"),
     # piston compare
     (["compare", "--controllers", "pid9000"], "unknown"),
@@ -119,6 +119,14 @@ CLI_CASES: list[tuple[list[str], str]] = [
     (["train-odnn", "--out", "s.pt", "--eval-samples", "5"], "--eval-samples must be 0 (skip) or >= 10, got 5"),
     (["train-odnn", "--out", "s.pt", "--eval-aberrated-samples", "-3"], "--eval-aberrated-samples must be 0 (skip)"),
     (["train-odnn", "--out", "s.pt", "--device", "cuda:x"], "--device must be auto, cpu or cuda"),
+    (["train-odnn", "--out", "s.pt", "--subpixels", "0"], "--subpixels must be an integer in 1..16, got 0"),
+    (["train-odnn", "--out", "s.pt", "--pixels", "point", "--subpixels", "2"], "the point model samples each neuron"),
+    (["train-odnn", "--out", "s.pt", "--shift-neurons", "-1"], "--shift-neurons must be >= 0 and finite"),
+    (["train-odnn", "--out", "s.pt", "--gap-error-m", "nan"], "--gap-error-m must be >= 0 and finite"),
+    (["train-odnn", "--out", "s.pt", "--level-error", "1.5"], "level_error must be < 1"),
+    (["train-odnn", "--out", "s.pt", "--wavelength-error-m=-1e-9"], "--wavelength-error-m must be >= 0"),
+    (["train-odnn", "--out", "s.pt", "--init-sensor", "no-such-sensor"], "sensor file no-such-sensor does not exist"),
+    (["train-odnn", "--out", "s.pt", "--pad-factor", "0.5"], "--pad-factor must be >= 1 and finite"),
     # piston evaluate-odnn: the other flags
     (["evaluate-odnn", "--seed", "-1"], "--seed must be an integer in [0,"),
     (["evaluate-odnn", "--seed", str(2**64)], "--seed must be an integer in [0,"),
@@ -128,6 +136,17 @@ CLI_CASES: list[tuple[list[str], str]] = [
     (["evaluate-odnn", "--json", "TMP"], "--json TMP is a directory; pass a file path"),
     (["evaluate-odnn", "--json", "UNDERFILE/m.json"], "is a file, not a directory"),
     (["evaluate-odnn", "--device", "tpu"], "--device must be auto, cpu or cuda"),
+    (["evaluate-odnn", "--sensor", "no-such-sensor"], "sensor file no-such-sensor does not exist"),
+    (["evaluate-odnn", "--subpixels", "0"], "--subpixels must be an integer in 1..16"),
+    (["evaluate-odnn", "--pixels", "point", "--subpixels", "3"], "the point model samples each neuron once"),
+    (["evaluate-odnn", "--shift-neurons", "0.5", "--pixels", "point"], "is not a multiple of 1 neuron"),
+    (["evaluate-odnn", "--shift-neurons", "400"], "shift_neurons must lie in [-50.0, 50.0], got 400.0"),
+    (["evaluate-odnn", "--shift-neurons", "nan"], "--shift-neurons must be finite"),
+    (["evaluate-odnn", "--shift-layer", "3", "--shift-neurons", "1"], "shift_layer 3 does not exist"),
+    (["evaluate-odnn", "--axial-gap", "5", "--axial-shift-m", "1e-3"], "axial_gap 5 does not exist"),
+    (["evaluate-odnn", "--axial-gap", "middle", "--axial-shift-m", "1e-3"], "axial_gap must be 'all', 'out'"),
+    (["evaluate-odnn", "--tilt-neurons", "1", "inf"], "--tilt-neurons must be finite"),
+    (["evaluate-odnn", "--pupil-distance-m", "-0.1"], "--pupil-distance-m must be >= 0"),
     # piston export-masks
     (["export-masks", "--out", "OUTDIR", "--refractive-index", "1.0"], "--refractive-index must be a finite num"),
     (["export-masks", "--out", "OUTDIR", "--refractive-index", "0.5"], "got 0.5; pass the mask material's index"),
@@ -143,8 +162,8 @@ CLI_CASES: list[tuple[list[str], str]] = [
     (["reproduce", "--out", "OUTDIR", "--device", ""], "--device must be auto, cpu or cuda"),
     (["reproduce", "--out", "AFILE"], "--out AFILE is an existing file, not a directory"),
     (["reproduce", "--out", "UNDERFILE/report"], "AFILE is a file, not a directory"),
-    (["reproduce", "--out", "OUTDIR", "--quick", "--sensor", "AFILE"], "has no effect with --quick"),
-    (["reproduce", "--out", "OUTDIR", "--sensor", "TMP"], "is a directory; pass the .pt file"),
+    (["reproduce", "--out", "OUTDIR", "--quick", "--robust-sensor", "AFILE"], "has no effect with --quick"),
+    (["reproduce", "--out", "OUTDIR", "--paper-sensor", "TMP"], "is a directory; pass the .pt file"),
     # piston compare: the other flags (one cheap controller and scenario where validation comes late)
     (["compare", "--controllers", ","], "need at least one name each"),
     (["compare", "--scenarios", " , "], "need at least one name each"),
@@ -199,6 +218,8 @@ PARSE_CASES: list[tuple[list[str], str]] = [
     (["train-odnn"], "the following arguments are required: --out"),
     (["train-odnn", "--out", "s.pt", "--epochs", "abc"], "argument --epochs: invalid int value: 'abc'"),
     (["train-odnn", "--out", "s.pt", "--loss", "hinge"], "argument --loss: invalid choice: 'hinge'"),
+    (["train-odnn", "--out", "s.pt", "--pixels", "hexagon"], "argument --pixels: invalid choice: 'hexagon'"),
+    (["evaluate-odnn", "--shift-axis", "z"], "argument --shift-axis: invalid choice: 'z'"),
     (["train-odnn", "--out", "s.pt", "--resume=no"], "argument --resume: ignored explicit argument 'no'"),
     (["train-odnn", "--out", "s.pt", "--no-cosine=1"], "argument --no-cosine: ignored explicit argument '1'"),
     (["train-odnn", "--out", "s.pt", "--region-size", "4.5"], "argument --region-size: invalid int value: '4.5'"),
@@ -226,7 +247,8 @@ PARSE_CASES: list[tuple[list[str], str]] = [
 ]
 FILE_FLAGS = [["evaluate-odnn", "--sensor"], ["export-masks", "--out", "OUTDIR", "--sensor"],
               ["compare", "--controllers", "ekf", "--scenarios", "static", "--episodes", "1", "--sensor"],
-              ["reproduce", "--out", "OUTDIR", "--sensor"], ["train-rl", "--out", "RUNDIR", "--sensor"]]
+              ["reproduce", "--out", "OUTDIR", "--robust-sensor"], ["reproduce", "--out", "OUTDIR", "--paper-sensor"],
+              ["train-rl", "--out", "RUNDIR", "--sensor"]]
 #: Commands for which a valid sensor of another geometry is an error (the environment's telescope is fixed).
 GEOMETRY_BOUND = ("compare", "train-rl")
 FILE_KINDS = {"missing": "does not exist", "empty": "empty", "text": "corrupt, truncated",

@@ -47,7 +47,10 @@ def test_user_errors_print_one_line_and_exit_2(argv: list[str], message: str, ca
 def tiny_sensor(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("sensor") / "tiny.pt"
     argv = ["train-odnn", "--out", str(out), "--grid", "64", "--epochs", "1", "--samples-per-subrange", "20",
-            "--eval-samples", "100", "--no-progress", "--device", "cpu"]
+            "--eval-samples", "100", "--no-progress", "--device", "cpu", "--shift-neurons", "0.5",
+            "--gap-error-m", "1e-3", "--image-motion-neurons", "0.1", "--level-error", "0.02",
+            "--phase-noise-rad", "0.02", "--wavelength-error-m", "1e-9", "--aberration-waves", "0.05",
+            "--aberration-groups", "2"]
     assert main(argv) == 0
     assert out.with_suffix(".ckpt").exists()
     return out
@@ -57,13 +60,25 @@ def test_train_then_evaluate_then_export(tiny_sensor: Path, tmp_path: Path, caps
     report = tmp_path / "eval.json"
     figures = tmp_path / "figs"
     argv = ["evaluate-odnn", "--sensor", str(tiny_sensor), "--samples", "100", "--aberration-waves", "0.05",
-            "--shift-neurons", "1", "--axial-shift-m", "0.001", "--figures", str(figures), "--json", str(report)]
+            "--shift-neurons", "0.5", "--shift-layer", "0", "--shift-axis", "x", "--axial-shift-m", "0.001",
+            "--axial-gap", "out", "--tilt-neurons", "0.25", "0", "--rezero", "--figures", str(figures),
+            "--json", str(report)]
     assert main(argv) == 0
     metrics = json.loads(report.read_text())
     for key in ("accuracy", "rmse_waves", "mae_waves", "rmse_wrapped_waves", "continuous_rmse_waves",
-                "confusion_matrix"):
+                "confusion_matrix", "light_on_regions", "modulation_mean", "crb_ratio", "piston_bias_waves",
+                "accuracy_rezeroed", "accuracy_raw"):
         assert key in metrics
     assert sum(map(sum, metrics["confusion_matrix"])) == 100
+    assert metrics["config"]["pixels"] == "square" and metrics["config"]["subpixels"] == 2  # the file's model
+    assert metrics["crb_ratio"] >= 1  # no sensor beats the ideal two-beam measurement
+    assert {row["photons"] for row in metrics["photon_noise"]} >= {1e4, 1e5, 1e6}
+    # image motion of +0.25 neuron and layer 1 moved by +0.5 along the baseline: predicted bias -0.0625 waves
+    assert metrics["piston_bias_waves"] == pytest.approx(-0.0625, abs=0.03)
+    point = tmp_path / "point.json"
+    assert main(["evaluate-odnn", "--sensor", str(tiny_sensor), "--samples", "100", "--pixels", "point",
+                 "--json", str(point)]) == 0
+    assert json.loads(point.read_text())["config"]["pixels"] == "point"
     assert {p.name for p in figures.iterdir()} >= {"confusion.png", "energy_fractions.png", "output_plane.png",
                                                     "layers.png", "photon_noise.png"}
     masks = tmp_path / "masks"
@@ -80,8 +95,15 @@ def test_reproduce_quick_writes_the_report(tmp_path: Path) -> None:
     report = (out / "README.md").read_text()
     assert "| accuracy, no aberration | 97 % |" in report
     assert "gaps +1.25 mm" in report and "Cramer-Rao" in report
+    assert "Convergence in the pixel sampling m" in report and "robust sensor, physical pixels" in report
     results = json.loads((out / "results.json").read_text())
-    assert results["quick"] is True and set(results["axial"]) == {"0.04", "0.08", "0.11"}
+    assert results["quick"] is True and set(results["axial_point_model"]) == {"0.04", "0.08"}
+    assert set(results["columns"]) == {"paper_point", "paper_pixels", "robust_pixels"}
+    for key in results["columns"]:
+        assert set(results[key]["shift"]) == {"1x", "1y", "2x", "2y", "3x", "3y"}
+        assert set(results[key]["gap"]) == {"1", "2", "out", "all"}
+    # layer 1 shifted one neuron along the baseline reads as a quarter-wave piston in the point model
+    assert abs(results["paper_point"]["shift"]["1x"]["piston_bias_waves"]) == pytest.approx(0.25, rel=0.2)
     for name in ("confusion.png", "energy_fractions.png", "output_plane.png", "layers.png", "photon_noise.png"):
         assert (out / name).stat().st_size > 0
 

@@ -121,7 +121,7 @@ def test_square_model_shift_is_exact_translation_and_block_model_rounds_to_its_g
     block = _small("block", 3, pad=4.0, seed=5)
     moved = block.layer_transmissions(Perturbation(layer_shifts_neurons=((0.0, 1 / 3), (0.0, 0.0), (0.0, 0.0))))
     torch.testing.assert_close(moved[0][:, 1:], block.layer_transmissions()[0][:, :-1])
-    with pytest.raises(ValueError, match="not a multiple of 0.333"):
+    with pytest.raises(ValueError, match=r"not a multiple of 0\.333"):
         block.set_perturbation(Perturbation(layer_shifts_neurons=((0.0, 0.5), (0.0, 0.0), (0.0, 0.0))))
 
 

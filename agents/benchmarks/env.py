@@ -3,11 +3,13 @@
 Unwrapped environments at their defaults (``mixed`` scenario, photon and read noise, 16-bit ADC,
 latency 1, observing the previous command):
 
-* single env: time per ``PistonEnv.step`` against ``CartPoleEnv.step`` (issue 4: at most 2x,
+* single env: time per ``PistonEnv.step`` against ``CartPoleEnv.step`` (the target: at most 2x,
   goal 1x);
 * vector env: env-steps per second of ``PistonVectorEnv`` against ``CartPoleVectorEnv`` at the same
-  number of sub-environments (issue 4 at 1024: at least 2,000,000, goal half of CartPole's rate);
-* fast path against ``brute_force=True`` (a full propagation at each of 4 quadrature nodes).
+  number of sub-environments (the target at 1024: at least 2,000,000, goal half of CartPole's rate);
+* fast path against ``brute_force=True`` (a full propagation at each of 4 quadrature nodes);
+* the sensor's calibration when the first environment starts, in its own optical model, against the
+  same layers in the paper's point model.
 """
 
 from __future__ import annotations
@@ -85,4 +87,38 @@ def run(sensor: Path | None, env_counts: tuple[int, ...], repeats: int, quick: b
         log(records[-1])
     records.append(brute_force(sensor, 2 if quick else 5))
     log(records[-1])
+    records.append(calibration(sensor, 1 if quick else 3))
+    log(records[-1])
     return records
+
+
+def calibration(sensor: Path | None, repeats: int) -> Record:
+    """What an environment pays once per process for its sensor: the nominal calibration and the default
+    pool of aberration realisations (two network passes each), in the sensor's own optical model,
+    against the same layers in the paper's point model."""
+    import inspect
+    from dataclasses import replace
+
+    from odnn.sensor import PistonSensor
+    from odnn.sensor_io import load_network
+    from phasing_env.sensor_model import SensorModel
+
+    from .timing import block_seconds
+
+    network = load_network(sensor)
+    point = network.clone(replace(network.config, pixels="point", subpixels=1))
+    defaults = inspect.signature(PistonEnv).parameters  # the environment's own defaults
+    size, rms, seed = (defaults[k].default for k in ("aberration_pool_size", "aberration_rms_waves",
+                                                     "aberration_pool_seed"))
+
+    def calibrate(net: object) -> None:
+        SensorModel(PistonSensor(net)).pool(rms, size, seed)
+
+    own = [block_seconds(lambda: calibrate(network), 1) for _ in range(repeats)]
+    paper = [block_seconds(lambda: calibrate(point), 1) for _ in range(repeats)]
+    med, spread = median_spread(own)
+    return Record("env", f"sensor calibration at reset of the first env ({network.config.describe()}, "
+                  f"nominal + {size} aberration realisations)", med, "s", spread,
+                  baseline="the same layers in the point model", baseline_value=median_spread(paper)[0],
+                  ratio=med / median_spread(paper)[0], ratio_meaning="time / point model's time",
+                  params={"pool": size})

@@ -37,11 +37,13 @@ from .timing import Record, median_spread, round_robin
 BATCHES = (1, 16)
 
 
-def paper_network(n: int, device: torch.device) -> DiffractiveNetwork:
-    """The paper's geometry (three layers 11 cm apart, 15 um neurons, 8 levels) on an ``n`` grid."""
+def paper_network(n: int, device: torch.device, pixels: str = "point", subpixels: int = 1) -> DiffractiveNetwork:
+    """The paper's geometry (three layers 11 cm apart, 15 um neurons, 8 levels) on an ``n`` grid, in
+    the paper's point model (what the other implementations compute) or with physical pixels."""
     tel = TelescopeConfig(grid_n=n)
-    cfg = NetworkConfig(pad_factor=minimum_pad_factor(n, tel.focal_pitch_m, tel.wavelength_m, 0.11),
-                        regions=RegionLayout.for_grid(n))
+    pad = minimum_pad_factor(subpixels * n, tel.focal_pitch_m / subpixels, tel.wavelength_m, 0.11,
+                             at_least=2.0 if pixels == "point" else 1.0)
+    cfg = NetworkConfig(pad_factor=pad, regions=RegionLayout.for_grid(n), pixels=pixels, subpixels=subpixels)
     return DiffractiveNetwork(tel, cfg, torch.Generator().manual_seed(0)).to(device)
 
 

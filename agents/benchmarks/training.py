@@ -23,12 +23,44 @@ from .timing import Record, median_spread, paired
 
 def run(grids: tuple[int, ...], batch: int, repeats: int, device: torch.device,
         log: Callable[[Record], None]) -> list[Record]:
-    """Samples per second of both training steps at each grid size."""
+    """Samples per second of both training steps at each grid size, then the physical-pixel step
+    against the point model's at the largest grid that is at most the paper's."""
     records = []
     for n in grids:
         records.append(_grid(n, batch, repeats, device))
         log(records[-1])
+    records.append(pixels(max(g for g in grids if g <= 400), batch, repeats, device))
+    log(records[-1])
     return records
+
+
+def pixels(n: int, batch: int, repeats: int, device: torch.device, subpixels: int = 2) -> Record:
+    """A training step (two passes, loss, gradient) with square pixels at ``subpixels`` against the same
+    step in the paper's point model: the price of the physical model."""
+    cfg = TrainConfig()
+    gen = torch.Generator().manual_seed(1)
+    waves = torch.rand(batch, generator=gen, dtype=torch.float64) - 0.5
+    labels = torch.randint(0, 10, (batch,), generator=gen).to(device)
+    group = torch.zeros(batch, dtype=torch.long, device=device)
+    steps = {}
+    for name, net in (("square", paper_network(n, device, "square", subpixels)), ("point", paper_network(n, device))):
+        sensor = PistonSensor(net, device=device)
+        fields = sensor.subaperture_fields()
+
+        def step(net=net, sensor=sensor, fields=fields) -> None:
+            net.zero_grad(set_to_none=True)
+            loss, _ = batch_loss(sensor, net(fields), (2 * math.pi * waves).to(device), labels, group, cfg)
+            loss.backward()
+
+        steps[name] = step
+    st, pt, ratios = paired(steps["square"], steps["point"], 1, 3, repeats, device)
+    med, spread = median_spread([batch / t for t in st])
+    rmed, rspread = median_spread(ratios)
+    return Record("training", f"training step, square pixels (m = {subpixels})", med, "samples/s", spread,
+                  baseline="training step, point model (same layers)",
+                  baseline_value=median_spread([batch / t for t in pt])[0], ratio=rmed, ratio_spread=rspread,
+                  ratio_meaning="time / point model's time", params={"grid": n, "batch": batch,
+                                                                      "subpixels": subpixels})
 
 
 def _grid(n: int, batch: int, repeats: int, device: torch.device) -> Record:
