@@ -107,6 +107,8 @@ class Perturbation:
 
 
 NOMINAL = Perturbation()
+#: Resolution of the drawn detunings (0.25 nm: 17 wavelengths over +-2 nm).
+WAVELENGTH_STEP_M = 0.25e-9
 
 
 @dataclass(frozen=True)
@@ -122,7 +124,8 @@ class PerturbationRanges:
         image_motion_neurons: Image motion along x and y, neurons.
         level_error: Relative depth error of each layer's levels (0.03: up to 3 %).
         phase_noise_rad: RMS per-neuron phase error.
-        wavelength_m: Detuning of the wavelength, metres.
+        wavelength_m: Detuning of the wavelength, metres, drawn on a grid of
+            :data:`WAVELENGTH_STEP_M` (each wavelength's telescope is then built once).
     """
 
     shift_neurons: float = 0.0
@@ -172,7 +175,7 @@ def draw_perturbations(ranges: PerturbationRanges, count: int, n_layers: int, de
     gaps = uniform((count, n_layers), ranges.gap_m)
     motion = uniform((count, 2), ranges.image_motion_neurons)
     scales = 1 + uniform((count, n_layers), ranges.level_error)
-    detune = uniform((count,), ranges.wavelength_m)
+    detune = torch.round(uniform((count,), ranges.wavelength_m) / WAVELENGTH_STEP_M) * WAVELENGTH_STEP_M
     seeds = torch.randint(0, 2**62, (count,), generator=generator)
     out = []
     for i in range(count):

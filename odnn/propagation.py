@@ -75,20 +75,31 @@ def _validate(n: int, pitch_m: float, wavelength_m: float, distance_m: float, pa
     return round(n * pad_factor)
 
 
-def build_transfer_function_cpu64(
-    n_padded: int, pitch_m: float, wavelength_m: float, distance_m: float, band_limit: bool
-) -> torch.Tensor:
-    """Angular-spectrum transfer function in complex128 on the CPU, fftshift-free layout (not cached:
-    :func:`transfer_function` caches it; perturbed gaps and wavelengths call this directly)."""
+@lru_cache(maxsize=16)
+def _kz_minus_k_cpu64(n_padded: int, pitch_m: float, wavelength_m: float) -> torch.Tensor:
+    """``kz - k = -kt^2 / (k + kz)`` (complex128, FFT order): the distance-independent part of every
+    transfer function of one grid and wavelength, without the cancellation of ``kz - k``."""
     f = torch.fft.fftfreq(n_padded, d=pitch_m, dtype=torch.float64)  # cycles / m, FFT order
     fy, fx = torch.meshgrid(f, f, indexing="ij")
     k = 2 * math.pi / wavelength_m
     kt2 = (2 * math.pi) ** 2 * (fx**2 + fy**2)
     kz = torch.sqrt(torch.complex(k**2 - kt2, torch.zeros_like(kt2)))  # imaginary when evanescent
-    # exp(i kz z) = exp(i k z) * exp(i (kz - k) z), kz - k = -kt^2 / (k + kz): no cancellation.
+    return -kt2 / (k + kz)
+
+
+def build_transfer_function_cpu64(
+    n_padded: int, pitch_m: float, wavelength_m: float, distance_m: float, band_limit: bool
+) -> torch.Tensor:
+    """Angular-spectrum transfer function in complex128 on the CPU, fftshift-free layout (not cached:
+    :func:`transfer_function` caches it; perturbed gaps and wavelengths call this directly, and share
+    the cached ``kz - k`` of their grid and wavelength)."""
+    k = 2 * math.pi / wavelength_m
+    # exp(i kz z) = exp(i k z) * exp(i (kz - k) z): the carrier reduced modulo 2 pi, the rest in float64.
     carrier = math.fmod(k * distance_m, 2 * math.pi)
-    h = torch.exp(1j * (carrier + distance_m * (-kt2 / (k + kz))))
+    h = torch.exp(1j * (carrier + distance_m * _kz_minus_k_cpu64(n_padded, pitch_m, wavelength_m)))
     if band_limit:
+        f = torch.fft.fftfreq(n_padded, d=pitch_m, dtype=torch.float64)
+        fy, fx = torch.meshgrid(f, f, indexing="ij")
         # Matsushima & Shimobaba: frequencies beyond this alias in the sampled transfer function.
         df = 1.0 / (n_padded * pitch_m)
         f_limit = 1.0 / (wavelength_m * math.sqrt((2 * df * abs(distance_m)) ** 2 + 1))

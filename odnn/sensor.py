@@ -65,6 +65,11 @@ class SensorResponse:
 
 
 
+#: Detuned telescopes a sensor keeps (each holds its pupil and Zernike maps, a few MB; training draws
+#: the detuning on a grid of ``odnn.perturbation.WAVELENGTH_STEP_M``, 17 values over +-2 nm).
+DETUNED_TELESCOPES = 24
+
+
 class PistonSensor:
     """A two-aperture telescope feeding a diffractive network, read out by its regions.
 
@@ -97,11 +102,15 @@ class PistonSensor:
         self.telescope = self.telescope_at(network.telescope.wavelength_m)
 
     def telescope_at(self, wavelength_m: float) -> Telescope:
-        """The telescope sampled for the network, at a wavelength (cached; the design's by default)."""
+        """The telescope sampled for the network, at a wavelength: the design's is kept, and the
+        last few detuned ones (training draws a new wavelength for every bench state)."""
         if wavelength_m not in self._telescopes:
             config = replace(self.network.telescope, wavelength_m=wavelength_m)
             self._telescopes[wavelength_m] = Telescope(config, dtype=self.dtype, device=self.device,
                                                        sampling=self.network.input_sampling)
+            detuned = [w for w in self._telescopes if w != self.network.telescope.wavelength_m]
+            for w in detuned[:-DETUNED_TELESCOPES]:
+                del self._telescopes[w]
         return self._telescopes[wavelength_m]
 
     @property
