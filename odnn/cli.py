@@ -161,6 +161,8 @@ def add_sensor_commands(sub: argparse._SubParsersAction) -> None:
     v.add_argument("--level-error", type=float, default=0.0, help="relative depth error of each layer's levels, +-")
     v.add_argument("--phase-noise-rad", type=float, default=0.0, help="RMS per-neuron phase error, radians")
     v.add_argument("--wavelength-error-m", type=float, default=0.0, help="wavelength detuning, +- metres")
+    v.add_argument("--perturbation-probability", type=float, default=1.0,
+                   help="chance that each kind of error is present in a draw (1: all at once)")
     t.add_argument("--grid", type=int, default=400, help="neurons per side (paper: 400)")
     t.add_argument("--layers", type=int, default=3)
     t.add_argument("--layer-spacing-m", type=float, default=0.11)
@@ -324,6 +326,7 @@ def run_train(args: argparse.Namespace) -> None:
         shift_neurons=args.shift_neurons, gap_error_m=args.gap_error_m,
         image_motion_neurons=args.image_motion_neurons, level_error=args.level_error,
         phase_noise_rad=args.phase_noise_rad, wavelength_error_m=args.wavelength_error_m,
+        perturbation_probability=args.perturbation_probability,
     )
     result = train(telescope, net_cfg, cfg, device=device, checkpoint=checkpoint, resume=args.resume,
                    progress=not args.no_progress)

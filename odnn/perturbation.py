@@ -24,7 +24,7 @@ from dataclasses import dataclass, fields
 
 import torch
 
-from ._checks import require_int, require_non_negative, require_positive, require_real
+from ._checks import require_in_range, require_int, require_non_negative, require_positive, require_real
 
 
 def _pair(name: str, value: object) -> tuple[float, float]:
@@ -116,7 +116,9 @@ class PerturbationRanges:
     """Ranges of the random bench states drawn in training ("vaccination"); all zero: none.
 
     Every draw is uniform in ``[-range, range]`` and independent, except the phase noise, which
-    is Gaussian with the given RMS on every draw.
+    is Gaussian with the given RMS. Each kind of error (each layer's shift, each gap, the image
+    motion, the level depths, the phase noise, the detuning) is present with ``probability`` and
+    otherwise zero, so that draws mix single errors, combinations and the design itself.
 
     Attributes:
         shift_neurons: Lateral shift of every layer along x and along y, neurons.
@@ -126,6 +128,7 @@ class PerturbationRanges:
         phase_noise_rad: RMS per-neuron phase error.
         wavelength_m: Detuning of the wavelength, metres, drawn on a grid of
             :data:`WAVELENGTH_STEP_M` (each wavelength's telescope is then built once).
+        probability: Chance that each kind of error is present in a draw (1: all at once).
     """
 
     shift_neurons: float = 0.0
@@ -134,6 +137,7 @@ class PerturbationRanges:
     level_error: float = 0.0
     phase_noise_rad: float = 0.0
     wavelength_m: float = 0.0
+    probability: float = 1.0
 
     def __post_init__(self) -> None:
         require_non_negative("shift_neurons", self.shift_neurons, "neurons")
@@ -144,11 +148,12 @@ class PerturbationRanges:
             raise ValueError(f"level_error must be < 1 (a relative depth error), got {self.level_error}")
         require_non_negative("phase_noise_rad", self.phase_noise_rad, "rad")
         require_non_negative("wavelength_m", self.wavelength_m, "m")
+        require_in_range("probability", self.probability, 0.0, 1.0, low_open=True)
 
     @property
     def active(self) -> bool:
         """Whether any range is non-zero."""
-        return any(getattr(self, f.name) for f in fields(self))
+        return any(getattr(self, f.name) for f in fields(self) if f.name != "probability")
 
 
 def draw_perturbations(ranges: PerturbationRanges, count: int, n_layers: int, design_wavelength_m: float,
@@ -169,13 +174,18 @@ def draw_perturbations(ranges: PerturbationRanges, count: int, n_layers: int, de
     def uniform(shape: tuple[int, ...], half: float) -> torch.Tensor:
         return (2 * torch.rand(shape, generator=generator, dtype=torch.float64) - 1) * half
 
-    shifts = uniform((count, n_layers, 2), ranges.shift_neurons)
+    def present(shape: tuple[int, ...]) -> torch.Tensor:  # 1 where a kind of error is drawn, else 0
+        return (torch.rand(shape, generator=generator, dtype=torch.float64) < ranges.probability).double()
+
+    shifts = uniform((count, n_layers, 2), ranges.shift_neurons) * present((count, n_layers, 1))
     if shift_step_neurons:
         shifts = torch.round(shifts / shift_step_neurons) * shift_step_neurons
-    gaps = uniform((count, n_layers), ranges.gap_m)
-    motion = uniform((count, 2), ranges.image_motion_neurons)
-    scales = 1 + uniform((count, n_layers), ranges.level_error)
-    detune = torch.round(uniform((count,), ranges.wavelength_m) / WAVELENGTH_STEP_M) * WAVELENGTH_STEP_M
+    gaps = uniform((count, n_layers), ranges.gap_m) * present((count, n_layers))
+    motion = uniform((count, 2), ranges.image_motion_neurons) * present((count, 1))
+    scales = 1 + uniform((count, n_layers), ranges.level_error) * present((count, 1))
+    noisy = present((count,))
+    detune = torch.round(uniform((count,), ranges.wavelength_m) * present((count,)) / WAVELENGTH_STEP_M
+                         ) * WAVELENGTH_STEP_M
     seeds = torch.randint(0, 2**62, (count,), generator=generator)
     out = []
     for i in range(count):
@@ -184,9 +194,9 @@ def draw_perturbations(ranges: PerturbationRanges, count: int, n_layers: int, de
             gap_errors_m=tuple(gaps[i].tolist()) if ranges.gap_m else (),
             image_shift_neurons=tuple(motion[i].tolist()),
             level_scale=tuple(scales[i].tolist()) if ranges.level_error else (),
-            phase_noise_rad=ranges.phase_noise_rad,
+            phase_noise_rad=ranges.phase_noise_rad * float(noisy[i]),
             phase_noise_seed=int(seeds[i]) if ranges.phase_noise_rad else 0,
-            wavelength_m=design_wavelength_m + float(detune[i]) if ranges.wavelength_m else None,
+            wavelength_m=design_wavelength_m + float(detune[i]) if ranges.wavelength_m and detune[i] else None,
         ))
     return out
 

@@ -80,6 +80,8 @@ class TrainConfig:
         level_error: ... each layer's levels etched up to this fraction too deep or too shallow.
         phase_noise_rad: ... an independent Gaussian phase error of this RMS on every neuron.
         wavelength_error_m: ... the wavelength detuned by up to this many metres.
+        perturbation_probability: Chance that each kind of error is present in a draw (1: every
+            kind at once; smaller values mix single errors, combinations and the design).
 
     A shift of layer 1 or of the image along the baseline reads as a piston (docs/PHYSICS.md); for
     those draws the target subrange is that of the piston plus its predicted bias, so the network
@@ -107,6 +109,7 @@ class TrainConfig:
     level_error: float = 0.0
     phase_noise_rad: float = 0.0
     wavelength_error_m: float = 0.0
+    perturbation_probability: float = 1.0
 
     def __post_init__(self) -> None:
         require_int("epochs", self.epochs, minimum=1)
@@ -132,7 +135,8 @@ class TrainConfig:
     def perturbation_ranges(self) -> PerturbationRanges:
         """The vaccination ranges as one record."""
         return PerturbationRanges(self.shift_neurons, self.gap_error_m, self.image_motion_neurons,
-                                  self.level_error, self.phase_noise_rad, self.wavelength_error_m)
+                                  self.level_error, self.phase_noise_rad, self.wavelength_error_m,
+                                  self.perturbation_probability)
 
 
 @dataclass
