@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from odnn.cli import UserError, check_finite, check_output, check_seed
+from odnn.sensor_io import resolve_sensor
 
 #: Plot formats ``piston compare --plot`` writes (from the file's suffix).
 PLOT_SUFFIXES = (".png", ".pdf", ".svg")
@@ -49,7 +50,8 @@ def add_compare_command(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="episodes per controller and scenario")
     p.add_argument("--seed", type=int, default=0, help="seed of the first episode (episodes use seed, seed+1, ...)")
     p.add_argument("--flux", type=float, default=None, help="photons per frame entering the network (default 1e5)")
-    p.add_argument("--sensor", type=Path, default=None, help="sensor file (default: the shipped sensor)")
+    p.add_argument("--sensor", type=Path, default=None,
+                   help="sensor file or shipped name (robust, paper-model); default: robust")
     p.add_argument("--policy", type=Path, default=None, help="policy for 'ppo' (default: the shipped policy)")
     p.add_argument("--json", type=Path, default=None, help="write the results as JSON")
     p.add_argument("--plot", type=Path, default=None, help="write residual traces and the RMS table (PNG/PDF/SVG)")
@@ -120,7 +122,8 @@ def add_train_rl_command(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--scenarios", type=_csv, default=list(d.scenarios), help="presets drawn at every reset")
     p.add_argument("--flux", type=float, default=d.photon_flux, help="photons per frame entering the network")
-    p.add_argument("--sensor", type=Path, default=None, help="sensor file (default: the shipped sensor)")
+    p.add_argument("--sensor", type=Path, default=None,
+                   help="sensor file or shipped name (robust, paper-model); default: robust")
     p.add_argument("--lr", type=float, default=d.learning_rate, help="initial learning rate (decays linearly)")
     p.add_argument("--gamma", type=float, default=d.gamma)
     p.add_argument("--history-frames", type=int, default=d.history_frames)
@@ -148,8 +151,11 @@ def run_train_rl(args: argparse.Namespace) -> None:
     check_finite("--lr", args.lr, 0.0, low_open=True, fix="pass the initial learning rate, e.g. 3e-4")
     _no_repeats("--scenarios", args.scenarios)
     check_output("--out", args.out, directory=True)
-    if args.sensor is not None and not args.sensor.exists():
-        raise UserError(f"--sensor {args.sensor} does not exist")
+    if args.sensor is not None:
+        args.sensor = resolve_sensor(args.sensor)
+        if not args.sensor.exists():
+            raise UserError(f"--sensor {args.sensor} does not exist; pass a sensor file or a shipped name "
+                            "(robust, paper-model)")
     config = TrainRLConfig(
         algo=args.algo, timesteps=args.timesteps, n_envs=args.n_envs, seed=args.seed,
         scenarios=tuple(args.scenarios), photon_flux=args.flux,

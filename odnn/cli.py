@@ -185,6 +185,9 @@ def add_sensor_commands(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--samples", type=int, default=2000)
     e.add_argument("--seed", type=int, default=1)
     e.add_argument("--aberration-waves", type=float, default=0.0)
+    e.add_argument("--pistons-per-aberration", type=int, default=1,
+                   help="pistons sharing one aberration realisation (1: a fresh one per piston; k > 1 is "
+                        "k / 2 times faster, exact by the linearity theorem)")
     add_pixel_arguments(e, default=None)
     e.add_argument("--shift-neurons", type=float, default=0.0,
                    help="lateral shift of one layer in neurons (fractions where the pixel model represents them)")
@@ -392,7 +395,8 @@ def run_evaluate(args: argparse.Namespace) -> None:
     config = EvalConfig(samples=args.samples, seed=args.seed, aberration_waves=args.aberration_waves,
                         shift_neurons=args.shift_neurons, shift_layer=args.shift_layer, shift_axis=args.shift_axis,
                         axial_shift_m=args.axial_shift_m, axial_gap=args.axial_gap,
-                        tilt_neurons=tuple(args.tilt_neurons), rezero=args.rezero)
+                        tilt_neurons=tuple(args.tilt_neurons), rezero=args.rezero,
+                        pistons_per_aberration=args.pistons_per_aberration)
     sensor = load_sensor(path, device=device, pixels=pixels, subpixels=subpixels)
     if args.pupil_distance_m is not None:
         telescope = replace(sensor.network.telescope, pupil_distance_m=args.pupil_distance_m)

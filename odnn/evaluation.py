@@ -53,6 +53,8 @@ class EvalConfig:
             baseline is a zero-point error, not a failure).
         photon_counts: Photons entering the telescope per reading, for the noise study.
         batch: Samples per brute-force batch when aberrations are drawn per sample.
+        pistons_per_aberration: Pistons sharing one aberration realisation (1: a fresh one per
+            sample, as the paper draws them; k > 1 costs 2 / k network passes per sample instead of 1).
     """
 
     samples: int = 2000
@@ -67,6 +69,7 @@ class EvalConfig:
     rezero: bool = False
     photon_counts: tuple[float, ...] = (1e3, 1e4, 1e5, 1e6)
     batch: int = 8
+    pistons_per_aberration: int = 1
 
     def __post_init__(self) -> None:
         require_int("samples", self.samples, minimum=10)
@@ -87,6 +90,7 @@ class EvalConfig:
         for n in self.photon_counts:
             require_non_negative("photon_counts entry", n)
         require_int("batch", self.batch, minimum=1)
+        require_int("pistons_per_aberration", self.pistons_per_aberration, minimum=1)
 
     def perturbation(self, n_layers: int) -> Perturbation:
         """The bench state this configuration describes, for a network of ``n_layers`` layers."""
@@ -148,14 +152,23 @@ def draw_test_pistons(samples: int, n_subranges: int, generator: torch.Generator
 
 @torch.no_grad()
 def region_energies_for(sensor: PistonSensor, waves: torch.Tensor, aberration_waves: float,
-                        generator: torch.Generator, batch: int) -> torch.Tensor:
+                        generator: torch.Generator, batch: int, per_aberration: int = 1) -> torch.Tensor:
     """Region energies ``(S, K)`` (fractions of the incoming light) for pistons in waves.
 
-    Without aberration: exact from one calibration (two passes). With per-sample aberration:
-    brute force, one pass per sample (cheaper than two passes per distinct realisation).
+    Without aberration: exact from one calibration (two passes). With aberration drawn per sample
+    (``per_aberration`` 1): brute force, one pass per sample (cheaper than two passes per distinct
+    realisation). With ``per_aberration`` k > 1: one realisation for every k pistons, assigned at
+    random (two passes per realisation, exact for each of its pistons by the linearity theorem).
     """
+    phase = sensor.phase_rad(waves * sensor.wavelength_m)
     if aberration_waves == 0:
-        return sensor.calibrate().energies(sensor.phase_rad(waves * sensor.wavelength_m).to(sensor.device)).cpu()
+        return sensor.calibrate().energies(phase.to(sensor.device)).cpu()
+    if per_aberration > 1:
+        owner = torch.randperm(waves.numel(), generator=generator) // per_aberration  # (S,) realisation of each
+        aberr = sensor.telescope.random_aberrations(int(owner.max()) + 1, aberration_waves, generator)
+        parts = [sensor.calibrate(aberr[i:i + 4]) for i in range(0, aberr.shape[0], 4)]
+        a, b, c = (torch.cat([getattr(r, k) for r in parts]).cpu()[owner] for k in ("a", "b", "c"))
+        return a + b * torch.cos(phase)[:, None] + c * torch.sin(phase)[:, None]
     out = []
     for start in range(0, waves.numel(), batch):
         chunk = waves[start:start + batch]
@@ -211,7 +224,8 @@ def evaluate(sensor: PistonSensor, config: EvalConfig | None = None) -> EvalResu
     device_under_test = configure_misalignment(sensor, config)
     k = device_under_test.n_regions
     waves = draw_test_pistons(config.samples, k, gen)
-    energies = region_energies_for(device_under_test, waves, config.aberration_waves, gen, config.batch)
+    energies = region_energies_for(device_under_test, waves, config.aberration_waves, gen, config.batch,
+                                   config.pistons_per_aberration)
     bias = 0.0 if device_under_test is sensor else measured_piston_bias_waves(sensor, device_under_test, waves)
     truth = wrap_waves(waves + bias) if config.rezero else waves
     metrics = classification_metrics(truth, energies)
@@ -243,6 +257,7 @@ def evaluate(sensor: PistonSensor, config: EvalConfig | None = None) -> EvalResu
     net_cfg = sensor.network.config
     metrics["config"] = {
         "samples": config.samples, "seed": config.seed, "aberration_waves": config.aberration_waves,
+        "pistons_per_aberration": config.pistons_per_aberration,
         "shift_neurons": config.shift_neurons, "shift_layer": config.shift_layer, "shift_axis": config.shift_axis,
         "axial_shift_m": config.axial_shift_m, "axial_gap": config.axial_gap,
         "tilt_neurons": list(config.tilt_neurons), "rezero": config.rezero,

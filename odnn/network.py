@@ -51,6 +51,7 @@ from .propagation import (
     build_transfer_function_cpu64,
     check_padding,
     crop_to,
+    minimum_pad_factor,
     pad_to,
     transfer_function,
 )
@@ -58,6 +59,9 @@ from .regions import RegionLayout
 from .telescope import FieldSampling, TelescopeConfig
 
 PIXEL_MODELS = ("point", "square", "block")
+#: Gap error a network read in another model leaves room for: the 1.25 mm of the paper's axial study,
+#: and the 1.5 mm of the vaccination ranges.
+GAP_MARGIN_M = 1.5e-3
 
 
 @dataclass(frozen=True)
@@ -462,6 +466,15 @@ class DiffractiveNetwork(nn.Module):
     def level_maps(self) -> torch.Tensor:
         """``(M, N, N)`` uint8 fabrication levels of the design phases."""
         return phase_to_levels(self.phase.detach(), self.config.phase_levels)
+
+    def in_model(self, pixels: str, subpixels: int, margin_m: float = GAP_MARGIN_M) -> DiffractiveNetwork:
+        """The same layers read with another pixel model, in a window that stays wrap-free for the
+        new grid's steepest light over the longest gap plus ``margin_m`` (grown, never shrunk)."""
+        tel, cfg = self.telescope, self.config
+        longest = max(cfg.layer_spacing_m, cfg.output_m) + margin_m
+        pad = max(cfg.pad_factor, minimum_pad_factor(subpixels * tel.grid_n, tel.focal_pitch_m / subpixels,
+                                                     tel.wavelength_m, longest, at_least=1.0))
+        return self.clone(replace(cfg, pixels=pixels, subpixels=subpixels, pad_factor=pad))
 
     def clone(self, config: NetworkConfig | None = None, telescope: TelescopeConfig | None = None
               ) -> DiffractiveNetwork:

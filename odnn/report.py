@@ -82,6 +82,8 @@ def write_evaluation_figures(result: EvalResult, out_dir: str | os.PathLike[str]
 #: Bench errors of the tolerance rows: one neuron of lateral shift, 1.25 mm of gap (the paper's Fig. 6).
 SHIFT_NEURONS = 1.0
 GAP_ERROR_M = 1.25e-3
+#: Pistons per aberration realisation in the aberrated rows (250 realisations for 2000 pistons).
+PISTONS_PER_ABERRATION = 8
 
 
 @dataclass(frozen=True)
@@ -104,13 +106,8 @@ def _point_model_configs(grid_n: int, spacing_m: float) -> tuple[TelescopeConfig
 
 
 def _physical(network: DiffractiveNetwork, subpixels: int = 2, pixels: str = "square") -> DiffractiveNetwork:
-    """The same layers read with physical pixels at ``subpixels``, in a window wide enough for the
-    grid's steepest light over the longest gap and its 1.25 mm error (grown where needed)."""
-    tel, cfg = network.telescope, network.config
-    longest = max(cfg.layer_spacing_m, cfg.output_m) + 1.5e-3
-    pad = max(cfg.pad_factor, minimum_pad_factor(subpixels * tel.grid_n, tel.focal_pitch_m / subpixels,
-                                                 tel.wavelength_m, longest, at_least=1.0))
-    return network.clone(replace(cfg, pixels=pixels, subpixels=subpixels, pad_factor=pad))
+    """The same layers read with physical pixels at ``subpixels``."""
+    return network.in_model(pixels, subpixels)
 
 
 def _tolerances(column: Column, samples: int, aberrated_samples: int) -> dict:
@@ -126,7 +123,8 @@ def _tolerances(column: Column, samples: int, aberrated_samples: int) -> dict:
     clean = evaluate(s, EvalConfig(samples=samples, seed=11))
     out["clean"] = {k: v for k, v in clean.metrics.items() if k != "config"}
     out["_clean_result"] = clean
-    aberrated = evaluate(s, EvalConfig(samples=aberrated_samples, seed=12, aberration_waves=0.05))
+    aberrated = evaluate(s, EvalConfig(samples=aberrated_samples, seed=12, aberration_waves=0.05,
+                                       pistons_per_aberration=PISTONS_PER_ABERRATION))
     out["aberrated"] = {k: v for k, v in aberrated.metrics.items() if k != "config"}
     out["_aberrated_result"] = aberrated
     keep = ("accuracy", "accuracy_rezeroed", "piston_bias_waves", "light_on_regions", "modulation_mean")
@@ -303,7 +301,8 @@ def _report_markdown(r: dict) -> str:
         "",
         f"Sensors: paper-model {r['sources']['paper-model']}; robust {r['sources']['robust']}. Every result uses "
         f"8-level phases. Test sets are freshly drawn ({r['samples']} pistons, equal per subrange, seed 11; "
-        f"{r['aberrated_samples']} with aberration, seed 12, drawn per sample).",
+        f"{r['aberrated_samples']} with aberration, seed 12, one realisation per {PISTONS_PER_ABERRATION} pistons "
+        "assigned at random).",
         "",
         "The paper models each 15 um neuron as one sample (the point model). A fabricated plate is piecewise "
         "constant over 15 um squares; the physical-pixel columns read the same layers with square pixels "

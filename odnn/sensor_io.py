@@ -19,7 +19,7 @@ import hashlib
 import json
 import math
 import os
-from dataclasses import asdict, replace
+from dataclasses import asdict
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -41,11 +41,13 @@ class SensorFileError(ValueError):
     """A sensor file that is missing, corrupt, truncated, of another format or mismatched."""
 
 
-#: The sensors shipped with the package, by name. ``paper-model`` is the first-round sensor, trained in
-#: the paper's point model (one sample per neuron, perfect alignment); the reproduction reads it.
-SHIPPED_SENSORS = {"paper-model": "sensor_paper.pt"}
+#: The sensors shipped with the package, by name. ``robust`` was trained with square pixels and random
+#: bench errors (vaccination) and is read with square pixels at m = 2; ``paper-model`` is the first-round
+#: sensor, trained in the paper's point model (one sample per neuron, perfect alignment), which the
+#: reproduction reads.
+SHIPPED_SENSORS = {"robust": "sensor_robust.pt", "paper-model": "sensor_paper.pt"}
 #: The name :func:`load_sensor` and the environment use when given no sensor.
-DEFAULT_SENSOR = "paper-model"
+DEFAULT_SENSOR = "robust"
 
 
 def shipped_sensor_path(name: str = DEFAULT_SENSOR) -> Path:
@@ -180,7 +182,9 @@ def load_network(path: str | os.PathLike[str] | None = None, device: torch.devic
             pixels = config.pixels if pixels is None else pixels
             if subpixels is None:  # the file's sampling, or 2 (converged) when leaving the point model
                 subpixels = 1 if pixels == "point" else (2 if config.pixels == "point" else config.subpixels)
-            config = replace(config, pixels=pixels, subpixels=subpixels)
+            NetworkConfig(**{**asdict(config), "pixels": pixels, "subpixels": subpixels})  # validates
+        else:
+            pixels, subpixels = config.pixels, config.subpixels
     except (TypeError, KeyError, ValueError) as exc:
         raise SensorFileError(f"sensor file {path} holds an invalid configuration: {exc}") from None
     n = telescope.grid_n
@@ -198,6 +202,8 @@ def load_network(path: str | os.PathLike[str] | None = None, device: torch.devic
         if payload.get("amplitude") is not None:
             amp = payload["amplitude"].clamp(1e-6, 1 - 1e-6)
             network.amplitude_logit.copy_(torch.log(amp / (1 - amp)))
+    if (pixels, subpixels) != (config.pixels, config.subpixels):
+        network = network.in_model(pixels, subpixels)
     return network.to(device) if device is not None else network
 
 

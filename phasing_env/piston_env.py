@@ -132,9 +132,11 @@ class PistonEnv(PlantAttributes, gym.Env[np.ndarray, np.ndarray]):
       definitions and open-loop RMS (0.231, 0.161, 0.038, 0.100 and 0.102 waves) are tabled in
       :mod:`phasing_env.disturbances`.
     * ``photon_flux``: photons per frame entering the network (>= 0).
-    * ``sensor``: a sensor file, a trained :class:`~odnn.network.DiffractiveNetwork` or a
-      :class:`~odnn.sensor.PistonSensor`; None loads the shipped sensor. It must be built for
-      ``telescope`` (default: the paper's), else ``SensorFileError`` / ``ValueError``.
+    * ``sensor``: a sensor file, the name of a shipped one (``robust``, ``paper-model``), a trained
+      :class:`~odnn.network.DiffractiveNetwork` or a :class:`~odnn.sensor.PistonSensor`; None loads
+      the shipped default. It is read in the optical model it was trained in (square pixels for the
+      shipped default; the first-round ``paper-model`` sensor in the paper's point model) and must be
+      built for ``telescope`` (default: the paper's), else ``SensorFileError`` / ``ValueError``.
     * ``actuator``, ``photodiodes``: :class:`~phasing_env.actuator.ActuatorConfig`,
       :class:`~phasing_env.photodiodes.PhotodiodeConfig` (or dicts of their fields).
     * ``frame_rate_hz``: loop rate; the disturbances, dark current and lag scale with it.
@@ -142,7 +144,8 @@ class PistonEnv(PlantAttributes, gym.Env[np.ndarray, np.ndarray]):
       nodes of every frame instead of the exact closed form (for checks; thousands of times slower).
     * ``observe_command``: append the previous action to the observation.
     * ``aberration_rms_waves``, ``aberration_pool_size``, ``aberration_pool_seed``: the per-episode
-      aberrations (pool size 0 calibrates a fresh realisation at every reset: 0.1-0.5 s each).
+      aberrations (pool size 0 calibrates a fresh realisation at every reset: 0.1-0.5 s each in the
+      point model, a few seconds with physical pixels).
     * ``terminate_on_loss_of_lock``: end the episode when ``|r| > lambda / 2``.
     * ``render_mode``: None or ``"rgb_array"`` (:mod:`phasing_env.rendering`).
 

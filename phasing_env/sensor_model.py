@@ -26,14 +26,13 @@ from __future__ import annotations
 import os
 import weakref
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import torch
 
 from odnn.network import DiffractiveNetwork
 from odnn.sensor import PistonSensor, SensorResponse
-from odnn.sensor_io import SensorFileError, load_sensor, shipped_sensor_path
+from odnn.sensor_io import SensorFileError, load_sensor, resolve_sensor
 from odnn.telescope import TelescopeConfig
 
 #: Realisations calibrated per network call when building a pool (bounds memory).
@@ -190,12 +189,13 @@ class SensorModel:
 
     @torch.no_grad()
     def output_intensity(self, piston_m: float, aberrations_m: torch.Tensor | None) -> np.ndarray:
-        """Output-plane intensity ``(N, N)`` (fraction of the entering light per neuron)."""
+        """Output-plane intensity ``(n, n)`` on the network's output grid (fraction of the entering light
+        per sample: per neuron in the point model, per ``1 / m^2`` of a neuron with physical pixels)."""
         field = self.sensor.output_field(torch.tensor([piston_m], dtype=torch.float64), aberrations_m)
         return (field[0].abs() ** 2).cpu().numpy().astype(np.float64)
 
     def region_boxes(self) -> list[tuple[int, int, int, int]]:
-        """``(y0, y1, x0, x1)`` bounding box of each region mask, in neurons."""
+        """``(y0, y1, x0, x1)`` bounding box of each region mask, in samples of the output grid."""
         boxes = []
         for mask in self.sensor.network.region_masks.cpu().numpy():
             ys, xs = np.nonzero(mask)
@@ -239,7 +239,7 @@ def get_sensor_model(sensor: SensorLike, expect_telescope: TelescopeConfig) -> S
             "sensor must be a sensor file path, an odnn DiffractiveNetwork, an odnn PistonSensor or "
             f"None (the shipped sensor), got {type(sensor).__name__}"
         )
-    path = Path(sensor) if sensor is not None else shipped_sensor_path()
+    path = resolve_sensor(sensor)  # a path, a shipped sensor's name, or None: the default shipped sensor
     try:
         stat = path.stat()
     except OSError:

@@ -19,6 +19,7 @@ import phasing_env
 from agents.features import FeatureConfig
 from agents.policy import PolicyFileError, load_policy, shipped_policy_path
 from agents.rl import TrainRLConfig, make_training_env
+from odnn.sensor_io import sensor_metadata
 
 SENSOR = os.environ.get("PISTON_TEST_SENSOR") or None  # None: the shipped sensor (CI)
 
@@ -43,7 +44,10 @@ def test_features_see_the_residual_in_actuator_steps() -> None:
     env = make_training_env(TrainRLConfig(sensor=SENSOR, history_frames=4), scenario="static")
     obs, info = env.reset(seed=4)
     step_waves = env.unwrapped.max_step_m / env.unwrapped.wavelength_m
-    assert obs[0] == pytest.approx(info["residual_waves"] / step_waves, abs=0.05)
+    # The readout uses the nominal calibration; the episode's aberration biases it by the sensor's
+    # recorded aberrated continuous-readout RMS (4 sigma allowed).
+    readout_rms = sensor_metadata(SENSOR)["metrics"]["evaluation_aberrated_0.05"]["continuous_rmse_waves"]
+    assert obs[0] == pytest.approx(info["residual_waves"] / step_waves, abs=4 * readout_rms / step_waves)
     np.testing.assert_array_equal(obs[1:4], 0.0)  # the first frame is held: no motion yet
     for _ in range(10):
         obs, *_ = env.step(np.zeros(1, dtype=np.float32))

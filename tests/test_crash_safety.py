@@ -19,7 +19,8 @@ from odnn.training import load_checkpoint
 from phasing_env import PistonVectorEnv
 
 TRAIN = ["-m", "agents.cli", "train-odnn", "--grid", "64", "--epochs", "4", "--samples-per-subrange", "100",
-         "--batch-size", "16", "--eval-samples", "0", "--no-progress", "--device", "cpu", "--seed", "3"]
+         "--batch-size", "16", "--eval-samples", "0", "--no-progress", "--device", "cpu", "--seed", "3",
+         "--pixels", "square", "--subpixels", "1"]  # physical pixels on the cheapest grid: this is about checkpoints
 
 
 @pytest.mark.slow

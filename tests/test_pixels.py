@@ -183,3 +183,17 @@ def test_square_model_converges_in_m_where_the_block_model_creeps() -> None:
     block = [read("block", m, pad) for m, pad in ((2, 1.75), (3, 2.25), (4, 2.5))]
     assert block[0][0] > block[1][0] > block[2][0] > acc3  # from above, towards the square model
     assert block[0][1] > block[1][1] > block[2][1] > light3
+
+
+def test_shared_aberration_realisations_are_exact_for_each_of_their_pistons() -> None:
+    """``pistons_per_aberration`` k: one realisation per k pistons, calibrated once, equals brute force."""
+    from odnn.evaluation import region_energies_for
+
+    sensor = PistonSensor(_small("square", 1, seed=6), dtype=torch.complex128)
+    waves = draw_test_pistons(12, 10, torch.Generator().manual_seed(3))
+    fast = region_energies_for(sensor, waves, 0.05, torch.Generator().manual_seed(8), batch=4, per_aberration=4)
+    gen = torch.Generator().manual_seed(8)  # the same draws, replayed
+    owner = torch.randperm(12, generator=gen) // 4
+    aberr = sensor.telescope.random_aberrations(3, 0.05, gen)
+    slow = sensor.region_energies(waves * sensor.wavelength_m, aberr[owner]).double()
+    assert ((fast - slow).norm() / slow.norm()).item() < 1e-6

@@ -7,6 +7,7 @@ import shlex
 from pathlib import Path
 
 from odnn.cli import UserError, check_output, parse_device
+from odnn.sensor_io import resolve_sensor
 
 from . import SECTIONS
 
@@ -36,7 +37,8 @@ def add_bench_command(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--markdown", type=Path, default=None, help="write the report as Markdown")
     p.add_argument("--from-json", type=Path, default=None,
                    help="regenerate --markdown from a report written earlier instead of running")
-    p.add_argument("--sensor", type=Path, default=None, help="sensor file (default: the shipped sensor)")
+    p.add_argument("--sensor", type=Path, default=None,
+                   help="sensor file or shipped name (robust, paper-model); default: robust")
     p.add_argument("--device", default="auto", help="torch device of the optics and training figures (auto, cpu, "
                                                     "cuda, cuda:1, ...)")
     p.set_defaults(func=run_bench)
@@ -68,8 +70,11 @@ def run_bench(args: argparse.Namespace) -> None:
         write_markdown(read_json(args.from_json), args.markdown)
         print(f"wrote {args.markdown}")
         return
-    if args.sensor is not None and not args.sensor.is_file():
-        raise UserError(f"--sensor {args.sensor} does not exist")
+    if args.sensor is not None:
+        args.sensor = resolve_sensor(args.sensor)
+        if not args.sensor.is_file():
+            raise UserError(f"--sensor {args.sensor} does not exist; pass a sensor file or a shipped name "
+                            "(robust, paper-model)")
     device = parse_device(args.device)
     report = run(args.sections, quick=args.quick, sensor=args.sensor, device=device,
                  command="piston " + shlex.join(args.argv))
