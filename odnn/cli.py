@@ -316,8 +316,12 @@ def run_train(args: argparse.Namespace) -> None:
     if args.pad_factor is not None:
         pad = check_finite("--pad-factor", args.pad_factor, 1.0, fix="pass the window over the layer width, e.g. 2")
     else:
+        # The steepest light of the longest detuned wavelength, and the room a shifted plate takes.
         pad = minimum_pad_factor(subpixels * telescope.grid_n, telescope.focal_pitch_m / subpixels,
-                                 telescope.wavelength_m, longest, at_least=2.0 if pixels == "point" else 1.0)
+                                 telescope.wavelength_m + args.wavelength_error_m, longest,
+                                 at_least=2.0 if pixels == "point" else 1.0)
+        if pixels == "square" and args.shift_neurons:
+            pad = math.ceil((pad + 2 * args.shift_neurons / telescope.grid_n) * 4) / 4
     net_cfg = NetworkConfig(n_layers=args.layers, layer_spacing_m=args.layer_spacing_m, regions=regions,
                             pad_factor=pad, pixels=pixels, subpixels=subpixels)
     cfg = TrainConfig(

@@ -225,8 +225,9 @@ class DiffractiveNetwork(nn.Module):
 
     @property
     def window_neurons(self) -> int:
-        """Width of the square model's propagation window in neurons (``round(N pad_factor)``)."""
-        return round(self.telescope.grid_n * self.config.pad_factor)
+        """Width of the square model's propagation window in neurons: ``N pad_factor`` rounded up to an
+        even number (the band-limited grids split their spectra into equal halves)."""
+        return 2 * math.ceil(round(self.telescope.grid_n * self.config.pad_factor, 9) / 2)
 
     @property
     def propagation_n(self) -> int:
@@ -253,7 +254,8 @@ class DiffractiveNetwork(nn.Module):
 
     @property
     def output_sampling(self) -> FieldSampling:
-        """Grid of the output field (the layer's extent at pitch ``dx / m``)."""
+        """Grid of the output field: ``m N`` samples at pitch ``dx / m`` over the layer (in the square
+        model from neuron 0's centre to half a neuron past neuron N - 1's)."""
         n, m, dx = self.telescope.grid_n, self.subpixels, self.telescope.focal_pitch_m
         offset = self.input_sampling.offset_m if self.config.pixels != "square" else 0.0
         return FieldSampling(m * n, dx / m, offset)
@@ -263,13 +265,23 @@ class DiffractiveNetwork(nn.Module):
         """Design free-space distances after each layer (last one to the photodiodes), metres."""
         return tuple([self.config.layer_spacing_m] * (self.config.n_layers - 1) + [self.config.output_m])
 
-    def _check_window(self, gaps_m: Sequence[float]) -> None:
+    def _check_window(self, gaps_m: Sequence[float], wavelength_m: float | None = None,
+                      slips_neurons: Sequence[float] | None = None) -> None:
+        """Every gap wrap-free at ``wavelength_m`` (default: the design's); ``slips_neurons`` is how far
+        the square model's plate after each gap is shifted against the one before it (the light of a
+        shifted plate starts nearer the window's edge)."""
         tel = self.telescope
-        for d in gaps_m:
+        wavelength = tel.wavelength_m if wavelength_m is None else wavelength_m
+        n, m = tel.grid_n, self.subpixels
+        for i, d in enumerate(gaps_m):
             if d <= 0:
                 raise ValueError(f"a layer gap became {d} m after the gap error; keep gaps positive")
-            check_padding(self.subpixels * tel.grid_n, self.sample_pitch_m, tel.wavelength_m, d,
-                          self.config.pad_factor)
+            slip = 0.0 if slips_neurons is None else abs(slips_neurons[i])
+            if self.config.pixels == "square":  # the window actually used, less the slip
+                pad = (self.window_neurons - slip) / n
+            else:
+                pad = self.config.pad_factor
+            check_padding(m * n, self.sample_pitch_m, wavelength, d, pad)
 
     def _transfer_functions(self, gaps_m: Sequence[float], wavelength_m: float, cached: bool) -> torch.Tensor:
         """``(M, P, P)`` complex128 transfer functions in FFT order (built in float64)."""
@@ -313,8 +325,20 @@ class DiffractiveNetwork(nn.Module):
                         f"layer {i} shift of {value} neurons is not a multiple of {step:g} neuron, which the "
                         f"{cfg.describe()} model cannot represent; round it, or use pixels='square' "
                         "(exact for any shift)")
-        if p.gap_errors_m:
-            self._check_window([d + e for d, e in zip(self.gaps_m, p.gap_errors_m, strict=True)])
+        slips = None
+        if cfg.pixels == "square" and p.layer_shifts_neurons:
+            room = (self.window_neurons - n) / 2  # a plate shifted further would wrap round the window
+            for i, shift in enumerate(p.layer_shifts_neurons):
+                if max(abs(v) for v in shift) > room:
+                    raise ValueError(f"layer {i} shifted by {shift} neurons would wrap round the {self.window_neurons}"
+                                     f"-neuron window; shift by at most {room:g} neurons or increase pad_factor")
+            # how far each plate is shifted against what its light meets next: the next plate, and for the
+            # last one the (fixed) photodiode plane
+            slips = [max(abs(a - b) for a, b in zip(p.shift(i), p.shift(i + 1), strict=True))
+                     for i in range(cfg.n_layers - 1)] + [max(abs(v) for v in p.shift(cfg.n_layers - 1))]
+        if p.gap_errors_m or p.wavelength_m is not None or slips is not None:
+            gaps = [d + p.gap_error(i) for i, d in enumerate(self.gaps_m)]
+            self._check_window(gaps, p.wavelength_m, slips)
 
     # ------------------------------------------------------------------ optics
     def layer_phases(self, perturbation: Perturbation | None = None) -> torch.Tensor:

@@ -130,6 +130,9 @@ class TrainConfig:
         require_int("samples_per_subrange", self.samples_per_subrange, minimum=2)
         require_in_range("init_phase_range", self.init_phase_range, 0.0, 1.0)
         _ = self.perturbation_ranges  # validates the vaccination ranges
+        if self.init_sensor is not None and self.init_phase_range != 1.0:
+            raise ValueError(f"init_phase_range={self.init_phase_range} has no effect with init_sensor (the warm "
+                             "start sets every phase); drop one of the two")
 
     @property
     def perturbation_ranges(self) -> PerturbationRanges:
@@ -285,6 +288,9 @@ def initial_phases(path: str, network: DiffractiveNetwork) -> torch.Tensor:
         raise ValueError(f"init_sensor {path} has layers {tuple(source.phase.shape)} with "
                          f"{source.config.phase_levels} levels; this network needs {tuple(network.phase.shape)} "
                          f"with {network.config.phase_levels}")
+    if source.telescope != network.telescope or (source.amplitude_logit is None) != (network.amplitude_logit is None):
+        raise ValueError(f"init_sensor {path} was built for another telescope or amplitude setting than this "
+                         "network; warm-start from a sensor of the same geometry")
     return source.phase.detach()
 
 
@@ -389,10 +395,12 @@ def train(
     seconds_before = 0.0
     if resume and checkpoint is not None and Path(checkpoint).exists():
         state = load_checkpoint(checkpoint)
-        if (state["telescope"] != asdict(telescope) or state["network_config"] != asdict(net_config)
-                or state["train_config"] != asdict(config)):
-            raise ValueError(f"checkpoint {checkpoint} was written with other settings; "
-                             "resume with the same options or start afresh")
+        wanted = {"telescope": asdict(telescope), "network_config": asdict(net_config), "train_config": asdict(config)}
+        differ = [f"{part}.{k}" for part, now in wanted.items() for k in sorted(set(now) | set(state[part]))
+                  if state[part].get(k, "(absent)") != now.get(k, "(absent)")]
+        if differ:
+            raise ValueError(f"checkpoint {checkpoint} was written with other settings ({', '.join(differ)} "
+                             "differ); resume with the same options or start afresh")
         network.load_state_dict(state["network_state"])
         optimizer.load_state_dict(state["optimizer_state"])
         if scheduler is not None and state["scheduler_state"] is not None:
@@ -405,6 +413,11 @@ def train(
                desc="train-odnn", unit="step", file=sys.stderr, dynamic_ncols=True)
     ranges = config.perturbation_ranges
     vaccinated = ranges.active
+    step_size = shift_step(net_config)
+    if step_size and 0 < config.shift_neurons < step_size / 2:
+        raise ValueError(f"shift_neurons={config.shift_neurons} rounds to no shift at all in the "
+                         f"{net_config.describe()} model (shifts are multiples of {step_size:g} neuron); "
+                         f"pass at least {step_size / 2:g}, or use pixels='square'")
     fixed_fields = sensor.subaperture_fields() if config.aberration_waves == 0 and not vaccinated else None
     k = net_config.regions.n_regions
     for epoch in range(start_epoch, config.epochs):
@@ -425,7 +438,7 @@ def train(
                          if config.aberration_waves else None)
                 group = torch.arange(idx.numel()) % groups
                 draws = draw_perturbations(ranges, groups, net_config.n_layers, telescope.wavelength_m, gen,
-                                           shift_step(net_config)) if vaccinated else None
+                                           step_size) if vaccinated else None
                 if draws is not None:
                     labels, phi, edges = vaccinated_targets(draws, telescope, waves, group, k)
                     labels = labels.to(dev)

@@ -197,3 +197,21 @@ def test_shared_aberration_realisations_are_exact_for_each_of_their_pistons() ->
     aberr = sensor.telescope.random_aberrations(3, 0.05, gen)
     slow = sensor.region_energies(waves * sensor.wavelength_m, aberr[owner]).double()
     assert ((fast - slow).norm() / slow.norm()).item() < 1e-6
+
+
+def test_square_model_refuses_what_would_wrap_round_its_window_and_takes_odd_sizes() -> None:
+    odd = DiffractiveNetwork(TelescopeConfig(grid_n=33), NetworkConfig(layer_spacing_m=0.01, pad_factor=3.0,
+                                                                       regions=RegionLayout(size_px=2, radius_px=8),
+                                                                       pixels="square", subpixels=1))
+    assert odd.window_neurons % 2 == 0  # 99 rounded up: the spectra split into equal halves
+    sensor = PistonSensor(odd)
+    assert sensor.calibrate().a.shape == (1, 10)
+    net = _small("square", 1, pad=2.5)  # 64 neurons in a 160-neuron window: 48 neurons of room each side
+    net.set_perturbation(Perturbation(layer_shifts_neurons=((0.0, 40.0), (0.0, 0.0), (0.0, 0.0))))
+    with pytest.raises(ValueError, match="would wrap round the 160-neuron window"):
+        net.set_perturbation(Perturbation(layer_shifts_neurons=((0.0, 48.5), (0.0, 0.0), (0.0, 0.0))))
+    tight = _small("square", 1, pad=1.75)  # 3 cm at 0.02 rad: 40 neurons of spread, 48 of margin
+    with pytest.raises(ValueError, match="increase pad_factor"):  # plates slipped 10 neurons against each other
+        tight.set_perturbation(Perturbation(layer_shifts_neurons=((0.0, 5.0), (0.0, -5.0), (0.0, 0.0))))
+    with pytest.raises(ValueError, match="increase pad_factor"):  # a longer wavelength diffracts further
+        _small("square", 1, pad=1.65).set_perturbation(Perturbation(wavelength_m=690e-9))
