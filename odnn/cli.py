@@ -270,8 +270,7 @@ def run_train(args: argparse.Namespace) -> None:
     import shlex
 
     from .evaluation import EvalConfig, evaluate
-    from .network import NetworkConfig
-    from .propagation import minimum_pad_factor
+    from .network import NetworkConfig, window_pad_factor
     from .regions import RegionLayout
     from .sensor import PistonSensor
     from .sensor_io import save_network
@@ -316,12 +315,8 @@ def run_train(args: argparse.Namespace) -> None:
     if args.pad_factor is not None:
         pad = check_finite("--pad-factor", args.pad_factor, 1.0, fix="pass the window over the layer width, e.g. 2")
     else:
-        # The steepest light of the longest detuned wavelength, and the room a shifted plate takes.
-        pad = minimum_pad_factor(subpixels * telescope.grid_n, telescope.focal_pitch_m / subpixels,
-                                 telescope.wavelength_m + args.wavelength_error_m, longest,
-                                 at_least=2.0 if pixels == "point" else 1.0)
-        if pixels == "square" and args.shift_neurons:
-            pad = math.ceil((pad + 2 * args.shift_neurons / telescope.grid_n) * 4) / 4
+        pad = window_pad_factor(telescope, pixels, subpixels, longest, shift_neurons=args.shift_neurons,
+                                wavelength_error_m=args.wavelength_error_m)
     net_cfg = NetworkConfig(n_layers=args.layers, layer_spacing_m=args.layer_spacing_m, regions=regions,
                             pad_factor=pad, pixels=pixels, subpixels=subpixels)
     cfg = TrainConfig(

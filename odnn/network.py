@@ -129,6 +129,20 @@ class NetworkConfig:
         return f"{self.pixels} pixels, m = {self.subpixels}"
 
 
+def window_pad_factor(telescope: TelescopeConfig, pixels: str, subpixels: int, longest_gap_m: float, *,
+                      shift_neurons: float = 0.0, wavelength_error_m: float = 0.0) -> float:
+    """Pad factor (a multiple of 0.25) whose window stays wrap-free for the grid's steepest light at the
+    longest detuned wavelength over ``longest_gap_m``, with room in the square model for two plates
+    shifted by up to ``shift_neurons`` each in opposite directions (at least 2 in the point model, as
+    the paper's network has)."""
+    pad = minimum_pad_factor(subpixels * telescope.grid_n, telescope.focal_pitch_m / subpixels,
+                             telescope.wavelength_m + wavelength_error_m, longest_gap_m,
+                             at_least=2.0 if pixels == "point" else 1.0)
+    if pixels == "square" and shift_neurons:
+        pad = math.ceil((pad + 2 * shift_neurons / telescope.grid_n) * 4) / 4
+    return pad
+
+
 #: Padded field per chunk of a gradient-free CPU pass: 6, 2 and 1 complex64 samples at grids of 200,
 #: 400 and 800 (chunks of 2 to 4 were fastest on the 2-core development machine at 200 and 400;
 #: ``piston bench --sections optics`` shows the effect as odnn's batch-16 forward against the loop).

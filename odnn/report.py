@@ -14,7 +14,7 @@ import torch
 
 from ._io import atomic_write_text
 from .evaluation import BIN_FLOOR_RMSE_WAVES, EvalConfig, EvalResult, evaluate
-from .network import DiffractiveNetwork, NetworkConfig
+from .network import DiffractiveNetwork, NetworkConfig, window_pad_factor
 from .plotting import (
     confusion_figure,
     energy_fraction_figure,
@@ -191,7 +191,9 @@ def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, device: str 
         paper_net = train(telescope, net_cfg, recipe, device=device, progress=progress).network
         robust_recipe = replace(recipe, init_phase_range=0.25, aberration_waves=0.05, aberration_groups=2,
                                 shift_neurons=1.5, gap_error_m=1.5e-3)
-        robust_cfg = _physical(paper_net, 1).config
+        pad = window_pad_factor(telescope, "square", 1, net_cfg.layer_spacing_m + robust_recipe.gap_error_m,
+                                shift_neurons=robust_recipe.shift_neurons)
+        robust_cfg = replace(net_cfg, pixels="square", subpixels=1, pad_factor=pad)
         robust_net = train(telescope, robust_cfg, robust_recipe, device=device, progress=progress).network
         sources = {"paper-model": "trained here (quick: 100 x 100 neurons, 2 epochs, point model)",
                    "robust": "trained here (quick: 100 x 100 neurons, 2 epochs, square pixels m = 1, vaccinated)"}
