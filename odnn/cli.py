@@ -163,6 +163,9 @@ def add_sensor_commands(sub: argparse._SubParsersAction) -> None:
     v.add_argument("--wavelength-error-m", type=float, default=0.0, help="wavelength detuning, +- metres")
     v.add_argument("--perturbation-probability", type=float, default=1.0,
                    help="chance that each kind of error is present in a draw (1: all at once)")
+    t.add_argument("--pupil-distance-m", type=float, default=None,
+                   help="train for sub-apertures this far in front of the lens (0: at the lens; default: the "
+                        "paper's front focal plane); the file records it and every later reading uses it")
     t.add_argument("--grid", type=int, default=400, help="neurons per side (paper: 400)")
     t.add_argument("--layers", type=int, default=3)
     t.add_argument("--layer-spacing-m", type=float, default=0.11)
@@ -296,6 +299,9 @@ def run_train(args: argparse.Namespace) -> None:
     device = parse_device(args.device)
     # A smaller grid keeps the 15 um neurons and shrinks the pupil grid with it (lambda f / (N dx)).
     telescope = TelescopeConfig(grid_n=args.grid) if args.grid != 400 else TelescopeConfig()
+    if args.pupil_distance_m is not None:
+        check_finite("--pupil-distance-m", args.pupil_distance_m, 0.0, fix="pass the pupil-to-lens distance in metres")
+        telescope = replace(telescope, pupil_distance_m=args.pupil_distance_m)
     regions = RegionLayout.for_grid(args.grid, args.region_size, args.region_radius)
     check_finite("--layer-spacing-m", args.layer_spacing_m, 0.0, low_open=True,
                  fix="pass the gap between layers in metres (paper: 0.11)")

@@ -127,6 +127,7 @@ CLI_CASES: list[tuple[list[str], str]] = [
     (["train-odnn", "--out", "s.pt", "--wavelength-error-m=-1e-9"], "--wavelength-error-m must be >= 0"),
     (["train-odnn", "--out", "s.pt", "--init-sensor", "no-such-sensor"], "sensor file no-such-sensor does not exist"),
     (["train-odnn", "--out", "s.pt", "--pad-factor", "0.5"], "--pad-factor must be >= 1 and finite"),
+    (["train-odnn", "--out", "s.pt", "--pupil-distance-m", "nan"], "--pupil-distance-m must be >= 0 and finite"),
     # piston evaluate-odnn: the other flags
     (["evaluate-odnn", "--seed", "-1"], "--seed must be an integer in [0,"),
     (["evaluate-odnn", "--seed", str(2**64)], "--seed must be an integer in [0,"),

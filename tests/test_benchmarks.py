@@ -85,6 +85,19 @@ def test_markdown_tables_scale_with_grid_and_env_count() -> None:
     assert "| 64 | 6.4 | 3.2 | 2 |" in text
 
 
+def test_a_ratio_comes_with_the_spread_of_its_per_pair_ratios() -> None:
+    with pytest.raises(ValueError, match="has a ratio but no ratio_spread"):
+        Record("env", "x", 1.0, "s", (1.0, 1.0), baseline="b", baseline_value=0.5, ratio=2.0)
+    # A report written before that rule still renders (its ratio alone).
+    legacy = _record("env", "sensor calibration", 1.0).to_json() | {"ratio_spread": None}
+    report = {"format": "piston-bench/1", "command": "piston bench", "quick": False, "sections": ["env"],
+              "machine": {"system": "S", "cpu": "C", "cpus": 2, "memory_gib": 1.0, "device": "cpu",
+                          "torch_threads": 2, "python": "3", "versions": {"torch": "t"}, "load_average_before": 0.1,
+                          "load_average_after": 0.2},
+              "started_utc": "2026-01-01T00:00:00+00:00", "duration_s": 1.0, "records": [legacy]}
+    assert "| sensor calibration | 1 | 1 [0.9..1.1] | u | b | 0.5 | 2 | m |" in markdown(report)
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [

@@ -113,3 +113,14 @@ def test_training_records_the_command_as_typed(tiny_sensor: Path) -> None:
 
     command = sensor_metadata(tiny_sensor)["training"]["command"]
     assert command.startswith(f"piston train-odnn --out {tiny_sensor} --grid 64")
+
+
+def test_a_sensor_trained_with_the_lens_phase_keeps_its_telescope(tmp_path: Path) -> None:
+    from odnn.sensor_io import load_sensor
+
+    out = tmp_path / "lens.pt"
+    assert main(["train-odnn", "--out", str(out), "--grid", "64", "--epochs", "1", "--samples-per-subrange", "20",
+                 "--eval-samples", "20", "--pupil-distance-m", "0", "--pixels", "point", "--no-progress",
+                 "--device", "cpu"]) == 0
+    telescope = load_sensor(out).network.telescope
+    assert telescope.pupil_distance_m == 0.0  # so every later reading adds the lens phase

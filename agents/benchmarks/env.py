@@ -114,11 +114,14 @@ def calibration(sensor: Path | None, repeats: int) -> Record:
     def calibrate(net: object) -> None:
         SensorModel(PistonSensor(net)).pool(rms, size, seed)
 
-    own = [block_seconds(lambda: calibrate(network), 1) for _ in range(repeats)]
-    paper = [block_seconds(lambda: calibrate(point), 1) for _ in range(repeats)]
+    own, paper = [], []
+    for _ in range(repeats):  # alternating, so that both see the same load
+        own.append(block_seconds(lambda: calibrate(network), 1))
+        paper.append(block_seconds(lambda: calibrate(point), 1))
     med, spread = median_spread(own)
+    rmed, rspread = median_spread([a / b for a, b in zip(own, paper, strict=True)])
     return Record("env", f"sensor calibration at reset of the first env ({network.config.describe()}, "
                   f"nominal + {size} aberration realisations)", med, "s", spread,
                   baseline="the same layers in the point model", baseline_value=median_spread(paper)[0],
-                  ratio=med / median_spread(paper)[0], ratio_meaning="time / point model's time",
+                  ratio=rmed, ratio_spread=rspread, ratio_meaning="time / point model's time",
                   params={"pool": size})

@@ -95,6 +95,8 @@ def _value(r: dict[str, Any]) -> str:
 def _ratio(r: dict[str, Any]) -> str:
     if r["ratio"] is None:
         return "-"
+    if r["ratio_spread"] is None:  # a ratio of medians (reports written before every ratio was per pair)
+        return _f(r["ratio"])
     lo, hi = r["ratio_spread"]
     return f"{_f(r['ratio'])} [{_f(lo)}..{_f(hi)}]"
 
@@ -156,11 +158,23 @@ def markdown(report: dict[str, Any]) -> str:
                 "| grid | batch | linearity theorem samples/s | per-sample samples/s | ratio | loss (both) "
                 "| gradient rel. difference |",
                 "| --- | --- | --- | --- | --- | --- | --- |"]
-        for r in by["training"]:
+        for r in _linearity_rows(by):
             e = r["extra"]
             out.append(f"| {r['params']['grid']} | {r['params']['batch']} | {_value(r)} | {_f(r['baseline_value'])} | "
                        f"{_ratio(r)} | {e['loss, linearity theorem']:.6f} / {e['loss, per-sample']:.6f} | "
                        f"{_f(e['gradient relative difference'], 2)} |")
+    pixel_rows = [r for r in by["training"] if "subpixels" in r["params"]]
+    if pixel_rows:
+        out += ["", "## Training with physical pixels against the paper's point model", "",
+                "One training step (batch 64, the two passes of the linearity theorem, loss and gradient) with "
+                "the layers read as square pixels, against the same step in the point model; the environment's "
+                "calibration of the shipped sensor in its own model against the point model is in the "
+                "environment table.", "",
+                "| figure | grid | value | point model | ratio | ratio means |",
+                "| --- | --- | --- | --- | --- | --- |"]
+        for r in pixel_rows:
+            out.append(f"| {r['name']} | {r['params']['grid']} | {_value(r)} {r['unit']} | "
+                       f"{_f(r['baseline_value'])} | {_ratio(r)} | {r['ratio_meaning']} |")
     if by["controllers"]:
         out += ["", "## Controllers: compute time per step (`mixed` preset, torch on one thread)", "",
                 "| controller | predict us/step | env step us | predict / env step |", "| --- | --- | --- | --- |"]
@@ -169,6 +183,11 @@ def markdown(report: dict[str, Any]) -> str:
                        f"{_ratio(r)} |")
     out += _scaling(by)
     return "\n".join(out) + "\n"
+
+
+def _linearity_rows(by: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
+    """The training records of the linearity theorem against the per-sample loop."""
+    return [r for r in by["training"] if r["name"] == "training step, linearity theorem"]
 
 
 def _scaling(by: dict[str, list[dict[str, Any]]]) -> list[str]:
@@ -186,7 +205,7 @@ def _scaling(by: dict[str, list[dict[str, Any]]]) -> list[str]:
                         rows.append((f"{impl}, batch {batch}, {mode} (ms/pass)", vals))
         for label, key in (("training, linearity theorem (samples/s)", "value"),
                            ("training, per-sample (samples/s)", "baseline_value"), ("training ratio", "ratio")):
-            vals = {r["params"]["grid"]: r[key] for r in by["training"]}
+            vals = {r["params"]["grid"]: r[key] for r in _linearity_rows(by)}
             if vals:
                 rows.append((label, vals))
         out += ["", "## Scaling with grid size", "",

@@ -49,6 +49,12 @@ class Record:
     params: dict[str, Any] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        if self.ratio is not None and self.ratio_spread is None:
+            raise ValueError(f"record {self.name!r} has a ratio but no ratio_spread; time the figure and its "
+                             "baseline in alternating blocks and pass the median and (min, max) of the per-pair "
+                             "ratios (median_spread)")
+
     def to_json(self) -> dict[str, Any]:
         """A JSON-ready dict."""
         return asdict(self)
