@@ -83,8 +83,8 @@ def test_a_controller_that_does_nothing_fails_the_tolerances(envs: dict[str, gym
         assert rms > 1.5 * max(t[column] for t in TOLERANCES.values())
 
 
-def test_calibrated_filters_meet_the_issue_targets_and_beat_the_bin_controllers() -> None:
-    """Issue 5 targets on the presets at the default flux (seeded, the episodes of a plain
+def test_calibrated_filters_meet_their_targets_and_beat_the_bin_controllers() -> None:
+    """The controllers' targets on the presets at the default flux (seeded, the episodes of a plain
     ``piston compare``): the EKF beats bang-bang and the integrator on every preset and reaches a
     third of the bin floor (0.0289 / 3 waves) on vibration. On drift the target sits at the physical
     limit of a loop with one frame of latency (a 0.005-wave walk unpredictable over the 2.5 frames

@@ -95,7 +95,8 @@ def test_shipped_policy_loads_with_its_provenance() -> None:
 
 
 def test_shipped_policy_beats_bang_bang_on_every_preset() -> None:
-    """Issue 5 target (seeded, default flux)."""
+    """The shipped policy's target: below bang-bang's residual with no loss of lock on every
+    preset (seeded, default flux)."""
     trained = load_policy()
     for scenario in phasing_env.PRESETS:
         env = gym.make(phasing_env.ENV_ID, scenario=scenario, sensor=SENSOR)

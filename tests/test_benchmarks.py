@@ -69,19 +69,27 @@ def _record(section: str, name: str, value: float, **params: int) -> Record:
                   ratio=2.0, ratio_spread=(1.8, 2.2), ratio_meaning="m", params=params, extra=extra)
 
 
+def _report(records: list[dict]) -> dict:
+    """A report of ``records`` (JSON dicts) from a made-up machine."""
+    return {"format": "piston-bench/1", "command": "piston bench", "quick": False, "sections": list(SECTIONS),
+            "machine": {"system": "S", "cpu": "C", "cpus": 2, "memory_gib": 1.0, "device": "cpu",
+                        "torch_threads": 2, "python": "3", "versions": {"torch": "t"}, "load_average_before": 0.1,
+                        "load_average_after": 0.2},
+            "started_utc": "2026-01-01T00:00:00+00:00", "duration_s": 1.0, "records": records}
+
+
 def test_markdown_tables_scale_with_grid_and_env_count() -> None:
     records = [_record("optics", "odnn, forward", 10.0 * g, grid=g, batch=1) for g in (200, 400)]
     records += [_record("training", "training step, linearity theorem", 100.0 / g, grid=g, batch=64)
                 for g in (200, 400)]
     records += [_record("env", "PistonVectorEnv step", 0.1 * n, envs=n) for n in (1, 64)]
-    report = {"format": "piston-bench/1", "command": "piston bench", "quick": False, "sections": list(SECTIONS),
-              "machine": {"system": "S", "cpu": "C", "cpus": 2, "memory_gib": 1.0, "device": "cpu",
-                          "torch_threads": 2, "python": "3", "versions": {"torch": "t"}, "load_average_before": 0.1,
-                          "load_average_after": 0.2},
-              "started_utc": "2026-01-01T00:00:00+00:00", "duration_s": 1.0, "records": [r.to_json() for r in records]}
-    text = markdown(report)
+    # The square-pixel step has a table of its own and stays out of the linearity theorem's rows.
+    records.append(_record("training", "training step, square pixels (m = 2)", 7.0, grid=400, batch=64, subpixels=2))
+    text = markdown(_report([r.to_json() for r in records]))
     assert "| odnn, batch 1, forward (ms/pass) | 2000 | 4000 |" in text
     assert "| training ratio | 2 | 2 |" in text
+    assert "| training, linearity theorem (samples/s) | 0.5 | 0.25 |" in text
+    assert "| training step, square pixels (m = 2) | 400 | 7 [6.3..7.7] u | 3.5 | 2 [1.8..2.2] | m |" in text
     assert "| 64 | 6.4 | 3.2 | 2 |" in text
 
 
@@ -90,12 +98,7 @@ def test_a_ratio_comes_with_the_spread_of_its_per_pair_ratios() -> None:
         Record("env", "x", 1.0, "s", (1.0, 1.0), baseline="b", baseline_value=0.5, ratio=2.0)
     # A report written before that rule still renders (its ratio alone).
     legacy = _record("env", "sensor calibration", 1.0).to_json() | {"ratio_spread": None}
-    report = {"format": "piston-bench/1", "command": "piston bench", "quick": False, "sections": ["env"],
-              "machine": {"system": "S", "cpu": "C", "cpus": 2, "memory_gib": 1.0, "device": "cpu",
-                          "torch_threads": 2, "python": "3", "versions": {"torch": "t"}, "load_average_before": 0.1,
-                          "load_average_after": 0.2},
-              "started_utc": "2026-01-01T00:00:00+00:00", "duration_s": 1.0, "records": [legacy]}
-    assert "| sensor calibration | 1 | 1 [0.9..1.1] | u | b | 0.5 | 2 | m |" in markdown(report)
+    assert "| sensor calibration | 1 | 1 [0.9..1.1] | u | b | 0.5 | 2 | m |" in markdown(_report([legacy]))
 
 
 @pytest.mark.parametrize(
