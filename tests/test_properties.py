@@ -17,7 +17,7 @@ from odnn.regions import RegionLayout
 from odnn.sensor import PistonSensor
 from odnn.telescope import TelescopeConfig
 
-from .test_env_determinism import run_single_and_vector
+from .phasing_env.test_determinism import run_single_and_vector
 
 DX, WAVE = 15e-6, 600e-9
 FAST = settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
