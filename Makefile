@@ -4,7 +4,7 @@ VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 
-.PHONY: demo test bench setup clean
+.PHONY: demo docs test bench setup clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -16,7 +16,13 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
+# The main job; its outputs go to the git-ignored runs/ (the committed docs stay as they are).
 demo: $(STAMP)
+	mkdir -p runs
+	$(BIN)/piston compare --json runs/compare.json --plot runs/compare.png
+
+# Regenerates the committed comparison (docs/compare.json, docs/compare.png) that README quotes.
+docs: $(STAMP)
 	$(BIN)/piston compare --json docs/compare.json --plot docs/compare.png
 
 test: $(STAMP)

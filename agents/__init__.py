@@ -1,8 +1,8 @@
 """agents: controllers that close the co-phasing loop, their comparison and training.
 
-Every controller has the surface of a stable-baselines3 model (``predict(observation, state=None,
-episode_start=None, deterministic=True) -> (action, state)`` and ``reset()``), so one evaluation
-loop runs them all and any SB3 model drops in:
+Every controller has the surface of a stable-baselines3 model (:class:`PolicyPredictor`:
+``predict(observation, state=None, episode_start=None, deterministic=True) -> (action, state)``,
+and ``reset()``), so one evaluation loop runs them all and any SB3 model drops in:
 
 * :class:`BangBang` (``bang-bang``) and :class:`Integrator` (``integrator``) on the paper's
   bin-centre readout (:mod:`agents.classical`);
@@ -12,7 +12,8 @@ loop runs them all and any SB3 model drops in:
 * :class:`PolicyController` (``ppo``): a policy trained by ``piston train-rl`` (:mod:`agents.rl`);
   :func:`load_policy` loads the shipped one.
 
-:func:`make` builds a controller by name, :func:`evaluate` measures one on an environment,
+:func:`make` builds a controller by name from the registry (:mod:`agents.registry`, where
+:func:`register` adds one), :func:`evaluate` measures one on an environment,
 :func:`compare` runs the table of ``piston compare``, :class:`RerunLogger` records a loop.
 
 Modules: :mod:`~agents.plant` (what controllers know of the plant), :mod:`~agents.readout`,
@@ -26,13 +27,13 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-from .base import Controller
+from .base import Controller, PolicyPredictor
 from .classical import BangBang, Integrator
 from .comparison import CompareResult, compare
 from .evaluation import METRIC_KEYS, Episode, evaluate, rollout, rollouts
 from .kalman import EKFController, KalmanController, UKFController
 from .policy import PolicyController, TrainedPolicy, load_policy, shipped_policy_path
-from .registry import CLASSICAL_NAMES, CONTROLLER_NAMES, make
+from .registry import CLASSICAL_NAMES, CONTROLLER_NAMES, Entry, builder, make, register
 
 if TYPE_CHECKING:
     from .rerun_logger import RerunLogger
@@ -55,17 +56,21 @@ __all__ = [
     "CompareResult",
     "Controller",
     "EKFController",
+    "Entry",
     "Episode",
     "Integrator",
     "KalmanController",
     "PolicyController",
+    "PolicyPredictor",
     "RerunLogger",
     "TrainedPolicy",
     "UKFController",
+    "builder",
     "compare",
     "evaluate",
     "load_policy",
     "make",
+    "register",
     "rollout",
     "rollouts",
     "shipped_policy_path",

@@ -15,12 +15,25 @@ receives) and advances the actuator replica with exactly that value.
 from __future__ import annotations
 
 import math
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import gymnasium as gym
 import numpy as np
 
 from .plant import ActuatorReplica, PlantModel
+
+
+@runtime_checkable
+class PolicyPredictor(Protocol):
+    """What the evaluation loop drives: stable-baselines3's ``predict`` surface (its
+    ``PolicyPredictor``), so that every controller here and any SB3 model fit. A controller may
+    also define ``reset()``, called before each episode."""
+
+    def predict(self, observation: np.ndarray, state: tuple[np.ndarray, ...] | None = None,
+                episode_start: np.ndarray | None = None, deterministic: bool = False
+                ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """The action for ``observation`` and the next recurrent state."""
+        ...
 
 
 def _single_observation(observation: Any, obs_dim: int) -> tuple[np.ndarray, bool]:

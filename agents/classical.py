@@ -13,8 +13,10 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
+from odnn.data import bin_center_waves
+
 from .base import Controller
-from .readout import PhaseReadout, bin_centre_waves, bin_index
+from .readout import PhaseReadout, bin_index
 
 
 class BangBang(Controller):
@@ -40,7 +42,7 @@ class BangBang(Controller):
         super().__init__(env)
 
     def _act(self, readings: np.ndarray) -> float:
-        est = float(bin_centre_waves(bin_index(readings), self.plant.n_regions))
+        est = float(bin_center_waves(bin_index(readings), self.plant.n_regions))
         self.estimate_waves = est
         if abs(est) <= self.dead_band_waves + 1e-12:
             return 0.0
@@ -84,7 +86,7 @@ class Integrator(Controller):
     def _estimate(self, readings: np.ndarray) -> float:
         if self._fit is not None:
             return float(self._fit.phase_waves(readings))
-        return float(bin_centre_waves(bin_index(readings), self.plant.n_regions))
+        return float(bin_center_waves(bin_index(readings), self.plant.n_regions))
 
     def _start(self, readings: np.ndarray) -> float:
         self._previous = self._estimate(readings)

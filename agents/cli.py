@@ -1,7 +1,9 @@
 """``piston``: the project's command line.
 
 Sub-commands are registered by the layer that owns them (``odnn`` for optics and the sensor,
-``agents`` for controllers, training and benchmarks). User errors print one line and exit with status 2.
+``agents`` for controllers and their training; ``piston bench`` by the ``benchmarks`` package of a
+source checkout, which is not installed with the library). User errors print one line and exit
+with status 2.
 """
 
 from __future__ import annotations
@@ -9,12 +11,36 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from odnn import __version__
 from odnn.cli import UserError, add_psf_command, add_reproduce_command, add_sensor_commands
 
-from .benchmarks.cli import add_bench_command
 from .commands import add_compare_command, add_train_rl_command
+
+
+def _add_bench_command(sub: argparse._SubParsersAction) -> None:
+    """``piston bench`` from the checkout's ``benchmarks`` package (next to ``agents``), or a
+    command that says where to find it."""
+    root = Path(__file__).resolve().parents[1]
+    if (root / "benchmarks" / "__init__.py").is_file() and str(root) not in sys.path:
+        sys.path.append(str(root))  # an editable install maps only the library's packages
+    try:
+        from benchmarks.cli import add_bench_command
+    except ModuleNotFoundError as exc:
+        if exc.name != "benchmarks":
+            raise
+        p = sub.add_parser("bench", help="run the benchmarks (needs a source checkout)")
+        p.add_argument("rest", nargs=argparse.REMAINDER)
+
+        def unavailable(args: argparse.Namespace) -> None:
+            raise UserError("piston bench runs from a source checkout: the benchmarks package is not installed with "
+                            "the library; clone the repository, `pip install -e .` there and run `piston bench` "
+                            "(or `python -m benchmarks`)")
+
+        p.set_defaults(func=unavailable)
+        return
+    add_bench_command(sub)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -30,7 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_reproduce_command(sub)
     add_compare_command(sub)
     add_train_rl_command(sub)
-    add_bench_command(sub)
+    _add_bench_command(sub)
     return parser
 
 

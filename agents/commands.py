@@ -64,7 +64,7 @@ def add_compare_command(sub: argparse._SubParsersAction) -> None:
 def run_compare(args: argparse.Namespace) -> None:
     """``piston compare``."""
     from .comparison import compare, format_table, write_json, write_plot
-    from .registry import CONTROLLER_NAMES
+    from .registry import CONTROLLER_NAMES, entry
 
     unknown = [c for c in args.controllers if c not in CONTROLLER_NAMES]
     if unknown:
@@ -76,9 +76,10 @@ def run_compare(args: argparse.Namespace) -> None:
     if args.episodes < 1:
         raise UserError(f"--episodes must be >= 1, got {args.episodes}")
     check_seed("--seed", args.seed)
-    if args.policy is not None and "ppo" not in args.controllers:
-        raise UserError(f"--policy {args.policy} is only used by the 'ppo' controller, which --controllers "
-                        f"{','.join(args.controllers)} leaves out; add ppo or drop --policy")
+    if args.policy is not None and not any(entry(c).learned for c in args.controllers):
+        learned = [n for n in CONTROLLER_NAMES if entry(n).learned]
+        raise UserError(f"--policy {args.policy} is only used by a trained controller ({', '.join(learned)}), which "
+                        f"--controllers {','.join(args.controllers)} leaves out; add one or drop --policy")
     if args.rerun is not None and args.rerun.suffix != ".rrd":
         raise UserError(f"--rerun must name a .rrd file, got {args.rerun}")
     if args.rerun_image_every < 0:

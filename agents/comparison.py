@@ -22,7 +22,8 @@ import gymnasium as gym
 import phasing_env
 
 from .evaluation import METRIC_KEYS, Episode, metrics, rollouts
-from .registry import CONTROLLER_NAMES, make
+from .policy import policy_path
+from .registry import CONTROLLER_NAMES, builder, entry
 
 #: Episodes per controller and scenario of a plain ``piston compare`` (fits its two-minute budget).
 DEFAULT_EPISODES = 8
@@ -88,11 +89,7 @@ def compare(
     env_kwargs: dict[str, Any] = {"sensor": None if sensor is None else str(sensor)}
     if photon_flux is not None:
         env_kwargs["photon_flux"] = float(photon_flux)
-    trained = None
-    if "ppo" in controllers:
-        from .policy import load_policy
-
-        trained = load_policy(policy)
+    factories = {name: builder(name, policy if entry(name).learned else None) for name in controllers}
     recorder = None
     if rerun_path is not None:
         from .rerun_logger import RerunRecorder
@@ -107,7 +104,7 @@ def compare(
         wavelength = base_env.unwrapped.wavelength_m
         flux = base_env.unwrapped.photon_flux
         for name in controllers:
-            controller = trained.controller(base_env) if name == "ppo" else make(name, base_env)
+            controller = factories[name](base_env)
             eps = rollouts(controller, base_env, episodes, seed)
             if recorder is not None:
                 recorder.record(f"{name}/{scenario}", controller, base_env, seed, image_every=rerun_image_every)
@@ -124,7 +121,7 @@ def compare(
     settings = {
         "episodes": int(episodes), "seed": int(seed), "photon_flux": flux, "wavelength_m": wavelength,
         "sensor": "shipped" if sensor is None else str(sensor),
-        "policy": None if trained is None else str(trained.path),
+        "policy": str(policy_path(policy)) if any(entry(c).learned for c in controllers) else None,
         "lock_threshold_waves": 0.05, "loss_of_lock_threshold_waves": 0.5,
     }
     return CompareResult(results, traces if keep_traces else {}, settings, time.perf_counter() - start)

@@ -24,8 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from phasing_env.config import NOISE_BLOCK_FRAMES
 from phasing_env.disturbances import DisturbanceConfig, frame_parameters
-from phasing_env.kernel import NOISE_BLOCK_FRAMES
 
 #: Smallest random-walk step kept in every model, waves per frame: lets the filter follow slow
 #: model errors (the sensor's zero moves with the episode's aberrations by about 1e-3 waves).

@@ -23,14 +23,15 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
+from .base import PolicyPredictor
+
 #: A frame counts as locked when ``|residual| < LOCK_THRESHOLD_WAVES`` (lambda / 20).
 LOCK_THRESHOLD_WAVES = 0.05
-#: The metric keys of :func:`evaluate`, in the order of the issue.
+#: The metric keys of :func:`evaluate`, in the order the report tables them.
 METRIC_KEYS = ("residual_rms_waves", "residual_rms_nm", "strehl_mean", "time_to_lock_s", "locked_fraction",
                "loss_of_lock_events", "compute_us_per_step")
 
@@ -73,13 +74,13 @@ class Episode:
         return self.frame_period_s * np.arange(1, self.residual_waves.size + 1)
 
 
-def _reset_controller(controller: Any) -> None:
+def _reset_controller(controller: PolicyPredictor) -> None:
     reset = getattr(controller, "reset", None)
     if callable(reset):
         reset()
 
 
-def rollout(controller: Any, env: gym.Env, seed: int | None = None, options: dict | None = None) -> Episode:
+def rollout(controller: PolicyPredictor, env: gym.Env, seed: int | None = None, options: dict | None = None) -> Episode:
     """Run one episode of ``controller`` (anything with SB3's ``predict``) on ``env``."""
     u = env.unwrapped
     wavelength = float(u.wavelength_m)
@@ -113,7 +114,7 @@ def rollout(controller: Any, env: gym.Env, seed: int | None = None, options: dic
                    arr["compute"], arr["env_step"], initial, initial_lost, float(u.frame_period_s), wavelength)
 
 
-def rollouts(controller: Any, env: gym.Env, episodes: int, seed: int = 0, options: dict | None = None
+def rollouts(controller: PolicyPredictor, env: gym.Env, episodes: int, seed: int = 0, options: dict | None = None
              ) -> list[Episode]:
     """``episodes`` rollouts seeded ``seed, seed + 1, ...``."""
     if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
@@ -148,7 +149,7 @@ def metrics(episodes: list[Episode]) -> dict[str, float | int | None]:
     }
 
 
-def evaluate(controller: Any, env: gym.Env, episodes: int = 5, seed: int = 0, options: dict | None = None
+def evaluate(controller: PolicyPredictor, env: gym.Env, episodes: int = 5, seed: int = 0, options: dict | None = None
              ) -> dict[str, float | int | None]:
     """Metrics of ``controller`` on ``env`` over ``episodes`` seeded episodes (see the module docstring).
 

@@ -32,8 +32,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from phasing_env.config import NOISE_BLOCK_FRAMES
 from phasing_env.disturbances import DisturbanceConfig, frame_parameters
-from phasing_env.kernel import NOISE_BLOCK_FRAMES
 
 from .plant import ActuatorReplica, PlantModel
 from .readout import PhaseReadout

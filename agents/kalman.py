@@ -40,9 +40,12 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter, KalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
 from filterpy.kalman import update as kalman_update
 
+from odnn.data import bin_center_waves
+from phasing_env.exposure import phase_and_contrast
+
 from .base import Controller
 from .disturbance_model import LoopModel, loop_model, piston_rate_model, scenario_model
-from .readout import PhaseReadout, bin_centre_waves, bin_index
+from .readout import PhaseReadout, bin_index
 
 #: Prior RMS of the flux scale (aberrations of 0.05 waves RMS cost a few per cent of throughput).
 SCALE_PRIOR_SIGMA = 0.05
@@ -146,7 +149,7 @@ class KalmanController(_LoopFilterController):
 
     def _initial_state(self, readings: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         m = self.model
-        z = float(bin_centre_waves(bin_index(readings), self.plant.n_regions))
+        z = float(bin_center_waves(bin_index(readings), self.plant.n_regions))
         return kalman_update(m.x0.reshape(-1, 1).copy(), m.P0.copy(), np.array([[z]]), self.kf.R,
                              m.disturbance_row.reshape(1, -1))
 
@@ -155,7 +158,7 @@ class KalmanController(_LoopFilterController):
         m0, m1 = self._mirror_ends()
         mirror_mid = 0.5 * (m0 + m1)
         predicted = (self.kf.H @ self.kf.x).item()
-        measured = float(bin_centre_waves(bin_index(readings), self.plant.n_regions)) + mirror_mid
+        measured = float(bin_center_waves(bin_index(readings), self.plant.n_regions)) + mirror_mid
         self.kf.update(np.array([[predicted + _wrap(measured - predicted)]]))  # unwrap around the prediction
         return self._control()
 
@@ -179,13 +182,11 @@ class _CalibratedResponse:
     def terms(self, x: np.ndarray, m0: float, m1: float) -> tuple[float, float, float, float]:
         """Mid-frame phase (rad), fringe contrast ``sinc(h)``, flux scale of state ``x``."""
         x = x.ravel()
-        r1 = float(self.row @ x) - m1
-        r0 = float(x[self.prev]) - m0
-        phi = math.pi * (r0 + r1)
-        half = math.pi * (r1 - r0)
-        contrast = math.sin(half) / half if abs(half) > 1e-9 else 1.0
+        psi1 = math.pi * (float(self.row @ x) - m1)  # half phases pi r at the frame's end and start
+        psi0 = math.pi * (float(x[self.prev]) - m0)
+        phi, contrast = phase_and_contrast(psi0, psi1)  # the environment's exposure
         scale = float(x[self.scale]) if self.scale is not None else 1.0
-        return phi, contrast, scale, half
+        return float(phi), float(contrast), scale, psi1 - psi0
 
     def hx(self, x: np.ndarray, m0: float, m1: float) -> np.ndarray:
         phi, contrast, scale, _ = self.terms(x, m0, m1)

@@ -83,6 +83,13 @@ class TrainedPolicy:
         return PolicyController(env, self.model, self.features, name=self.algo)
 
 
+def policy_path(path: str | os.PathLike[str] | None = None) -> Path:
+    """The policy file that :func:`load_policy` reads for ``path`` (a file, a run directory, or None
+    for the shipped policy)."""
+    p = Path(path) if path is not None else shipped_policy_path()
+    return p / SHIPPED_POLICY if p.is_dir() else p
+
+
 def load_policy(path: str | os.PathLike[str] | None = None) -> TrainedPolicy:
     """Load a policy written by ``piston train-rl`` (default: the shipped one).
 
@@ -90,9 +97,7 @@ def load_policy(path: str | os.PathLike[str] | None = None) -> TrainedPolicy:
         path: A policy ``.zip`` (its ``.json`` sidecar beside it) or a run directory holding
             ``policy.zip``; None for the shipped policy.
     """
-    p = Path(path) if path is not None else shipped_policy_path()
-    if p.is_dir():
-        p = p / SHIPPED_POLICY
+    p = policy_path(path)
     side = sidecar_path(p)
     if not p.is_file():
         raise PolicyFileError(f"policy file {p} does not exist; train one with `piston train-rl --out DIR`")

@@ -28,11 +28,6 @@ def bin_index(readings: np.ndarray) -> np.ndarray | int:
     return np.argmax(readings, axis=-1)
 
 
-def bin_centre_waves(index: np.ndarray | int, n_regions: int) -> np.ndarray | float:
-    """Centre of subrange ``index`` in waves (``P_9 -> 0.45`` for ten regions)."""
-    return -0.5 + (np.asarray(index, dtype=np.float64) + 0.5) / n_regions
-
-
 class PhaseReadout:
     """The calibrated least-squares readout of one frame.
 

@@ -1,48 +1,102 @@
-"""Controllers by name: :func:`make`."""
+"""Controllers by name: :func:`make`, :func:`builder` and :func:`register`.
+
+Every controller, classical or learned, is one entry: a name and a function that prepares it
+(reads a policy file, say) and returns a factory from an environment to a
+:class:`~agents.base.PolicyPredictor`. A new controller is a module with its class and one
+:func:`register` call here.
+"""
 
 from __future__ import annotations
 
 import os
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
 
-from .base import Controller
+from .base import PolicyPredictor
 from .classical import BangBang, Integrator
 from .kalman import EKFController, KalmanController, UKFController
 
-_CLASSICAL: dict[str, Callable[..., Controller]] = {
-    BangBang.name: BangBang,
-    Integrator.name: Integrator,
-    KalmanController.name: KalmanController,
-    EKFController.name: EKFController,
-    UKFController.name: UKFController,
-}
-#: Every name :func:`make` accepts, in the order comparisons list them (``ppo``: the shipped policy).
-CONTROLLER_NAMES: tuple[str, ...] = (*_CLASSICAL, "ppo")
+#: A factory of controllers for environments.
+Factory = Callable[[gym.Env], PolicyPredictor]
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One registered controller.
+
+    Attributes:
+        name: Its name (``piston compare --controllers``).
+        prepare: ``prepare(policy, **kwargs) -> factory``; ``policy`` is None for classical entries.
+        learned: Whether it reads a trained policy (``policy=``, ``--policy``).
+    """
+
+    name: str
+    prepare: Callable[..., Factory]
+    learned: bool = False
+
+
+_REGISTRY: dict[str, Entry] = {}
+
+
+def register(entry: Entry) -> None:
+    """Add a controller (its name must be new)."""
+    if entry.name in _REGISTRY:
+        raise ValueError(f"a controller named {entry.name!r} is registered already; pick another name")
+    _REGISTRY[entry.name] = entry
+
+
+def _classical(cls: type) -> Entry:
+    def prepare(policy: None, **kwargs: Any) -> Factory:
+        return lambda env: cls(env, **kwargs)
+
+    return Entry(cls.name, prepare)
+
+
+def _trained_policy(policy: str | os.PathLike[str] | None, **kwargs: Any) -> Factory:
+    from .policy import load_policy
+
+    if kwargs:
+        raise ValueError(f"a trained policy takes no controller arguments, got {sorted(kwargs)}")
+    return load_policy(policy).controller
+
+
+for _cls in (BangBang, Integrator, KalmanController, EKFController, UKFController):
+    register(_classical(_cls))
+register(Entry("ppo", _trained_policy, learned=True))  # the shipped policy by default
+
+#: Every name :func:`make` accepts, in the order comparisons list them.
+CONTROLLER_NAMES: tuple[str, ...] = tuple(_REGISTRY)
 #: The classical (non-learned) controllers.
-CLASSICAL_NAMES: tuple[str, ...] = tuple(_CLASSICAL)
+CLASSICAL_NAMES: tuple[str, ...] = tuple(n for n, e in _REGISTRY.items() if not e.learned)
 
 
-def make(name: str, env: gym.Env, policy: str | os.PathLike[str] | None = None, **kwargs: Any) -> Controller:
-    """Build the controller ``name`` for ``env``.
+def entry(name: str) -> Entry:
+    """The entry of ``name`` (ValueError naming the allowed ones otherwise)."""
+    if name not in _REGISTRY:
+        raise ValueError(f"unknown controller {name!r}: allowed {list(_REGISTRY)}")
+    return _REGISTRY[name]
+
+
+def builder(name: str, policy: str | os.PathLike[str] | None = None, **kwargs: Any) -> Factory:
+    """Prepare controller ``name`` once (a learned one loads its policy now) and return its
+    factory: ``builder("ekf")(env)``.
 
     Args:
         name: One of :data:`CONTROLLER_NAMES`: ``bang-bang``, ``integrator``, ``kalman`` (linear
             filter on the bin centre), ``ekf`` / ``ukf`` (non-linear filters on the calibrated
             readings), ``ppo`` (a trained policy, by default the shipped one).
-        env: The ``Piston-v0`` environment it will control.
-        policy: For ``ppo``: a policy file or run directory (default: the shipped policy).
+        policy: For a learned controller: a policy file or run directory (default: the shipped policy).
         **kwargs: Arguments of the controller's class (e.g. ``ki=0.4`` for the integrator).
     """
-    if name in _CLASSICAL:
-        if policy is not None:
-            raise ValueError(f"policy= applies to trained controllers, not to {name!r}")
-        return _CLASSICAL[name](env, **kwargs)
-    if name == "ppo":
-        from .policy import load_policy
+    e = entry(name)
+    if policy is not None and not e.learned:
+        raise ValueError(f"policy= applies to trained controllers, not to {name!r}")
+    return e.prepare(policy, **kwargs)
 
-        trained = load_policy(policy)
-        return trained.controller(env)
-    raise ValueError(f"unknown controller {name!r}: allowed {list(CONTROLLER_NAMES)}")
+
+def make(name: str, env: gym.Env, policy: str | os.PathLike[str] | None = None, **kwargs: Any) -> PolicyPredictor:
+    """Build the controller ``name`` for ``env`` (see :func:`builder`)."""
+    return builder(name, policy, **kwargs)(env)

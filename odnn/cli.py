@@ -122,6 +122,9 @@ def run_psf(args: argparse.Namespace) -> None:
 
 def add_sensor_commands(sub: argparse._SubParsersAction) -> None:
     """Register ``piston train-odnn``, ``piston evaluate-odnn`` and ``piston export-masks``."""
+    from .training import TrainConfig
+
+    d = TrainConfig()  # the command's defaults are the configuration's
     t = sub.add_parser("train-odnn", help="train a diffractive piston sensor (8-level phases in the loop)",
                        description="Train the ODNN piston sensor with the paper's recipe and the "
                                    "quantiser in the loop; writes a sensor file atomically.")
@@ -129,25 +132,25 @@ def add_sensor_commands(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--checkpoint", type=Path, default=None,
                    help="checkpoint written atomically every epoch (default: OUT with .ckpt)")
     t.add_argument("--resume", action="store_true", help="continue from the checkpoint")
-    t.add_argument("--epochs", type=int, default=12)
-    t.add_argument("--batch-size", type=int, default=64)
-    t.add_argument("--lr", type=float, default=0.01, help="initial AMSGrad learning rate")
+    t.add_argument("--epochs", type=int, default=d.epochs)
+    t.add_argument("--batch-size", type=int, default=d.batch_size)
+    t.add_argument("--lr", type=float, default=d.learning_rate, help="initial AMSGrad learning rate")
     t.add_argument("--no-cosine", action="store_true", help="keep the learning rate constant")
-    t.add_argument("--loss", choices=("ce", "template", "mse"), default="ce",
+    t.add_argument("--loss", choices=("ce", "template", "mse"), default=d.loss,
                    help="ce: region cross-entropy (default); template: ideal ten-step response; "
                         "mse: the paper's eq. (7)")
-    t.add_argument("--ce-temperature", type=float, default=150.0)
-    t.add_argument("--edge-weight", type=float, default=100.0,
+    t.add_argument("--ce-temperature", type=float, default=d.ce_temperature)
+    t.add_argument("--edge-weight", type=float, default=d.edge_weight,
                    help="weight of the subrange-edge placement term (0: off)")
-    t.add_argument("--efficiency-weight", type=float, default=0.1,
+    t.add_argument("--efficiency-weight", type=float, default=d.efficiency_weight,
                    help="weight of the light-on-photodiodes term")
-    t.add_argument("--init-phase-range", type=float, default=1.0,
+    t.add_argument("--init-phase-range", type=float, default=d.init_phase_range,
                    help="initial phases uniform in [0, R * 2 pi); 0 starts from flat layers")
-    t.add_argument("--aberration-waves", type=float, default=0.0,
+    t.add_argument("--aberration-waves", type=float, default=d.aberration_waves,
                    help="RMS Zernike aberration drawn during training (waves)")
-    t.add_argument("--aberration-groups", type=int, default=4,
+    t.add_argument("--aberration-groups", type=int, default=d.aberration_groups,
                    help="distinct aberration realisations per batch")
-    t.add_argument("--samples-per-subrange", type=int, default=1000)
+    t.add_argument("--samples-per-subrange", type=int, default=d.samples_per_subrange)
     t.add_argument("--init-sensor", default=None,
                    help="warm start from this sensor file's layers (a path or a shipped name, e.g. paper-model)")
     add_pixel_arguments(t, default="square")
@@ -155,13 +158,18 @@ def add_sensor_commands(sub: argparse._SubParsersAction) -> None:
                    help="propagation window over layer width (default: the smallest wrap-free one, a multiple "
                         "of 0.25, for the gaps and their errors; at least 2 in the point model)")
     v = t.add_argument_group("vaccination (random bench errors per aberration group and step; all off by default)")
-    v.add_argument("--shift-neurons", type=float, default=0.0, help="lateral shift of each layer, +- neurons (x and y)")
-    v.add_argument("--gap-error-m", type=float, default=0.0, help="error of each gap, +- metres")
-    v.add_argument("--image-motion-neurons", type=float, default=0.0, help="image motion, +- neurons (x and y)")
-    v.add_argument("--level-error", type=float, default=0.0, help="relative depth error of each layer's levels, +-")
-    v.add_argument("--phase-noise-rad", type=float, default=0.0, help="RMS per-neuron phase error, radians")
-    v.add_argument("--wavelength-error-m", type=float, default=0.0, help="wavelength detuning, +- metres")
-    v.add_argument("--perturbation-probability", type=float, default=1.0,
+    v.add_argument("--shift-neurons", type=float, default=d.shift_neurons,
+                   help="lateral shift of each layer, +- neurons (x and y)")
+    v.add_argument("--gap-error-m", type=float, default=d.gap_error_m, help="error of each gap, +- metres")
+    v.add_argument("--image-motion-neurons", type=float, default=d.image_motion_neurons,
+                   help="image motion, +- neurons (x and y)")
+    v.add_argument("--level-error", type=float, default=d.level_error,
+                   help="relative depth error of each layer's levels, +-")
+    v.add_argument("--phase-noise-rad", type=float, default=d.phase_noise_rad,
+                   help="RMS per-neuron phase error, radians")
+    v.add_argument("--wavelength-error-m", type=float, default=d.wavelength_error_m,
+                   help="wavelength detuning, +- metres")
+    v.add_argument("--perturbation-probability", type=float, default=d.perturbation_probability,
                    help="chance that each kind of error is present in a draw (1: all at once)")
     t.add_argument("--pupil-distance-m", type=float, default=None,
                    help="train for sub-apertures this far in front of the lens (0: at the lens; default: the "
@@ -171,7 +179,7 @@ def add_sensor_commands(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--layer-spacing-m", type=float, default=0.11)
     t.add_argument("--region-size", type=int, default=None, help="region side in neurons")
     t.add_argument("--region-radius", type=int, default=None, help="region ring radius in neurons")
-    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--seed", type=int, default=d.seed)
     t.add_argument("--device", default="auto", help="auto (CUDA when available), cpu or cuda")
     t.add_argument("--eval-samples", type=int, default=2000,
                    help="fresh test pistons for the metrics stored in the file (0: skip)")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from ._checks import require_in_range, require_int
@@ -20,9 +21,11 @@ def label_of(piston_waves: torch.Tensor, n_subranges: int = 10) -> torch.Tensor:
     return torch.clamp((wrapped * n_subranges).floor().long(), 0, n_subranges - 1)
 
 
-def bin_center_waves(label: torch.Tensor, n_subranges: int = 10) -> torch.Tensor:
-    """The paper's estimate: the centre of the predicted subrange, in waves (P9 -> 0.45)."""
-    return -0.5 + (label.to(torch.float64) + 0.5) / n_subranges
+def bin_center_waves(label: torch.Tensor | np.ndarray | int, n_subranges: int = 10) -> torch.Tensor | np.ndarray:
+    """The paper's estimate: the centre of the predicted subrange, in waves (P9 -> 0.45), in float64;
+    a torch tensor for a tensor, a numpy array (0-d for an int) otherwise."""
+    value = label.to(torch.float64) if isinstance(label, torch.Tensor) else np.asarray(label, dtype=np.float64)
+    return -0.5 + (value + 0.5) / n_subranges
 
 
 def wrap_waves(x: torch.Tensor) -> torch.Tensor:

@@ -15,8 +15,9 @@ from __future__ import annotations
 
 from gymnasium.envs.registration import register, registry
 
-from ._setup import MAX_EPISODE_STEPS
+from ._setup import PlantSpec
 from .actuator import ActuatorConfig
+from .config import MAX_EPISODE_STEPS, EnvConfig
 from .disturbances import PRESETS, DisturbanceConfig, resolve_scenario
 from .photodiodes import PhotodiodeConfig
 from .piston_env import PistonEnv
@@ -40,9 +41,11 @@ __all__ = [
     "ActuatorConfig",
     "Calibration",
     "DisturbanceConfig",
+    "EnvConfig",
     "PhotodiodeConfig",
     "PistonEnv",
     "PistonVectorEnv",
+    "PlantSpec",
     "clear_cache",
     "resolve_scenario",
 ]

@@ -18,12 +18,18 @@ cancel the largest static offset of the presets (0.4 waves) in four frames while
 preset motion (vibration, about 0.007 waves per frame) uses a few per cent of it; 0.2 ms lag
 (an 800 Hz mechanical bandwidth, ordinary for a small piezo stage); +-10 um stroke and a 16-bit
 DAC (0.3 nm steps, 5e-4 waves).
+
+:func:`advance` is that frame, written once on arrays: the environment's kernel runs it on its
+batch and a controller's replica (:class:`agents.plant.ActuatorReplica`) on its own copy, in its
+own length unit (:meth:`ActuatorConfig.constants`).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+
+import numpy as np
 
 from . import _validation as v
 
@@ -67,3 +73,72 @@ class ActuatorConfig:
         if self.lag_time_constant_s == 0:
             return 0.0
         return math.exp(-1.0 / (frame_rate_hz * self.lag_time_constant_s))
+
+    def constants(self, frame_rate_hz: float, unit_m: float = 1.0) -> ActuatorConstants:
+        """The per-frame constants of :func:`advance` with lengths in units of ``unit_m`` metres
+        (1: metres, the environment's; the wavelength: waves, the controllers')."""
+        dac = self.dac_step_m
+        dac_step = None if dac is None else dac / unit_m
+        return ActuatorConstants(self.max_step_m / unit_m, self.stroke_limit_m / unit_m, dac_step,
+                                 None if dac_step is None else 1.0 / dac_step, self.lag_decay(frame_rate_hz),
+                                 self.latency_frames)
+
+
+@dataclass(frozen=True)
+class ActuatorConstants:
+    """An actuator at one frame rate, in one length unit.
+
+    Attributes:
+        max_step: Increment of a full action.
+        stroke: Largest commanded ``|position|``.
+        dac_step: Drive resolution (None: continuous).
+        inv_dac_step: Its inverse (None: continuous).
+        lag_decay: ``exp(-T / tau)`` (0: an instant mirror).
+        latency: Frames of delay.
+    """
+
+    max_step: float
+    stroke: float
+    dac_step: float | None
+    inv_dac_step: float | None
+    lag_decay: float
+    latency: int
+
+    def drive(self, command: np.ndarray | float) -> np.ndarray | float:
+        """The drive signal of a commanded position (DAC rounding, half to even)."""
+        if self.inv_dac_step is None:
+            return command
+        return np.rint(command * self.inv_dac_step) * self.dac_step
+
+    def lag(self, mirror: np.ndarray | float, drive: np.ndarray | float) -> np.ndarray | float:
+        """The mirror after one frame of the first-order lag towards ``drive``."""
+        return drive + (mirror - drive) * self.lag_decay if self.lag_decay != 0.0 else drive
+
+
+def advance(k: ActuatorConstants, command: np.ndarray | float, mirror: np.ndarray | float, queue: np.ndarray,
+            slot: int, action: np.ndarray | float) -> tuple[np.ndarray | float, np.ndarray | float, int]:
+    """One frame of the actuator (steps 1-5 of the module docstring).
+
+    Args:
+        k: The constants.
+        command: Commanded position(s) before the frame, ``(n,)`` or a float.
+        mirror: Mirror position(s) at the end of the frame before.
+        queue: ``(..., latency)`` drive signals on their way to the mirror, a ring whose oldest
+            entry is at ``slot`` (updated in place).
+        slot: Index of the oldest entry.
+        action: Action(s) in ``[-1, 1]``.
+
+    Returns:
+        The new command, the mirror at the end of the frame, and the ring's new oldest slot.
+    """
+    command = np.maximum(np.minimum(command + action * k.max_step, k.stroke), -k.stroke)
+    drive = k.drive(command)
+    if k.latency:
+        drive, queue[..., slot] = queue[..., slot].copy(), drive  # the oldest entry leaves
+        slot = (slot + 1) % k.latency
+    return command, k.lag(mirror, drive), slot
+
+
+def queued_drives(queue: np.ndarray, slot: int) -> np.ndarray:
+    """The drives in a latency ring, oldest first (the order they reach the mirror)."""
+    return np.roll(queue, -slot, axis=-1)

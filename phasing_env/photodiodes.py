@@ -30,6 +30,9 @@ cumulative distribution summed over 0..95 counts (the table leaves out a probabi
 at ``mu = 30``). Either way a count is a function of its deviate drawn ahead, so a batch never
 calls a generator while it steps.
 
+:class:`NoiseBlock` holds those deviates: one generator call per environment and block of frames,
+turned into normals in bulk.
+
 Array layout: ``(n, K)`` float64, one row per environment, one column per photodiode.
 """
 
@@ -193,3 +196,94 @@ def poisson_counts(mean: np.ndarray, w: np.ndarray, t0: np.ndarray, t1: np.ndarr
     if small.any():
         counts[small] = poisson_by_inversion(mean[small], normal_cdf(w[small]))
     return counts
+
+
+#: Uniforms per chunk of the Box-Muller transform (about 360 kB of float32, in cache).
+_CHUNK_VALUES = 90_000
+
+
+class NoiseBlock:
+    """Every random deviate of ``n`` environments' frames, drawn ``rows`` frames ahead.
+
+    One generator call per environment fills its ``(rows, 2 (K + 1))`` block with float32
+    uniforms, which :func:`box_muller` turns in place into standard normal deviates: per frame
+    the ``K`` photon deviates and the disturbance's walk step (the cosine half), then ``K``
+    read-noise deviates and the turbulence drive (the sine half). A frame's noise is one
+    contiguous row, so it depends only on the environment's generator and the frame's index.
+
+    Args:
+        n: Environments.
+        k: Photodiodes.
+        rows: Frames per block.
+        read_noise_e: RMS read noise, electrons.
+        precompute: Prepare the float64 photon and read-noise terms of a whole block at once
+            (fewer numpy calls per frame for small batches); the values are the same either way.
+
+    Attributes:
+        dev: ``(n, rows, 2 (K + 1))`` float32 normal deviates (as drawn, one environment after the other).
+    """
+
+    def __init__(self, n: int, k: int, rows: int, read_noise_e: float, precompute: bool) -> None:
+        self.k = k
+        self.read_noise_e = read_noise_e
+        self.precompute = precompute
+        self.dev = np.zeros((n, rows, 2 * k + 2), dtype=np.float32)
+        if precompute:  # (rows, n, K) each: the deviates, their Giles terms, the read noise in electrons
+            self._w, self._t0, self._t1, self._t2, self._read_e = (np.zeros((rows, n, k)) for _ in range(5))
+        else:
+            self._terms = (np.zeros((n, k)), np.zeros((n, k)), np.zeros((n, k)))
+
+    def refill(self, rngs: list[np.random.Generator]) -> None:
+        """Draw the next block of every environment from its generator."""
+        k = self.k
+        for i, rng in enumerate(rngs):
+            rng.random(out=self.dev[i], dtype=np.float32)  # (rows, 2 (K + 1)) uniforms in [0, 1)
+        envs = max(1, _CHUNK_VALUES // self.dev[0].size)  # environments per chunk: keep the work in cache
+        for e0 in range(0, self.dev.shape[0], envs):
+            dev = self.dev[e0:e0 + envs]
+            box_muller(dev, out=(dev[..., :k + 1], dev[..., k + 1:]))  # in place
+        if self.precompute:
+            self._w[...] = self.dev[..., :k].transpose(1, 0, 2)  # (rows, n, K)
+            giles_terms(self._w, out=(self._t0, self._t1, self._t2))
+            np.multiply(self.dev[..., k + 1:2 * k + 1].transpose(1, 0, 2), self.read_noise_e, out=self._read_e,
+                        dtype=np.float64)
+
+    def walk_normals(self, idx: slice | np.ndarray, first: int) -> np.ndarray:
+        """``(rows - first, m)`` float32 walk steps of environments ``idx`` from row ``first``."""
+        return self.dev[idx, first:, self.k].T
+
+    def turbulence_normals(self, idx: slice | np.ndarray, first: int) -> np.ndarray:
+        """``(rows - first, m)`` float32 turbulence drives of environments ``idx`` from row ``first``."""
+        return self.dev[idx, first:, 2 * self.k + 1].T
+
+    def frame(self, row: int, idx: np.ndarray | None, photon_noise: bool) -> tuple[np.ndarray, ...]:
+        """Photon deviates of frame ``row``, their Giles terms and the read noise (electrons), each
+        float64 ``(n or len(idx), K)`` (the terms are the deviates themselves without photon noise)."""
+        k = self.k
+        if self.precompute:
+            if idx is None:
+                return self._w[row], self._t0[row], self._t1[row], self._t2[row], self._read_e[row]
+            return (self._w[row, idx], self._t0[row, idx], self._t1[row, idx], self._t2[row, idx],
+                    self._read_e[row, idx])
+        dev = self.dev[:, row] if idx is None else self.dev[idx, row]  # (., 2 (K + 1)) float32
+        w = dev[:, :k].astype(np.float64)  # contiguous copies: the arithmetic below runs on flat arrays
+        read = np.multiply(dev[:, k + 1:2 * k + 1], self.read_noise_e, dtype=np.float64)
+        if not photon_noise:
+            return w, w, w, w, read
+        terms = giles_terms(w) if idx is not None else giles_terms(w, out=self._terms)  # reused: one frame
+        return (w, *terms, read)
+
+    def first_env_rows(self) -> tuple[list[list[float]], ...]:
+        """The precomputed terms ``(w, t0, t1, t2, read)`` of environment 0 as Python lists of rows."""
+        return tuple(part[:, 0].tolist() for part in (self._w, self._t0, self._t1, self._t2, self._read_e))
+
+
+def read_out(counts: np.ndarray, read_e: np.ndarray, pd: PhotodiodeConfig, dn_clip: np.ndarray,
+             obs_scale: np.ndarray, out: np.ndarray) -> None:
+    """Read noise, ADC and normalisation of photoelectron counts ``(m, K)`` into ``out`` ``(m, K)``
+    float32: ``clip(round((counts + read) / gain), 0, dn_clip) * obs_scale``."""
+    electrons = counts + read_e if pd.read_noise_e else counts
+    dn = np.rint(electrons * (1.0 / pd.gain_e_per_dn) if pd.gain_e_per_dn != 1.0 else electrons)
+    np.maximum(dn, 0.0, out=dn)
+    np.minimum(dn, dn_clip, out=dn)
+    np.multiply(dn, obs_scale, out=out)

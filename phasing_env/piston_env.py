@@ -4,29 +4,15 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Mapping
 from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
 from gymnasium.error import ResetNeeded
 
-from odnn.telescope import TelescopeConfig
-
-from ._setup import (
-    DEFAULT_PHOTON_FLUX,
-    DEFAULT_SCENARIO,
-    PlantAttributes,
-    build_setup,
-    make_kernel,
-    reset_overrides,
-    single_spaces,
-)
-from .actuator import ActuatorConfig
-from .disturbances import DisturbanceConfig
-from .photodiodes import PhotodiodeConfig
+from ._setup import PlantAttributes, load, make_kernel, plant_spec, reset_overrides, single_spaces
+from .config import EnvConfig
 from .rendering import TRACE_FRAMES, compose_frame
-from .sensor_model import SensorLike
 
 
 def action_value(action: Any) -> float:
@@ -174,28 +160,16 @@ class PistonEnv(PlantAttributes, gym.Env[np.ndarray, np.ndarray]):
 
     def __init__(
         self,
-        scenario: str | DisturbanceConfig = DEFAULT_SCENARIO,
-        photon_flux: float = DEFAULT_PHOTON_FLUX,
-        sensor: SensorLike = None,
-        actuator: ActuatorConfig | Mapping | None = None,
-        photodiodes: PhotodiodeConfig | Mapping | None = None,
-        frame_rate_hz: float = 1000.0,
-        brute_force: bool = False,
-        observe_command: bool = True,
-        aberration_rms_waves: float = 0.05,
-        aberration_pool_size: int = 8,
-        aberration_pool_seed: int = 0,
-        terminate_on_loss_of_lock: bool = False,
-        telescope: TelescopeConfig | None = None,
+        config: EnvConfig | None = None,
         render_mode: str | None = None,
+        **kwargs: Any,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode = {render_mode!r} is not supported: allowed None or 'rgb_array'")
-        self._setup = build_setup(scenario, photon_flux, sensor, actuator, photodiodes, frame_rate_hz, brute_force,
-                                  observe_command, aberration_rms_waves, aberration_pool_size, aberration_pool_seed,
-                                  terminate_on_loss_of_lock, telescope)
+        self._setup = load(EnvConfig.from_kwargs(config, kwargs))
+        self.plant = plant_spec(self._setup)
         self.render_mode = render_mode
-        self.observation_space, self.action_space = single_spaces(self.n_regions, observe_command)
+        self.observation_space, self.action_space = single_spaces(self.n_regions, self.config.observe_command)
         self.kernel = make_kernel(self._setup, 1)
         self._ready = False
         self._wave_per_m = 1.0 / self.wavelength_m

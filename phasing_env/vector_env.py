@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from typing import Any, ClassVar
 
 import numpy as np
@@ -12,24 +12,10 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from odnn.telescope import TelescopeConfig
-
 from . import _validation as v
-from ._setup import (
-    DEFAULT_PHOTON_FLUX,
-    DEFAULT_SCENARIO,
-    MAX_EPISODE_STEPS,
-    PlantAttributes,
-    build_setup,
-    make_kernel,
-    reset_overrides,
-    single_spaces,
-)
-from .actuator import ActuatorConfig
-from .disturbances import DisturbanceConfig
-from .photodiodes import PhotodiodeConfig
+from ._setup import PlantAttributes, load, make_kernel, plant_spec, reset_overrides, single_spaces
+from .config import MAX_EPISODE_STEPS, EnvConfig
 from .rendering import TRACE_FRAMES, compose_frame
-from .sensor_model import SensorLike
 
 _INFO_KEYS = ("residual_m", "residual_waves", "disturbance_m", "actuator_m", "command_m", "photon_counts",
               "loss_of_lock", "aberration_index")
@@ -76,19 +62,8 @@ class PistonVectorEnv(PlantAttributes, VectorEnv):
         num_envs: int = 1,
         max_episode_steps: int = MAX_EPISODE_STEPS,
         render_mode: str | None = None,
-        scenario: str | DisturbanceConfig = DEFAULT_SCENARIO,
-        photon_flux: float = DEFAULT_PHOTON_FLUX,
-        sensor: SensorLike = None,
-        actuator: ActuatorConfig | Mapping | None = None,
-        photodiodes: PhotodiodeConfig | Mapping | None = None,
-        frame_rate_hz: float = 1000.0,
-        brute_force: bool = False,
-        observe_command: bool = True,
-        aberration_rms_waves: float = 0.05,
-        aberration_pool_size: int = 8,
-        aberration_pool_seed: int = 0,
-        terminate_on_loss_of_lock: bool = False,
-        telescope: TelescopeConfig | None = None,
+        config: EnvConfig | None = None,
+        **kwargs: Any,
     ) -> None:
         self.num_envs = v.integer("num_envs", num_envs, 1, 10**7, "pass the number of sub-environments")
         self.max_episode_steps = v.integer("max_episode_steps", max_episode_steps, 1, 2**62,
@@ -96,10 +71,10 @@ class PistonVectorEnv(PlantAttributes, VectorEnv):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode = {render_mode!r} is not supported: allowed None or 'rgb_array'")
         self.render_mode = render_mode
-        self._setup = build_setup(scenario, photon_flux, sensor, actuator, photodiodes, frame_rate_hz, brute_force,
-                                  observe_command, aberration_rms_waves, aberration_pool_size, aberration_pool_seed,
-                                  terminate_on_loss_of_lock, telescope)
-        self.single_observation_space, self.single_action_space = single_spaces(self.n_regions, observe_command)
+        self._setup = load(EnvConfig.from_kwargs(config, kwargs))
+        self.plant = plant_spec(self._setup)
+        spaces = single_spaces(self.n_regions, self.config.observe_command)
+        self.single_observation_space, self.single_action_space = spaces
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.kernel = make_kernel(self._setup, self.num_envs)
@@ -175,8 +150,8 @@ class PistonVectorEnv(PlantAttributes, VectorEnv):
             raise ValueError(f"actions must be finite; sub-environments {bad[:10].tolist()} got NaN or inf")
         np.clip(a, -1.0, 1.0, out=a)
         reset_idx = np.flatnonzero(self._prev_done) if self._prev_done.any() else None
-        setup = self._setup
-        obs, reward, terminated = self.kernel.step(a, reset_idx, setup.scenario, setup.photon_flux)
+        cfg = self.config
+        obs, reward, terminated = self.kernel.step(a, reset_idx, cfg.scenario, cfg.photon_flux)
         truncated = self.kernel.steps >= self.max_episode_steps
         self._prev_done = terminated | truncated
         if self.render_mode is not None and reset_idx is not None:

@@ -9,12 +9,12 @@ from pathlib import Path
 import pytest
 import torch
 
-from agents.benchmarks import SECTIONS
-from agents.benchmarks.optics import PerSample, TorchOptics, paper_network
-from agents.benchmarks.report import markdown, read_json
-from agents.benchmarks.timing import Record
 from agents.cli import main
 from agents.registry import CONTROLLER_NAMES
+from benchmarks import SECTIONS
+from benchmarks.optics import PerSample, TorchOptics, paper_network
+from benchmarks.report import markdown, read_json
+from benchmarks.timing import Record
 from odnn.telescope import Telescope
 
 

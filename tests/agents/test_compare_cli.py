@@ -1,4 +1,4 @@
-"""``piston compare`` end to end on a small setting: table, JSON of the issue's shape, plot, rerun."""
+"""``piston compare`` end to end on a small setting: table, JSON of the documented shape, plot, rerun."""
 
 from __future__ import annotations
 

@@ -16,7 +16,7 @@ import phasing_env
 from agents.disturbance_model import loop_model, scenario_model
 from agents.kalman import EKFController
 from agents.plant import ActuatorReplica, PlantModel
-from agents.readout import PhaseReadout, bin_centre_waves
+from agents.readout import PhaseReadout
 from odnn.data import bin_center_waves
 from odnn.readout import fit_phase
 from odnn.sensor import SensorResponse
@@ -70,9 +70,12 @@ def test_phase_readout_matches_odnn_fit_phase(env: gym.Env) -> None:
     np.testing.assert_allclose(clean, phi, atol=1e-9)  # exact without noise
 
 
-def test_bin_centres_match_odnn() -> None:
+def test_bin_centre_is_the_same_for_numpy_and_torch_labels() -> None:
     k = np.arange(10)
-    np.testing.assert_allclose(bin_centre_waves(k, 10), bin_center_waves(torch.as_tensor(k)).numpy())
+    from_numpy = bin_center_waves(k, 10)
+    assert isinstance(from_numpy, np.ndarray) and from_numpy.dtype == np.float64
+    np.testing.assert_array_equal(from_numpy, bin_center_waves(torch.as_tensor(k)).numpy())
+    assert float(bin_center_waves(9)) == pytest.approx(0.45) and float(bin_center_waves(0)) == pytest.approx(-0.45)
 
 
 def test_ekf_jacobian_matches_finite_differences(env: gym.Env) -> None:

@@ -109,7 +109,7 @@ def test_propagation_is_reversible() -> None:
 
 
 def test_transfer_function_built_in_float64_avoids_the_precision_trap() -> None:
-    """Three 11 cm hops in complex64 agree with complex128 (PHYSICS.md: 27 % error if built in float32)."""
+    """Three 11 cm hops in complex64 agree with complex128 (docs/PHYSICS.md: 27 % error if built in float32)."""
     gen = torch.Generator().manual_seed(1)
     phases = [torch.rand(N, N, generator=gen, dtype=torch.float64) * 2 * math.pi for _ in range(3)]
     field = _gaussian().to(torch.complex128)

@@ -14,7 +14,7 @@ from odnn.sensor import SensorResponse
 
 
 def symmetric_response(modulation: float = 1.0, efficiency: float = 0.8) -> SensorResponse:
-    """The ideal 10-step phase-shifting sensor of PHYSICS.md."""
+    """The ideal 10-step phase-shifting sensor of docs/PHYSICS.md."""
     theta = 2 * math.pi * (-0.45 + 0.1 * torch.arange(10, dtype=torch.float64))
     a = torch.full((1, 10), efficiency / 10, dtype=torch.float64)
     return SensorResponse(a, a * modulation * torch.cos(theta), a * modulation * torch.sin(theta))
@@ -51,7 +51,7 @@ def test_fit_reaches_the_cramer_rao_bound_under_photon_noise() -> None:
     bound = cramer_rao_rms_waves(r, photons)
     # Efficient to within 10 %; the lower slack is the Monte Carlo error of 20000 draws (~0.5 %).
     assert 0.98 * bound <= rms_waves < 1.1 * bound
-    # Small-modulation limit of the bound: sqrt(2) / (m sqrt(N_detected)) rad (PHYSICS.md's ~1 / (m sqrt N)).
+    # Small-modulation limit of the bound: sqrt(2) / (m sqrt(N_detected)) rad (docs/PHYSICS.md: ~1 / (m sqrt N)).
     low = symmetric_response(modulation=0.05)
     expected = math.sqrt(2) / (0.05 * math.sqrt(0.8 * photons)) / (2 * math.pi)
     assert cramer_rao_rms_waves(low, photons) == pytest.approx(expected, rel=0.01)

@@ -162,19 +162,19 @@ def test_single_env_scalar_path_equals_the_batched_path(actuator: dict, photodio
 def test_single_env_takes_the_scalar_path_in_bright_light_and_the_batched_path_in_dim_light() -> None:
     env = gym.make("Piston-v0", sensor=SENSOR).unwrapped
     env.reset(seed=0)
-    assert env.kernel._scalar_ok
+    assert env.kernel.scalar.ready
     env.reset(seed=0, options={"photon_flux": 150.0})
-    assert not env.kernel._scalar_ok
+    assert not env.kernel.scalar.ready
 
 
 def test_single_env_takes_the_batched_path_where_libm_and_numpy_differ(monkeypatch: pytest.MonkeyPatch) -> None:
-    import phasing_env.kernel as kernel
+    import phasing_env.scalar_step as scalar_step
 
-    assert kernel.libm_matches_numpy() in (True, False)
-    monkeypatch.setattr(kernel, "libm_matches_numpy", lambda: False)
+    assert scalar_step.libm_matches_numpy() in (True, False)
+    monkeypatch.setattr(scalar_step, "libm_matches_numpy", lambda: False)
     n, steps = 2, 60
     actions = np.random.default_rng(8).uniform(-1, 1, (steps, n, 1)).astype(np.float32)
     run_single_and_vector(n, steps, 50, 21, actions)
     env = gym.make("Piston-v0", sensor=SENSOR).unwrapped
     env.reset(seed=0)
-    assert not env.kernel._scalar_ok
+    assert not env.kernel.scalar.ready

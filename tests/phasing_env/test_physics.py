@@ -12,7 +12,8 @@ from scipy import special, stats
 
 import phasing_env
 from phasing_env import ActuatorConfig, DisturbanceConfig, PhotodiodeConfig, PistonVectorEnv
-from phasing_env import disturbances as dist_mod
+from phasing_env.disturbances import config as dist_mod
+from phasing_env.disturbances import state as dist_state
 from phasing_env.photodiodes import (
     EXACT_POISSON_BELOW,
     box_muller,
@@ -88,7 +89,7 @@ def test_ar1_block_matches_the_recursion() -> None:
         s = rho * s + row
         expected.append(s.copy())
     powers = np.cumprod(np.broadcast_to(rho, inputs.shape), axis=0)
-    assert np.allclose(dist_mod.ar1_block(start, powers, inputs), expected, rtol=1e-12, atol=1e-12)
+    assert np.allclose(dist_state.ar1_block(start, powers, inputs), expected, rtol=1e-12, atol=1e-12)
 
 
 def mirror_trace(actions: list[float], **actuator: object) -> tuple[np.ndarray, np.ndarray]:

@@ -22,7 +22,7 @@ sampled at the end of every frame of period ``T = 1 / frame_rate_hz``:
   function never reaches 1 rad^2.) The discrete filter is exact: its stationary RMS is exactly
   ``turbulence_rms_m`` at any frame rate.
 
-Presets (the issue's numbers, a 1 kHz loop, in waves of the paper's 600 nm; stored in metres):
+Presets (a 1 kHz loop, in waves of the paper's 600 nm; stored in metres):
 
 =============  ==============================================================  ====================
 preset         definition                                                      open-loop RMS
@@ -39,8 +39,7 @@ The open-loop RMS is the root of the expected mean square of ``d`` over an episo
 frames at 1 kHz (the registered episode length), from :meth:`DisturbanceConfig.open_loop_rms_m`;
 only the drift's depends on the episode length (its variance grows linearly in time).
 
-Array layout: per-environment parameters are ``(n,)`` (vibration ``(n, J)``); a block of
-disturbance samples is ``(rows, n)``, one row per frame.
+How they are sampled lives in :mod:`phasing_env.disturbances.state`, one state object per kind.
 """
 
 from __future__ import annotations
@@ -49,15 +48,13 @@ import math
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
-import numpy as np
-
 from odnn.telescope import TelescopeConfig
 
-from . import _validation as v
+from .. import _validation as v
 
 #: The paper's wavelength; the presets are specified in waves of it and stored in metres.
 PAPER_WAVELENGTH_M: float = TelescopeConfig.wavelength_m
-#: Frame rate at which the issue states the per-frame drift (1 kHz).
+#: Frame rate at which the presets' per-frame drift is stated (1 kHz).
 PRESET_FRAME_RATE_HZ: float = 1000.0
 #: Autocorrelation ``(1 + s) exp(-s)`` of the critically damped filter equals ``1/e`` at this ``s``.
 _ONE_OVER_E_LAG = 2.146193220620583
@@ -150,7 +147,7 @@ def _drift_rate(step_waves_per_frame: float) -> float:
     return _waves(step_waves_per_frame) * math.sqrt(PRESET_FRAME_RATE_HZ)
 
 
-#: The named scenarios of the issue (see the module docstring for their open-loop RMS).
+#: The named scenarios (see the module docstring for their open-loop RMS).
 PRESETS: MappingProxyType[str, DisturbanceConfig] = MappingProxyType({
     "static": DisturbanceConfig(static_offset_range_m=_waves(0.4)),
     "drift": DisturbanceConfig(drift_start_range_m=_waves(0.2), drift_rate_m_per_sqrt_s=_drift_rate(0.005)),
@@ -240,92 +237,3 @@ def frame_parameters(config: DisturbanceConfig, frame_rate_hz: float, block_rows
         vib_amp_m=config.vibration_amplitudes_m,
         vib_rad_per_frame=tuple(2 * math.pi * f * period for f in config.vibration_frequencies_hz),
     )
-
-
-def ar1_block(start: np.ndarray, powers: np.ndarray, inputs: np.ndarray) -> np.ndarray:
-    """``s[i] = rho s[i-1] + inputs[i]`` from ``s[-1] = start``, for every column at once.
-
-    Closed form ``s[i] = rho^(i+1) (start + sum_{j<=i} rho^-(j+1) inputs[j])`` with a cumulative
-    sum, so a block costs a few array operations; exact up to rounding (``frame_parameters``
-    bounds ``rho^-rows``). Each column is computed alone, so results do not depend on how many
-    environments are batched.
-
-    Args:
-        start: ``(n,)`` state before the first row.
-        powers: ``(rows, n)`` ``rho^1 .. rho^rows`` of each column's pole in (0, 1].
-        inputs: ``(rows, n)``.
-
-    Returns:
-        ``(rows, n)`` states.
-    """
-    return powers * (start[None, :] + np.cumsum(inputs / powers, axis=0))
-
-
-def initial_states(fp: FrameParameters, uniforms: np.ndarray, normals: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """States at the start of ``m`` episodes.
-
-    Args:
-        fp: The discretised scenario.
-        uniforms: ``(m, 2 + J)`` in [0, 1): static offset, walk start, then one phase per line.
-        normals: ``(m, 2)`` standard normal: the two turbulence filter stages.
-
-    Returns:
-        Walk position (static offset + drift start) ``(m,)``, line phases ``(m, J)``, the two
-        turbulence stages ``(m,)`` each (unit variance, drawn from their stationary joint law),
-        and the disturbance ``(m,)``.
-    """
-    walk = fp.static_range_m * (2 * uniforms[:, 0] - 1) + fp.start_range_m * (2 * uniforms[:, 1] - 1)
-    phases = 2 * math.pi * uniforms[:, 2:]
-    corr = fp.turb_stage_correlation
-    tu = normals[:, 0]
-    tv = corr * normals[:, 0] + math.sqrt(1 - corr * corr) * normals[:, 1]
-    vib = (np.asarray(fp.vib_amp_m) * np.sin(phases)).sum(axis=-1)
-    return walk, phases, tu, tv, walk + fp.turb_rms_m * tv + vib
-
-
-def pole_powers(rho: np.ndarray, rows: int) -> np.ndarray:
-    """``(rows, k)`` ``rho^1 .. rho^rows`` of poles ``(k,)``, as running products (column by column
-    the same whatever ``k``)."""
-    return np.cumprod(np.broadcast_to(rho, (rows, rho.shape[0])), axis=0)
-
-
-def disturbance_rows(params: dict[str, np.ndarray], vib_amp: np.ndarray, vib_theta0: np.ndarray,
-                     vib_rate: np.ndarray, walk: np.ndarray, tu: np.ndarray, tv: np.ndarray,
-                     walk_dev: np.ndarray, turb_dev: np.ndarray, first: int
-                     ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """Disturbance at rows ``first, first + 1, ..`` of a block for ``k`` environments, stepping
-    from their states at row ``first - 1``.
-
-    Args:
-        params: ``(k,)`` per-frame parameters ``walk_step``, ``turb_rms``, ``drive``
-            (``sqrt(1 - rho^2)``) and ``couple`` (see :class:`FrameParameters`), ``(rows, k)``
-            ``powers`` (``rho^1, rho^2, ..``: :func:`pole_powers`, at least ``m`` rows) and ``(k, J)``
-            ``vib_step`` (``exp(i vib_rate)``).
-        vib_amp: ``(k, J)`` line amplitudes (0 for unused lines).
-        vib_theta0: ``(k, J)`` line phases at row 0 of the block.
-        vib_rate: ``(k, J)`` phase advance per frame.
-        walk: ``(k,)`` walk position before the first row.
-        tu: ``(k,)`` first turbulence stage before the first row.
-        tv: ``(k,)`` second stage.
-        walk_dev: ``(m, k)`` standard normal walk steps of the rows.
-        turb_dev: ``(m, k)`` standard normal turbulence drives.
-        first: Block row of the first output row (the vibration phase depends on it).
-
-    Returns:
-        The disturbance ``(m, k)`` and the states ``(walk, tu, tv)`` at the last row.
-    """
-    walk_dev = walk_dev.astype(np.float64)
-    walk_rows = walk[None, :] + np.cumsum(params["walk_step"] * walk_dev, axis=0)  # (m, k)
-    powers = params["powers"][:walk_dev.shape[0]]  # rho^1 .. rho^m
-    u_rows = ar1_block(tu, powers, params["drive"] * turb_dev.astype(np.float64))
-    u_before = np.concatenate([tu[None, :], u_rows[:-1]])  # the first stage drives the second
-    v_rows = ar1_block(tv, powers, params["couple"] * u_before)
-    dist = walk_rows + params["turb_rms"] * v_rows
-    for j in range(vib_amp.shape[1]):  # vibration lines: rotate a phasor frame by frame
-        phasor = np.empty(dist.shape, dtype=np.complex128)  # (m, k)
-        phasor[0] = np.exp(1j * (vib_theta0[:, j] + vib_rate[:, j] * first))
-        phasor[1:] = params["vib_step"][:, j]
-        np.cumprod(phasor, axis=0, out=phasor)
-        dist += vib_amp[:, j] * phasor.imag
-    return dist, (walk_rows[-1], u_rows[-1], v_rows[-1])

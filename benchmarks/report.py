@@ -14,7 +14,7 @@ import torch
 from odnn._io import atomic_write_text
 
 FORMAT = "piston-bench/1"
-#: Keys every report has (see :func:`agents.benchmarks.run`).
+#: Keys every report has (see :func:`benchmarks.run`).
 REPORT_KEYS = ("command", "quick", "sections", "plan", "machine", "started_utc", "duration_s", "records")
 
 
@@ -136,7 +136,7 @@ def markdown(report: dict[str, Any]) -> str:
         out += ["", "## Optics: one pass of the paper's three-layer network", "",
                 "`odnn` is `DiffractiveNetwork` (cached transfer functions, complex64; the batch goes at once "
                 "with autograd and a few samples at a time without, on a CPU); `per-sample` "
-                "a straightforward implementation in `agents/benchmarks/optics.py` (textbook transfer "
+                "a straightforward implementation in `benchmarks/optics.py` (textbook transfer "
                 "function, one sample at a time); `torchoptics` the public library on the identical network "
                 "(same phases, distances and padding). Agreement is against `odnn`'s complex128 pass, which "
                 "the tests validate against direct Rayleigh-Sommerfeld integration. Forward + backward is "

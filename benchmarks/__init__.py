@@ -1,9 +1,10 @@
-"""Benchmarks of the optics, training, environment and controllers: ``piston bench``.
+"""Benchmarks of the optics, training, environment and controllers: ``piston bench``, or
+``python -m benchmarks [section ...] [options]`` from the repository's root (a source checkout's
+package, not installed with the library).
 
 Every figure is timed against a baseline in the same run and reported as a median with its
-spread (:mod:`agents.benchmarks.timing`); :func:`run` collects them, :mod:`~agents.benchmarks.report`
-writes them as JSON and as ``docs/PERFORMANCE.md``. The scripts in ``benchmarks/`` run one
-section each. No timing is asserted anywhere in the tests.
+spread (:mod:`benchmarks.timing`); :func:`run` collects them, :mod:`~benchmarks.report`
+writes them as JSON and as ``docs/PERFORMANCE.md``. No timing is asserted anywhere in the tests.
 """
 
 from __future__ import annotations
@@ -51,7 +52,7 @@ QUICK = Plan(optics_grids=(200,), optics_repeats=3, training_grids=(200,), train
 def run(sections: Sequence[str] = SECTIONS, quick: bool = False, sensor: Path | None = None,
         device: torch.device | None = None, log: Callable[[Record], None] | None = None,
         command: str = "") -> dict[str, Any]:
-    """Run the benchmark sections and return the report (see :mod:`agents.benchmarks.report`).
+    """Run the benchmark sections and return the report (see :mod:`benchmarks.report`).
 
     Args:
         sections: Which of :data:`SECTIONS` to run.

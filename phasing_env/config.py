@@ -1,0 +1,136 @@
+"""The environment's configuration: every constructor argument of ``Piston-v0`` and its vector
+twin, written once and validated once.
+
+``gymnasium.make("Piston-v0", scenario="static", photon_flux=1e4)`` builds an :class:`EnvConfig`
+from the keywords; ``PistonEnv(EnvConfig(...))`` and ``PistonVectorEnv(num_envs, config=...)``
+take one directly, and :meth:`EnvConfig.replace` derives another.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from odnn.telescope import TelescopeConfig
+
+from . import _validation as v
+from .actuator import ActuatorConfig
+from .disturbances import DisturbanceConfig, frame_parameters, resolve_scenario
+from .photodiodes import PhotodiodeConfig
+from .sensor_model import SensorLike
+
+#: Registered episode length: one second of a 1 kHz loop.
+MAX_EPISODE_STEPS = 1000
+#: Default scenario: every kind of disturbance at once.
+DEFAULT_SCENARIO = "mixed"
+#: Default photons per frame entering the network.
+DEFAULT_PHOTON_FLUX = 1e5
+#: Frames of noise and disturbance prepared ahead per environment (the kernel's block; the
+#: turbulence model is checked against it).
+NOISE_BLOCK_FRAMES = 64
+
+
+def _sub_config(name: str, value: Any, cls: type) -> Any:
+    """A config instance from an instance, a mapping of its fields, or None (defaults)."""
+    if value is None:
+        return cls()
+    if isinstance(value, cls):
+        return value
+    if isinstance(value, Mapping):
+        try:
+            return cls(**value)
+        except TypeError as exc:
+            raise TypeError(f"{name}: {exc}; the fields of {cls.__name__} are "
+                            f"{list(cls.__dataclass_fields__)}") from None
+    raise TypeError(f"{name} must be a {cls.__name__}, a dict of its fields or None, got {type(value).__name__}")
+
+
+def photon_flux_value(value: Any) -> float:
+    """Validated photons per frame entering the network."""
+    return v.non_negative("photon_flux", value, "photons per frame",
+                          "pass the photons entering the network per frame (default 1e5; 0 for darkness)")
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Everything that defines a ``Piston-v0`` loop (validated at construction).
+
+    Attributes:
+        scenario: A preset name (``static``, ``drift``, ``vibration``, ``turbulence``, ``mixed``)
+            or a :class:`~phasing_env.disturbances.DisturbanceConfig`; stored resolved.
+        photon_flux: Photons per frame entering the network (>= 0).
+        sensor: A sensor file, a shipped sensor's name, a trained network or a
+            :class:`~odnn.sensor.PistonSensor`; None: the shipped default.
+        actuator: :class:`~phasing_env.actuator.ActuatorConfig` (or a dict of its fields, or None).
+        photodiodes: :class:`~phasing_env.photodiodes.PhotodiodeConfig` (likewise).
+        frame_rate_hz: Loop rate; the disturbances, dark current and lag scale with it.
+        brute_force: Propagate the full field at four Gauss-Legendre nodes of every frame instead
+            of the exact closed form (for checks).
+        observe_command: Append the previous action to the observation.
+        aberration_rms_waves: RMS Zernike aberration per sub-aperture of each episode.
+        aberration_pool_size: Calibrated realisations the episodes draw from (0: a fresh one at
+            every reset).
+        aberration_pool_seed: Seed of the pool.
+        terminate_on_loss_of_lock: End the episode when ``|r| > lambda / 2``.
+        telescope: The telescope the sensor must be built for (None: the paper's).
+    """
+
+    scenario: str | DisturbanceConfig = DEFAULT_SCENARIO
+    photon_flux: float = DEFAULT_PHOTON_FLUX
+    sensor: SensorLike = None
+    actuator: ActuatorConfig | Mapping | None = None
+    photodiodes: PhotodiodeConfig | Mapping | None = None
+    frame_rate_hz: float = 1000.0
+    brute_force: bool = False
+    observe_command: bool = True
+    aberration_rms_waves: float = 0.05
+    aberration_pool_size: int = 8
+    aberration_pool_seed: int = 0
+    terminate_on_loss_of_lock: bool = False
+    telescope: TelescopeConfig | None = field(default=None)
+
+    def __post_init__(self) -> None:
+        put = object.__setattr__  # frozen: normalise the fields once, here
+        put(self, "scenario", resolve_scenario(self.scenario))
+        put(self, "photon_flux", photon_flux_value(self.photon_flux))
+        put(self, "actuator", _sub_config("actuator", self.actuator, ActuatorConfig))
+        put(self, "photodiodes", _sub_config("photodiodes", self.photodiodes, PhotodiodeConfig))
+        put(self, "frame_rate_hz", v.positive("frame_rate_hz", self.frame_rate_hz, "Hz",
+                                              "pass the loop rate in hertz (default 1000)"))
+        for name in ("brute_force", "observe_command", "terminate_on_loss_of_lock"):
+            if not isinstance(getattr(self, name), bool):
+                raise TypeError(f"{name} must be True or False, got {getattr(self, name)!r}")
+        put(self, "aberration_rms_waves", v.in_range(
+            "aberration_rms_waves", self.aberration_rms_waves, 0.0, 0.5, "waves",
+            "pass the RMS Zernike aberration per sub-aperture (paper: 0.05)"))
+        put(self, "aberration_pool_size", v.integer(
+            "aberration_pool_size", self.aberration_pool_size, 0, 100_000,
+            "pass the number of calibrated realisations (0: fresh every reset)"))
+        put(self, "aberration_pool_seed", v.integer("aberration_pool_seed", self.aberration_pool_seed, 0, 2**63 - 1,
+                                                    "pass a non-negative integer"))
+        telescope = self.telescope if self.telescope is not None else TelescopeConfig()
+        if not isinstance(telescope, TelescopeConfig):
+            raise TypeError(f"telescope must be an odnn TelescopeConfig or None, got {type(telescope).__name__}")
+        put(self, "telescope", telescope)
+        frame_parameters(self.scenario, self.frame_rate_hz, NOISE_BLOCK_FRAMES)  # scenario against the frame rate
+
+    @classmethod
+    def from_kwargs(cls, config: EnvConfig | None, kwargs: Mapping[str, Any]) -> EnvConfig:
+        """``config`` (default: the defaults) with the fields in ``kwargs`` replaced; an unknown
+        keyword raises ``TypeError`` naming the fields."""
+        if config is not None and not isinstance(config, EnvConfig):
+            raise TypeError(f"config must be an EnvConfig or None, got {type(config).__name__}; pass the fields as "
+                            "keywords or EnvConfig(**fields)")
+        unknown = sorted(set(kwargs) - set(cls.__dataclass_fields__))
+        if unknown:
+            raise TypeError(f"unknown environment arguments {unknown}: the fields are "
+                            f"{list(cls.__dataclass_fields__)}")
+        if config is None:
+            return cls(**kwargs)
+        return config.replace(**kwargs) if kwargs else config
+
+    def replace(self, **changes: Any) -> EnvConfig:
+        """A copy with ``changes`` applied (validated again)."""
+        return dataclasses.replace(self, **changes)

@@ -1,0 +1,201 @@
+"""The disturbance's state, one object per kind, stepped a block of frames at a time (numpy only).
+
+Each kind keeps its per-environment parameters and its state at the last row computed, and adds
+its contribution to rows of a block: :class:`Walk` (static offset and drift), :class:`Turbulence`
+(two equal real poles), :class:`Vibration` (one rotating phasor per line).
+:class:`DisturbanceBlock` sums them into the ``(rows, n)`` samples the kernel reads, one row per
+frame. Every operation runs along one environment's own column, so an environment's samples do
+not depend on how many share the batch.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .config import FrameParameters
+
+Index = slice | np.ndarray
+
+
+def ar1_block(start: np.ndarray, powers: np.ndarray, inputs: np.ndarray) -> np.ndarray:
+    """``s[i] = rho s[i-1] + inputs[i]`` from ``s[-1] = start``, for every column at once.
+
+    Closed form ``s[i] = rho^(i+1) (start + sum_{j<=i} rho^-(j+1) inputs[j])`` with a cumulative
+    sum, so a block costs a few array operations; exact up to rounding (``frame_parameters``
+    bounds ``rho^-rows``).
+
+    Args:
+        start: ``(n,)`` state before the first row.
+        powers: ``(rows, n)`` ``rho^1 .. rho^rows`` of each column's pole in (0, 1].
+        inputs: ``(rows, n)``.
+
+    Returns:
+        ``(rows, n)`` states.
+    """
+    return powers * (start[None, :] + np.cumsum(inputs / powers, axis=0))
+
+
+def pole_powers(rho: np.ndarray, rows: int) -> np.ndarray:
+    """``(rows, k)`` ``rho^1 .. rho^rows`` of poles ``(k,)``, as running products (column by column
+    the same whatever ``k``)."""
+    return np.cumprod(np.broadcast_to(rho, (rows, rho.shape[0])), axis=0)
+
+
+class Walk:
+    """Static offset plus random-walk drift: ``x[i] = x[i-1] + step * w[i]``, ``x[-1]`` drawn at reset."""
+
+    def __init__(self, n: int) -> None:
+        self.step = np.zeros(n)  # RMS step per frame
+        self.end = np.zeros(n)  # position at the last row computed
+
+    def start(self, idx: np.ndarray, fp: FrameParameters, u_static: np.ndarray, u_start: np.ndarray) -> np.ndarray:
+        """New episodes: the start position from two uniforms in [0, 1) each."""
+        x0 = fp.static_range_m * (2 * u_static - 1) + fp.start_range_m * (2 * u_start - 1)
+        self.step[idx] = fp.walk_step_m
+        self.end[idx] = x0
+        return x0
+
+    def rows(self, idx: Index, normals: np.ndarray) -> np.ndarray:
+        """Positions ``(m, k)`` of the next ``m`` rows from standard normal steps ``(m, k)``."""
+        x = self.end[idx][None, :] + np.cumsum(self.step[idx] * normals, axis=0)
+        self.end[idx] = x[-1]
+        return x
+
+
+class Turbulence:
+    """Unit-variance noise through two equal real poles ``rho``, scaled by the RMS: stage ``u`` is
+    driven by white noise, stage ``v`` by ``u`` (the disturbance is ``rms * v``)."""
+
+    def __init__(self, n: int, rows: int) -> None:
+        self.rms = np.zeros(n)
+        self.drive = np.zeros(n)  # sqrt(1 - rho^2)
+        self.couple = np.zeros(n)  # (1 - rho^2) / sqrt(1 + rho^2)
+        self.powers = np.ones((rows, n))  # rho^1 .. rho^rows (any in (0, 1] until a reset)
+        self.u_end = np.zeros(n)
+        self.v_end = np.zeros(n)
+
+    def start(self, idx: np.ndarray, fp: FrameParameters, normals: np.ndarray) -> np.ndarray:
+        """New episodes: both stages from their stationary joint law (``normals``: ``(m, 2)``);
+        returns the disturbance ``rms * v``."""
+        self.rms[idx] = fp.turb_rms_m
+        self.powers[:, idx] = pole_powers(np.full(idx.size, fp.turb_rho), self.powers.shape[0])
+        self.drive[idx] = fp.turb_drive_gain
+        self.couple[idx] = fp.turb_couple_gain
+        corr = fp.turb_stage_correlation
+        self.u_end[idx] = normals[:, 0]
+        self.v_end[idx] = v0 = corr * normals[:, 0] + math.sqrt(1 - corr * corr) * normals[:, 1]
+        return fp.turb_rms_m * v0
+
+    def rows(self, idx: Index, normals: np.ndarray) -> np.ndarray:
+        """The disturbance ``(m, k)`` of the next ``m`` rows from standard normal drives ``(m, k)``."""
+        u_start, v_start = self.u_end[idx], self.v_end[idx]
+        powers = self.powers[:normals.shape[0], idx]
+        u = ar1_block(u_start, powers, self.drive[idx] * normals)
+        u_before = np.concatenate([u_start[None, :], u[:-1]])  # the first stage drives the second
+        v = ar1_block(v_start, powers, self.couple[idx] * u_before)
+        self.u_end[idx], self.v_end[idx] = u[-1], v[-1]
+        return self.rms[idx] * v
+
+
+class Vibration:
+    """Lines ``A_j sin(theta_j)`` whose phase advances ``2 pi f_j T`` per frame (a phasor rotated
+    row by row). ``theta0`` is each line's phase at row 0 of the current block."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self.amp = np.zeros((n, 0))
+        self.rate = np.zeros((n, 0))
+        self.theta0 = np.zeros((n, 0))
+        self.step = np.ones((n, 0), dtype=np.complex128)  # exp(i rate)
+
+    def _ensure_lines(self, lines: int) -> None:
+        extra = lines - self.amp.shape[1]
+        if extra > 0:
+            pad = np.zeros((self.n, extra))
+            self.amp = np.concatenate([self.amp, pad], axis=1)
+            self.rate = np.concatenate([self.rate, pad], axis=1)
+            self.theta0 = np.concatenate([self.theta0, pad], axis=1)
+            self.step = np.concatenate([self.step, pad + 1], axis=1)
+
+    def start(self, idx: np.ndarray, fp: FrameParameters, uniforms: np.ndarray, row: int) -> np.ndarray:
+        """New episodes whose first sample is block row ``row``: phases from uniforms ``(m, J)``;
+        returns the disturbance at that row."""
+        lines = len(fp.vib_amp_m)
+        self._ensure_lines(lines)
+        self.amp[idx] = 0.0
+        self.rate[idx] = 0.0
+        self.amp[idx, :lines] = fp.vib_amp_m
+        self.rate[idx, :lines] = fp.vib_rad_per_frame
+        self.step[idx] = np.exp(1j * self.rate[idx])
+        phases = 2 * math.pi * uniforms
+        self.theta0[idx] = 0.0
+        self.theta0[idx, :lines] = phases - self.rate[idx, :lines] * row
+        return (np.asarray(fp.vib_amp_m) * np.sin(phases)).sum(axis=-1)
+
+    def next_block(self, rows: int) -> None:
+        """Phases at row 0 of the next block."""
+        self.theta0 = np.remainder(self.theta0 + self.rate * rows, 2 * math.pi)
+
+    def add_rows(self, dist: np.ndarray, idx: Index, first: int) -> None:
+        """Add the lines to ``dist`` ``(m, k)``, rows ``first ..`` of the block."""
+        amp, theta0, rate, step = self.amp[idx], self.theta0[idx], self.rate[idx], self.step[idx]
+        for j in range(amp.shape[1]):
+            phasor = np.empty(dist.shape, dtype=np.complex128)  # (m, k)
+            phasor[0] = np.exp(1j * (theta0[:, j] + rate[:, j] * first))
+            phasor[1:] = step[:, j]
+            np.cumprod(phasor, axis=0, out=phasor)
+            dist += amp[:, j] * phasor.imag
+
+
+class DisturbanceBlock:
+    """The disturbance of ``n`` environments over a block of ``rows`` frames: ``values[i]`` is the
+    ``(n,)`` disturbance at the end of frame ``i`` of the block (metres).
+
+    Args:
+        n: Environments.
+        rows: Frames per block.
+    """
+
+    def __init__(self, n: int, rows: int) -> None:
+        self.rows = rows
+        self.walk = Walk(n)
+        self.turbulence = Turbulence(n, rows)
+        self.vibration = Vibration(n)
+        self.values = np.zeros((rows, n))
+
+    def start(self, idx: np.ndarray, fp: FrameParameters, uniforms: np.ndarray, normals: np.ndarray,
+              row: int) -> np.ndarray:
+        """Start episodes of environments ``idx`` at block row ``row``.
+
+        Args:
+            idx: Environments.
+            fp: The discretised scenario.
+            uniforms: ``(m, 2 + J)`` in [0, 1): static offset, walk start, one phase per line.
+            normals: ``(m, 2)`` standard normal: the turbulence stages.
+            row: Block row of the episodes' first sample.
+
+        Returns:
+            The ``(m,)`` first disturbance (also written to ``values[row, idx]``).
+        """
+        d0 = self.walk.start(idx, fp, uniforms[:, 0], uniforms[:, 1])
+        d0 = d0 + self.turbulence.start(idx, fp, normals)
+        d0 = d0 + self.vibration.start(idx, fp, uniforms[:, 2:], row)
+        self.values[row, idx] = d0
+        return d0
+
+    def fill(self, idx: Index, first: int, walk_normals: np.ndarray, turb_normals: np.ndarray) -> None:
+        """Rows ``first ..`` of environments ``idx``, continuing from their states, from standard
+        normal walk steps and turbulence drives ``(rows - first, k)`` (float32 or float64)."""
+        if first >= self.rows:
+            return
+        dist = self.walk.rows(idx, walk_normals.astype(np.float64))
+        dist += self.turbulence.rows(idx, turb_normals.astype(np.float64))
+        self.vibration.add_rows(dist, idx, first)
+        self.values[first:, idx] = dist
+
+    def next_block(self, walk_normals: np.ndarray, turb_normals: np.ndarray) -> None:
+        """The whole next block of every environment (normals ``(rows, n)``)."""
+        self.vibration.next_block(self.rows)
+        self.fill(slice(None), 0, walk_normals, turb_normals)
