@@ -5,42 +5,30 @@
 
 One frame, in order (``T = 1 / frame_rate_hz``):
 
-1. actuator (:mod:`phasing_env.actuator`): increment, stroke clip, DAC, latency queue, first-order lag;
-2. disturbance (:mod:`phasing_env.disturbances`) at the end of the frame; residual
-   ``r = disturbance - mirror``;
-3. exposure: the residual is taken to move linearly from its value at the start of the frame
-   ``r0`` to ``r1`` at its end (exact for the sampled disturbance, an approximation of the mirror's
-   exponential approach within the frame). With ``E_k(phi) = a_k + b_k cos(phi) + c_k sin(phi)``
-   the frame average is exact in closed form:
-   ``<cos phi> = cos(phi_m) sinc(h)``, ``<sin phi> = sin(phi_m) sinc(h)``, with the mid-frame phase
-   ``phi_m = pi (r0 + r1) / lambda``, the half-span ``h = pi (r1 - r0) / lambda`` and
-   ``sinc(h) = sin(h) / h``, so the expected count is ``a_k + b_k <cos phi> + c_k <sin phi>``
-   (times the photoelectrons, plus dark current);
-4. photodiodes (:mod:`phasing_env.photodiodes`): Poisson counts, read noise, ADC;
+1. actuator (:func:`phasing_env.actuator.advance`): increment, stroke clip, DAC, latency queue,
+   first-order lag;
+2. disturbance (:class:`phasing_env.disturbances.DisturbanceBlock`, one state object per kind) at
+   the end of the frame; residual ``r = disturbance - mirror``;
+3. exposure (:mod:`phasing_env.exposure`): the residual moves linearly from ``r0`` to ``r1`` over
+   the frame, and the expected count is ``a_k + sinc(h) (b_k cos phi_m + c_k sin phi_m)`` in closed
+   form (times the photoelectrons, plus dark current);
+4. photodiodes (:mod:`phasing_env.photodiodes`): Poisson counts, read noise, ADC
+   (:func:`~phasing_env.photodiodes.read_out`);
 5. reward ``cos^2(pi r1 / lambda)``; loss of lock when ``|r1| > lambda / 2``.
 
-Random streams: every environment has its own ``numpy.random.Generator``. Its per-frame noise (K
-photon deviates, K read-noise deviates, a walk step and a turbulence drive, all standard normal)
-is drawn ahead in blocks of ``NOISE_BLOCK_FRAMES`` frames, one generator call per environment and
-block, and turned into normals in bulk (:func:`~phasing_env.photodiodes.box_muller`); the
-disturbance samples of the block are computed at the same time (the disturbance does not depend
-on the actions). Each call of ``step`` or ``reset`` consumes one frame of every environment's
-block, so all environments stay in step and a frame's noise is one contiguous row. Episode draws
-at reset (offsets, phases, aberration pick) come from the generator directly. The draws of one
-environment therefore depend only on its seed and on the sequence of calls it sees, not on how
-many environments share the kernel: ``n`` single environments and one batch of ``n``, seeded
-alike, produce identical trajectories (every operation is elementwise or runs along one
-environment's own column; no BLAS product, whose rounding depends on the batch size).
-
-The kernel orchestrates; each step lives in its own module: the actuator's frame
-(:func:`phasing_env.actuator.advance`), the disturbance's state per kind
-(:class:`phasing_env.disturbances.DisturbanceBlock`), the exposure
-(:mod:`phasing_env.exposure`), the noise drawn ahead and the readout
-(:class:`phasing_env.photodiodes.NoiseBlock`, :func:`phasing_env.photodiodes.read_out`).
+Random streams: every environment has its own ``numpy.random.Generator``, whose per-frame noise is
+drawn ahead in blocks of ``NOISE_BLOCK_FRAMES`` frames (:class:`~phasing_env.photodiodes.NoiseBlock`);
+the disturbance of the block is computed at the same time (it does not depend on the actions).
+Each ``step`` or ``reset`` consumes one frame of every environment's block; episode draws at reset
+(offsets, phases, aberration pick) come from the generator directly. An environment's draws
+therefore depend only on its seed and the calls it sees: ``n`` single environments and one batch
+of ``n``, seeded alike, produce identical trajectories (every operation is elementwise or runs
+along one environment's own column; no BLAS product, whose rounding depends on the batch size).
 
 Speed: a batch steps with a few dozen array operations whatever ``n``, and batches of up to
 ``PRECOMPUTE_MAX_ENVS`` prepare a whole block's float64 noise terms at once. A single environment
-(:meth:`PistonKernel.step_one`, used by :class:`~phasing_env.piston_env.PistonEnv`) runs the same
+(:meth:`ScalarPath.step <phasing_env.scalar_step.ScalarPath.step>`, used by
+:class:`~phasing_env.piston_env.PistonEnv`) runs the same
 frame on Python floats instead (:mod:`phasing_env.scalar_step`, whose contract is a bit-for-bit
 equivalence test against the batched path).
 
@@ -63,7 +51,7 @@ from .disturbances import DisturbanceBlock, DisturbanceConfig, frame_parameters
 from .exposure import fringe_average
 from .photodiodes import EXACT_POISSON_BELOW, NoiseBlock, poisson_counts, poisson_from_normal, read_out
 from .scalar_step import ScalarPath
-from .sensor_model import BRUTE_FORCE_NODES, AberrationPool, SensorModel
+from .sensor_model import AberrationPool, SensorModel
 
 if TYPE_CHECKING:  # the kernel itself never touches torch
     import torch
@@ -169,15 +157,12 @@ class PistonKernel:
         """
         self.scalar.publish()
         row = self.next_row() if advance else self.row
-        if idx is None:
-            idx = np.arange(self.n)
+        idx = np.arange(self.n) if idx is None else idx
         fp = frame_parameters(scenario, self.settings.frame_rate_hz, NOISE_BLOCK_FRAMES)
         n_lines = len(fp.vib_amp_m)
         m = idx.size
         # Episode draws, environment by environment from its own generator.
-        uni = np.empty((m, 3 + n_lines))
-        nrm = np.empty((m, 2))
-        fresh_seeds = []
+        uni, nrm, fresh_seeds = np.empty((m, 3 + n_lines)), np.empty((m, 2)), []
         for j, i in enumerate(idx):
             rng = self.rngs[i]
             uni[j] = rng.random(3 + n_lines)  # static, walk start, aberration pick, line phases
@@ -189,13 +174,10 @@ class PistonKernel:
                               self.noise.turbulence_normals(idx, row + 1))
         self._start_sensor(idx, uni[:, 2], fresh_seeds, photon_flux)
         # Plant at rest, residual = disturbance.
-        self._command[idx] = 0.0
-        self._mirror[idx] = 0.0
-        self.queue[idx] = 0.0
+        self._command[idx] = self._mirror[idx] = self.queue[idx] = 0.0
         self._episode_start[idx] = self.frames
-        psi0 = d0 * self.half_k
         self._residual[idx] = d0
-        self.psi[idx] = psi0
+        self.psi[idx] = psi0 = d0 * self.half_k
         # First exposure: the piston held at r0 for the frame.
         obs = self._read(self._exposure(psi0, psi0, idx), row, idx, np.zeros(m))
         self._lost[idx] = np.abs(psi0) > HALF_PI
@@ -205,19 +187,15 @@ class PistonKernel:
                       photon_flux: float) -> None:
         """The episodes' aberrations, expected-count constants and ADC scaling."""
         if self.pool is not None:
-            pick = np.minimum((pick_uniform * self.pool.size).astype(np.int64), self.pool.size - 1)
-            a, b, c = self.pool.a[pick], self.pool.b[pick], self.pool.c[pick]
-            self.aberration_index[idx] = pick
-            ab = self.pool.aberrations_m
-            for j, i in enumerate(idx):
-                self._episode_aberrations[i] = None if ab is None else ab[pick[j]:pick[j] + 1]
+            rows = np.minimum((pick_uniform * self.pool.size).astype(np.int64), self.pool.size - 1)
+            a, b, c, ab = self.pool.a[rows], self.pool.b[rows], self.pool.c[rows], self.pool.aberrations_m
+            self.aberration_index[idx] = rows
         else:
             fresh = self.model.fresh(self.settings.aberration_rms_waves, fresh_seeds)
-            a, b, c = fresh.a, fresh.b, fresh.c
+            a, b, c, ab, rows = fresh.a, fresh.b, fresh.c, fresh.aberrations_m, np.arange(idx.size)
             self.aberration_index[idx] = -1
-            ab = fresh.aberrations_m
-            for j, i in enumerate(idx):
-                self._episode_aberrations[i] = None if ab is None else ab[j:j + 1]
+        for j, i in enumerate(idx):
+            self._episode_aberrations[i] = None if ab is None else ab[rows[j]:rows[j] + 1]
         pd = self.photodiodes
         electrons = pd.quantum_efficiency * photon_flux  # photoelectrons per frame if all the light were detected
         self.photon_flux[idx] = photon_flux
@@ -272,25 +250,6 @@ class PistonKernel:
             terminated[reset_idx] = False
         return obs, reward, terminated
 
-    def step_one(self, action: float) -> tuple[np.ndarray, float, bool, tuple[float, float, float, float, list, bool]]:
-        """:meth:`step` of the only environment (``n = 1``) on Python floats, bit for bit the same
-        (:class:`~phasing_env.scalar_step.ScalarPath`; the batched path where it cannot be).
-
-        Args:
-            action: The action, already finite and clipped to ``[-1, 1]``.
-
-        Returns:
-            The observation ``(obs_dim,)`` float32 (a new array), the reward, the termination, and
-            the frame's residual, disturbance, mirror position, command (metres), photoelectron
-            counts (a list of ``K``) and loss of lock.
-        """
-        if self.scalar.ready:
-            return self.scalar.step(action)
-        obs, reward, terminated = self.step(np.array([action]))
-        frame = (self.residual_m.item(0), self.disturbance_m.item(0), self.mirror_m.item(0), self.command_m.item(0),
-                 self.counts_e[0].tolist(), self.loss_of_lock.item(0))
-        return obs[0], reward.item(0), terminated.item(0), frame
-
     def set_state(self, command: float, mirror: float, residual: float, psi: float, lost: bool) -> None:
         """Write environment 0's state (the scalar path's frame) into the state arrays."""
         self._command[0], self._mirror[0], self._residual[0], self.psi[0], self._lost[0] = (command, mirror, residual,
@@ -312,15 +271,10 @@ class PistonKernel:
         return mean
 
     def _exposure_brute_force(self, r0: np.ndarray, r1: np.ndarray, idx: np.ndarray | None) -> np.ndarray:
-        """Same as the fast path, by propagating the field at Gauss-Legendre nodes of the frame."""
+        """Same as the fast path, by propagating the field through the frame (for checks)."""
         idx = np.arange(self.n) if idx is None else idx
-        x, w = np.polynomial.legendre.leggauss(BRUTE_FORCE_NODES)
-        nodes = 0.5 * (r0 + r1)[:, None] + 0.5 * (r1 - r0)[:, None] * x[None, :]  # (k_env, Q) metres
-        aberr = [self._episode_aberrations[i] for i in idx]
-        energies = self.model.brute_force_energies(nodes, aberr)  # (k_env, Q, K)
-        frame_mean = np.einsum("q,nqk->nk", 0.5 * w, energies)
-        flux = self.photon_flux[idx][:, None]
-        return self.photodiodes.quantum_efficiency * flux * frame_mean + self.dark_e
+        energies = self.model.brute_force_frame_energies(r0, r1, [self._episode_aberrations[i] for i in idx])
+        return self.photodiodes.quantum_efficiency * self.photon_flux[idx][:, None] * energies + self.dark_e
 
     def _read(self, mean: np.ndarray, row: int, idx: np.ndarray | None, action: np.ndarray) -> np.ndarray:
         """Read the photodiodes of frame ``row``: counts, read noise, ADC -> normalised observations."""

@@ -193,7 +193,7 @@ class PistonEnv(PlantAttributes, gym.Env[np.ndarray, np.ndarray]):
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if not self._ready:
             raise ResetNeeded("Piston-v0: call reset() before step()")
-        obs, reward, terminated, frame = self.kernel.step_one(action_value(action))
+        obs, reward, terminated, frame = self.kernel.scalar.step(action_value(action))
         return obs, reward, terminated, False, self._finish(obs, *frame)
 
     def _finish(self, obs: np.ndarray, residual: float, disturbance: float, mirror: float, command: float,

@@ -76,8 +76,23 @@ class ScalarPath:
             self.pending = None
 
     def step(self, action: float) -> tuple[np.ndarray, float, bool, tuple[float, float, float, float, list, bool]]:
-        """One frame (see :meth:`phasing_env.kernel.PistonKernel.step_one`)."""
+        """:meth:`PistonKernel.step <phasing_env.kernel.PistonKernel.step>` of the only environment,
+        on floats where :attr:`ready`, else through the batched path.
+
+        Args:
+            action: The action, already finite and clipped to ``[-1, 1]``.
+
+        Returns:
+            The observation ``(obs_dim,)`` float32 (a new array), the reward, the termination, and
+            the frame's residual, disturbance, mirror position, command (metres), photoelectron
+            counts (a list of ``K``) and loss of lock.
+        """
         kern = self.kernel
+        if not self.ready:
+            obs, reward, terminated = kern.step(np.array([action]))
+            frame = (kern.residual_m.item(0), kern.disturbance_m.item(0), kern.mirror_m.item(0),
+                     kern.command_m.item(0), kern.counts_e[0].tolist(), kern.loss_of_lock.item(0))
+            return obs[0], reward.item(0), terminated.item(0), frame
         row = kern.row + 1
         if row == len(kern.disturbance.values) or not kern.block_valid:
             row = kern.next_row()

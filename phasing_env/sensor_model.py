@@ -187,6 +187,14 @@ class SensorModel:
         energies = self.sensor.region_energies(pistons, aberr)  # (k * Q, K)
         return energies.detach().cpu().numpy().astype(np.float64).reshape(k, q, -1)
 
+    def brute_force_frame_energies(self, r0_m: np.ndarray, r1_m: np.ndarray,
+                                   aberrations_m: list[torch.Tensor | None]) -> np.ndarray:
+        """Frame-averaged region energies ``(k, K)`` of residuals moving linearly from ``r0_m`` to
+        ``r1_m`` ``(k,)``, by full propagation at ``BRUTE_FORCE_NODES`` Gauss-Legendre nodes."""
+        x, w = np.polynomial.legendre.leggauss(BRUTE_FORCE_NODES)
+        nodes = 0.5 * (r0_m + r1_m)[:, None] + 0.5 * (r1_m - r0_m)[:, None] * x[None, :]  # (k, Q) metres
+        return np.einsum("q,nqk->nk", 0.5 * w, self.brute_force_energies(nodes, aberrations_m))
+
     @torch.no_grad()
     def output_intensity(self, piston_m: float, aberrations_m: torch.Tensor | None) -> np.ndarray:
         """Output-plane intensity ``(n, n)`` on the network's output grid (fraction of the entering light
