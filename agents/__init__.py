@@ -20,7 +20,7 @@ Modules: :mod:`~agents.plant` (what controllers know of the plant), :mod:`~agent
 :mod:`~agents.base`, :mod:`~agents.classical`, :mod:`~agents.disturbance_model`,
 :mod:`~agents.kalman`, :mod:`~agents.features`, :mod:`~agents.policy`, :mod:`~agents.rl`,
 :mod:`~agents.evaluation`, :mod:`~agents.comparison`, :mod:`~agents.plotting`,
-:mod:`~agents.rerun_logger`, :mod:`~agents.registry`, :mod:`~agents.commands` and :mod:`~agents.cli`.
+:mod:`~agents.rerun_logger`, :mod:`~agents.registry` and :mod:`~agents.cli`.
 """
 
 from __future__ import annotations

@@ -13,6 +13,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
+from odnn.checks import require_in_range, require_non_negative, require_positive
 from odnn.data import bin_center_waves
 
 from .base import Controller
@@ -33,10 +34,8 @@ class BangBang(Controller):
     name = "bang-bang"
 
     def __init__(self, env: gym.Env, step_waves: float = 0.02, dead_band_waves: float = 0.05) -> None:
-        if not step_waves > 0:
-            raise ValueError(f"step_waves = {step_waves!r} is out of range: allowed > 0 waves")
-        if not dead_band_waves >= 0:
-            raise ValueError(f"dead_band_waves = {dead_band_waves!r} is out of range: allowed >= 0 waves")
+        require_positive("step_waves", step_waves, "waves")
+        require_non_negative("dead_band_waves", dead_band_waves, "waves")
         self.step_waves = float(step_waves)
         self.dead_band_waves = float(dead_band_waves)
         super().__init__(env)
@@ -71,8 +70,7 @@ class Integrator(Controller):
     def __init__(self, env: gym.Env, ki: float = 0.2, kp: float = 0.0, readout: str = "bins") -> None:
         if readout not in ("bins", "fit"):
             raise ValueError(f"readout = {readout!r} is not supported: allowed 'bins' or 'fit'")
-        if not 0 < ki <= 2:
-            raise ValueError(f"ki = {ki!r} is out of range: allowed (0, 2]; the loop is unstable above")
+        require_in_range("ki", ki, 0.0, 2.0, "", "the loop is unstable above 2", low_open=True)
         self.ki, self.kp, self.readout = float(ki), float(kp), readout
         super().__init__(env)
 

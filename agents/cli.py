@@ -1,22 +1,188 @@
 """``piston``: the project's command line.
 
-Sub-commands are registered by the layer that owns them (``odnn`` for optics and the sensor,
-``agents`` for controllers and their training; ``piston bench`` by the ``benchmarks`` package of a
-source checkout, which is not installed with the library). User errors print one line and exit
-with status 2.
+The whole command line: ``piston compare`` (the main job) and ``piston train-rl`` are defined
+here, the optics and sensor commands in :mod:`odnn.cli` (``odnn`` imports nothing above it), and
+``piston bench`` by the ``benchmarks`` package of a source checkout (not installed with the
+library). User errors, and the ``ValueError`` of any configuration check (:mod:`odnn.checks`),
+print one line and exit with status 2.
 """
 
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
 from odnn import __version__
-from odnn.cli import UserError, add_psf_command, add_reproduce_command, add_sensor_commands
+from odnn.checks import UserError, check_finite, check_output, check_seed
+from odnn.cli import add_psf_command, add_reproduce_command, add_sensor_commands
+from odnn.sensor_io import resolve_sensor
 
-from .commands import add_compare_command, add_train_rl_command
+#: Plot formats ``piston compare --plot`` writes (from the file's suffix).
+PLOT_SUFFIXES = (".png", ".pdf", ".svg")
+#: stable-baselines3 seeds numpy's legacy generator, which takes 32-bit seeds.
+MAX_RL_SEED = 2**32 - 1
+
+
+def _command_line(args: argparse.Namespace) -> str:
+    """The command as typed (``agents.cli.main`` records it on ``args``)."""
+    return "piston " + shlex.join(args.argv)
+
+
+def _csv(text: str) -> list[str]:
+    return [t.strip() for t in text.split(",") if t.strip()]
+
+
+def _no_repeats(flag: str, names: list[str]) -> None:
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise UserError(f"{flag} names {repeated} more than once; list each name once")
+
+
+def add_compare_command(sub: argparse._SubParsersAction) -> None:
+    """Register ``piston compare``."""
+    from phasing_env import PRESETS
+
+    from .comparison import DEFAULT_EPISODES
+    from .registry import CONTROLLER_NAMES
+
+    p = sub.add_parser(
+        "compare", help="compare controllers over disturbance scenarios (the main job)",
+        description="Run controllers over scenarios and seeded episodes of Piston-v0 and report, per controller "
+                    "and scenario, residual RMS (waves and nm), mean Strehl proxy, time to lock (|r| < lambda/20), "
+                    "fraction of time locked, loss-of-lock events and compute time per step.")
+    p.add_argument("--controllers", type=_csv, default=list(CONTROLLER_NAMES),
+                   help=f"comma-separated names (default: all: {','.join(CONTROLLER_NAMES)})")
+    p.add_argument("--scenarios", type=_csv, default=list(PRESETS),
+                   help=f"comma-separated presets (default: all: {','.join(PRESETS)})")
+    p.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="episodes per controller and scenario")
+    p.add_argument("--seed", type=int, default=0, help="seed of the first episode (episodes use seed, seed+1, ...)")
+    p.add_argument("--flux", type=float, default=None, help="photons per frame entering the network (default 1e5)")
+    p.add_argument("--sensor", type=Path, default=None,
+                   help="sensor file or shipped name (robust, paper-model); default: robust")
+    p.add_argument("--policy", type=Path, default=None, help="policy for 'ppo' (default: the shipped policy)")
+    p.add_argument("--json", type=Path, default=None, help="write the results as JSON")
+    p.add_argument("--plot", type=Path, default=None, help="write residual traces and the RMS table (PNG/PDF/SVG)")
+    p.add_argument("--rerun", type=Path, default=None, help="write a rerun recording of every run (.rrd)")
+    p.add_argument("--rerun-image-every", type=int, default=250,
+                   help="log the output-plane image every K steps in the recording (0: never)")
+    p.set_defaults(func=run_compare)
+
+
+def run_compare(args: argparse.Namespace) -> None:
+    """``piston compare``."""
+    from .comparison import compare, format_table, write_json, write_plot
+    from .registry import CONTROLLER_NAMES, entry
+
+    unknown = [c for c in args.controllers if c not in CONTROLLER_NAMES]
+    if unknown:
+        raise UserError(f"--controllers: unknown {unknown}; allowed {list(CONTROLLER_NAMES)}")
+    if not args.controllers or not args.scenarios:
+        raise UserError("--controllers and --scenarios need at least one name each")
+    _no_repeats("--controllers", args.controllers)
+    _no_repeats("--scenarios", args.scenarios)
+    if args.episodes < 1:
+        raise UserError(f"--episodes must be >= 1, got {args.episodes}")
+    check_seed("--seed", args.seed)
+    if args.policy is not None and not any(entry(c).learned for c in args.controllers):
+        learned = [n for n in CONTROLLER_NAMES if entry(n).learned]
+        raise UserError(f"--policy {args.policy} is only used by a trained controller ({', '.join(learned)}), which "
+                        f"--controllers {','.join(args.controllers)} leaves out; add one or drop --policy")
+    if args.rerun is not None and args.rerun.suffix != ".rrd":
+        raise UserError(f"--rerun must name a .rrd file, got {args.rerun}")
+    if args.rerun_image_every < 0:
+        raise UserError(f"--rerun-image-every must be >= 0, got {args.rerun_image_every}")
+    if args.plot is not None and args.plot.suffix.lower() not in PLOT_SUFFIXES:
+        allowed = f"{', '.join(PLOT_SUFFIXES[:-1])} or {PLOT_SUFFIXES[-1]}"
+        raise UserError(f"--plot must name a {allowed} file, got {args.plot}")
+    for flag, path, example in (("--json", args.json, "compare.json"), ("--plot", args.plot, "compare.png"),
+                                ("--rerun", args.rerun, "compare.rrd")):
+        if path is not None:
+            check_output(flag, path, example=example)
+    result = compare(args.controllers, args.scenarios, episodes=args.episodes, seed=args.seed,
+                     photon_flux=args.flux, sensor=args.sensor, policy=args.policy, rerun_path=args.rerun,
+                     rerun_image_every=args.rerun_image_every, keep_traces=args.plot is not None,
+                     progress=sys.stderr.isatty())
+    print(format_table(result))
+    if args.json is not None:
+        write_json(result, args.json, command=_command_line(args))
+        print(f"wrote {args.json}")
+    if args.plot is not None:
+        write_plot(result, args.plot)
+        print(f"wrote {args.plot}")
+    if args.rerun is not None:
+        print(f"wrote {args.rerun}")
+
+
+def add_train_rl_command(sub: argparse._SubParsersAction) -> None:
+    """Register ``piston train-rl``."""
+    from .rl import TrainRLConfig
+
+    d = TrainRLConfig()
+    p = sub.add_parser(
+        "train-rl", help="train a PPO or SAC agent on Piston-v0",
+        description="Train a stable-baselines3 agent on vectorised Piston-v0 environments with periodic "
+                    "evaluation and checkpoints; writes policy.zip and policy.json (config and evaluation) "
+                    "atomically into --out.")
+    p.add_argument("--algo", choices=("ppo", "sac"), default=d.algo)
+    p.add_argument("--timesteps", type=int, default=d.timesteps, help="environment steps of training")
+    p.add_argument("--out", type=Path, default=Path("runs/rl"), help="run directory")
+    p.add_argument("--n-envs", type=int, default=d.n_envs, help="environments stepped together")
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--scenarios", type=_csv, default=list(d.scenarios), help="presets drawn at every reset")
+    p.add_argument("--flux", type=float, default=d.photon_flux, help="photons per frame entering the network")
+    p.add_argument("--sensor", type=Path, default=None,
+                   help="sensor file or shipped name (robust, paper-model); default: robust")
+    p.add_argument("--lr", type=float, default=d.learning_rate, help="initial learning rate (decays linearly)")
+    p.add_argument("--gamma", type=float, default=d.gamma)
+    p.add_argument("--history-frames", type=int, default=d.history_frames)
+    p.add_argument("--scenario-context", action=argparse.BooleanOptionalAction, default=d.scenario_context,
+                   help="give the policy the disturbance's statistics, as the Kalman filter has them")
+    p.add_argument("--reward", choices=("log", "strehl"), default=d.reward)
+    p.add_argument("--eval-every", type=int, default=d.eval_every, help="steps between evaluations (0: end only)")
+    p.add_argument("--eval-episodes", type=int, default=d.eval_episodes, help="episodes per scenario and evaluation")
+    p.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every, help="steps between checkpoints")
+    p.add_argument("--ship", action="store_true",
+                   help="also install the selected policy as the package's shipped policy (agents/data)")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=run_train_rl)
+
+
+def run_train_rl(args: argparse.Namespace) -> None:
+    """``piston train-rl``."""
+    import json
+
+    from .rl import TrainRLConfig, make_training_env, train_rl
+
+    if args.timesteps < 1:
+        raise UserError(f"--timesteps must be >= 1, got {args.timesteps}")
+    check_seed("--seed", args.seed, MAX_RL_SEED)
+    check_finite("--lr", args.lr, 0.0, low_open=True, fix="pass the initial learning rate, e.g. 3e-4")
+    _no_repeats("--scenarios", args.scenarios)
+    check_output("--out", args.out, directory=True)
+    if args.sensor is not None:
+        args.sensor = resolve_sensor(args.sensor)
+        if not args.sensor.exists():
+            raise UserError(f"--sensor {args.sensor} does not exist; pass a sensor file or a shipped name "
+                            "(robust, paper-model)")
+    config = TrainRLConfig(
+        algo=args.algo, timesteps=args.timesteps, n_envs=args.n_envs, seed=args.seed,
+        scenarios=tuple(args.scenarios), photon_flux=args.flux,
+        sensor=str(args.sensor) if args.sensor is not None else None, history_frames=args.history_frames,
+        scenario_context=args.scenario_context,
+        reward=args.reward, learning_rate=args.lr, gamma=args.gamma, eval_every=args.eval_every,
+        eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every)
+    # A bad flux or sensor file fails here, before the run directory is created (the sensor stays cached).
+    make_training_env(config).close()
+    result = train_rl(config, args.out, command=_command_line(args), progress=not args.no_progress,
+                      ship=args.ship)
+    summary = {"policy": str(result.policy_path), "seconds": round(result.seconds, 1),
+               "selected_step": result.metadata["selected_step"],
+               "residual_rms_waves": {s: round(r["residual_rms_waves"], 5)
+                                      for s, r in result.metadata["evaluation"]["results"].items()}}
+    print(json.dumps(summary))
 
 
 def _add_bench_command(sub: argparse._SubParsersAction) -> None:

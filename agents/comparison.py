@@ -151,7 +151,7 @@ def format_table(result: CompareResult) -> str:
 
 def write_json(result: CompareResult, path: str | os.PathLike[str], command: str | None = None) -> None:
     """Write the results atomically as JSON."""
-    from odnn._io import atomic_write_text
+    from odnn.io import atomic_write_text
 
     doc = result.to_json()
     if command is not None:

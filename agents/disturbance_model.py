@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from odnn.checks import require_non_negative
 from phasing_env.config import NOISE_BLOCK_FRAMES
 from phasing_env.disturbances import DisturbanceConfig, frame_parameters
 
@@ -97,8 +98,7 @@ def piston_rate_model(piston_step_waves: float = 3e-3, rate_step_waves: float = 
     """
     for name, value in (("piston_step_waves", piston_step_waves), ("rate_step_waves", rate_step_waves),
                         ("start_range_waves", start_range_waves), ("start_rate_waves", start_rate_waves)):
-        if not value >= 0:
-            raise ValueError(f"{name} = {value!r} is out of range: allowed >= 0 waves")
+        require_non_negative(name, value, "waves")
     F = np.array([[1.0, 1.0], [0.0, 1.0]])
     Q = np.diag([piston_step_waves**2, rate_step_waves**2])
     P0 = np.diag([start_range_waves**2 / 3 + 1e-12, start_rate_waves**2 + 1e-12])

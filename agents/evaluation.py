@@ -27,6 +27,8 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 
+from odnn.checks import require_int
+
 from .base import PolicyPredictor
 
 #: A frame counts as locked when ``|residual| < LOCK_THRESHOLD_WAVES`` (lambda / 20).
@@ -117,8 +119,7 @@ def rollout(controller: PolicyPredictor, env: gym.Env, seed: int | None = None, 
 def rollouts(controller: PolicyPredictor, env: gym.Env, episodes: int, seed: int = 0, options: dict | None = None
              ) -> list[Episode]:
     """``episodes`` rollouts seeded ``seed, seed + 1, ...``."""
-    if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
-        raise ValueError(f"episodes = {episodes!r} is out of range: allowed integers >= 1")
+    require_int("episodes", episodes, 1)
     return [rollout(controller, env, seed + i, options) for i in range(int(episodes))]
 
 

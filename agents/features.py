@@ -32,6 +32,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from odnn.checks import require_int
 from phasing_env.config import NOISE_BLOCK_FRAMES
 from phasing_env.disturbances import DisturbanceConfig, frame_parameters
 
@@ -82,9 +83,7 @@ class FeatureConfig:
     def __post_init__(self) -> None:
         for name, low in (("history_frames", 1), ("action_frames", 0)):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= 64:
-                why = "; the policy needs at least the current frame" if low else ""
-                raise ValueError(f"{name} = {value!r} is out of range: allowed integers in [{low}, 64]{why}")
+            require_int(name, value, low, 64, "the policy needs at least the current frame" if low else "")
 
     @property
     def size(self) -> int:

@@ -30,7 +30,8 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from odnn._io import atomic_path
+from odnn.checks import require_int
+from odnn.io import atomic_path
 from phasing_env.rendering import colormap
 
 #: Application id of the recordings.
@@ -61,7 +62,7 @@ def blueprint(prefixes: Sequence[str]) -> rrb.Blueprint:
 
 class _FileSink:
     """A recording saved to a temporary sibling of ``path`` and renamed onto it at :meth:`close`
-    (through :func:`odnn._io.atomic_path`, like every file the project writes)."""
+    (through :func:`odnn.io.atomic_path`, like every file the project writes)."""
 
     def __init__(self, stream: rr.RecordingStream, path: str | os.PathLike[str], bp: rrb.Blueprint) -> None:
         self.path = Path(path)
@@ -117,8 +118,7 @@ class RerunLogger(gym.Wrapper):
                  connect: str | None = None, recording: rr.RecordingStream | None = None, prefix: str = "piston",
                  image_every: int = 100, controller: Any = None) -> None:
         super().__init__(env)
-        if isinstance(image_every, bool) or not isinstance(image_every, int) or image_every < 0:
-            raise ValueError(f"image_every = {image_every!r} is out of range: allowed integers >= 0 (0: no images)")
+        require_int("image_every", image_every, 0, fix="0 logs no images")
         if not prefix or prefix.startswith("/"):
             raise ValueError(f"prefix = {prefix!r} must be a non-empty relative entity path, e.g. 'ekf/drift'")
         self.prefix = prefix

@@ -16,7 +16,7 @@ The algorithm box of a run (:func:`train_rl`):
 4. checkpoints every ``checkpoint_every`` steps; at the end the selected policy is evaluated on
    fresh seeds and written with its sidecar.
 
-Files of a run directory, all written atomically (:mod:`odnn._io`): ``policy.zip`` and
+Files of a run directory, all written atomically (:mod:`odnn.io`): ``policy.zip`` and
 ``policy.json`` (the selected model, its features, command, config, evaluation), ``last.zip``,
 ``evaluations.json`` (the periodic evaluations), ``checkpoints/step_<N>.zip``.
 """
@@ -37,7 +37,8 @@ import numpy as np
 import torch
 
 import phasing_env
-from odnn._io import atomic_path, atomic_write_text
+from odnn.checks import require_in_range, require_int, require_positive
+from odnn.io import atomic_path, atomic_write_text
 from phasing_env import PRESETS
 
 from .evaluation import evaluate
@@ -189,23 +190,16 @@ class TrainRLConfig:
     def __post_init__(self) -> None:
         if self.algo not in ALGORITHMS:
             raise ValueError(f"algo = {self.algo!r} is not supported: allowed {list(ALGORITHMS)}")
-        for name, high in (("timesteps", None), ("n_envs", MAX_TRAIN_ENVS)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1 or (high is not None and v > high):
-                allowed = "integers >= 1" if high is None else f"integers in [1, {high}]"
-                raise ValueError(f"{name} = {v!r} is out of range: allowed {allowed}")
+        require_int("timesteps", self.timesteps, 1)
+        require_int("n_envs", self.n_envs, 1, MAX_TRAIN_ENVS)
         for name in ("eval_every", "checkpoint_every", "eval_episodes"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-                raise ValueError(f"{name} = {v!r} is out of range: allowed integers >= 0")
+            require_int(name, getattr(self, name), 0)
         if not self.scenarios:
             raise ValueError("scenarios is empty: name at least one preset, e.g. ('mixed',)")
         for s in self.scenarios:
             phasing_env.resolve_scenario(s)
-        if not 0 < self.gamma <= 1:
-            raise ValueError(f"gamma = {self.gamma!r} is out of range: allowed (0, 1]")
-        if not self.learning_rate > 0:
-            raise ValueError(f"learning_rate = {self.learning_rate!r} is out of range: allowed > 0")
+        require_in_range("gamma", self.gamma, 0.0, 1.0, low_open=True)
+        require_positive("learning_rate", self.learning_rate)
         self.features  # noqa: B018 (validates the layout)
 
     @property

@@ -6,7 +6,8 @@ import argparse
 import shlex
 from pathlib import Path
 
-from odnn.cli import UserError, check_output, parse_device
+from odnn.checks import UserError, check_output
+from odnn.cli import parse_device
 from odnn.sensor_io import resolve_sensor
 
 from . import SECTIONS

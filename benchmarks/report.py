@@ -11,7 +11,7 @@ from typing import Any
 
 import torch
 
-from odnn._io import atomic_write_text
+from odnn.io import atomic_write_text
 
 FORMAT = "piston-bench/1"
 #: Keys every report has (see :func:`benchmarks.run`).

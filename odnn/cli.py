@@ -9,60 +9,13 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import re
 from dataclasses import replace
 from pathlib import Path
 
 import torch
 
-#: Largest seed the commands accept (torch generators take 64-bit seeds; seed + 2 must still fit).
-MAX_SEED = 2**63 - 1
-
-
-class UserError(Exception):
-    """A mistake in what the user asked for: printed as one line, exit status 2."""
-
-
-def check_seed(flag: str, value: int, high: int = MAX_SEED) -> int:
-    """``value`` unless it lies outside ``[0, high]`` (argparse has already made it an int)."""
-    if not 0 <= value <= high:
-        raise UserError(f"{flag} must be an integer in [0, {high}], got {value}; pass a non-negative seed")
-    return value
-
-
-def check_finite(flag: str, value: float, low: float | None = None, low_open: bool = False,
-                 fix: str = "") -> float:
-    """``value`` unless it is NaN, infinite or below ``low`` (``<= low`` with ``low_open``)."""
-    if math.isfinite(value) and (low is None or (value > low if low_open else value >= low)):
-        return value
-    allowed = "finite" if low is None else f"{'>' if low_open else '>='} {low:g} and finite"
-    raise UserError(f"{flag} must be {allowed}, got {value}" + (f"; {fix}" if fix else ""))
-
-
-def check_output(flag: str, path: Path, directory: bool = False, example: str = "out") -> Path:
-    """Refuse, before any work, an output ``path`` that cannot be written: a directory where a
-    file is wanted (or a file where a directory is), a location under a file, an unwritable one.
-    ``example`` is the file name suggested inside a directory given by mistake."""
-    if directory and path.exists() and not path.is_dir():
-        raise UserError(f"{flag} {path} is an existing file, not a directory; pass a directory "
-                        "(it is created if missing)")
-    if not directory and path.is_dir():
-        raise UserError(f"{flag} {path} is a directory; pass a file path, e.g. {path / example}")
-    if directory and path.is_dir():
-        if not os.access(path, os.W_OK | os.X_OK):
-            raise UserError(f"{flag} {path} is not a writable directory; choose a writable location")
-        return path
-    ancestor = path.parent
-    while not ancestor.exists() and ancestor != ancestor.parent:
-        ancestor = ancestor.parent
-    if not ancestor.is_dir():
-        raise UserError(f"{flag} {path} cannot be created: {ancestor} is a file, not a directory; "
-                        "choose a path inside a directory")
-    if not os.access(ancestor, os.W_OK | os.X_OK):
-        raise UserError(f"{flag} {path} cannot be created: directory {ancestor} is not writable; "
-                        "choose a writable location")
-    return path
+from .checks import UserError, check_finite, check_output, check_seed
 
 
 def add_psf_command(sub: argparse._SubParsersAction) -> None:
@@ -384,8 +337,8 @@ def run_evaluate(args: argparse.Namespace) -> None:
     """``piston evaluate-odnn``."""
     import json
 
-    from ._io import atomic_write_text
     from .evaluation import EvalConfig, evaluate
+    from .io import atomic_write_text
     from .report import write_evaluation_figures
     from .sensor import PistonSensor
     from .sensor_io import load_sensor, read_sensor_file, resolve_sensor

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ._checks import require_in_range, require_int
+from .checks import require_in_range, require_int
 
 
 def label_of(piston_waves: torch.Tensor, n_subranges: int = 10) -> torch.Tensor:

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import torch
 
-from ._checks import require_in_range, require_int, require_non_negative, require_real
+from .checks import require_in_range, require_int, require_non_negative, require_real
 from .data import bin_center_waves, label_of, wrap_waves
 from .perturbation import Perturbation
 from .readout import cramer_rao_rms_waves, fit_phase, poisson_weights

@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ._io import atomic_path, atomic_write_text
+from .checks import out_of_range
+from .io import atomic_path, atomic_write_text
 from .network import DiffractiveNetwork
 from .plotting import layers_figure, save_figure
 
@@ -26,8 +27,8 @@ def check_refractive_index(refractive_index: object) -> float:
                         f"{type(refractive_index).__name__}")
     n = float(refractive_index)
     if not (math.isfinite(n) and n > 1):
-        raise ValueError(f"refractive_index = {refractive_index!r} is out of range: allowed a finite number > 1; "
-                         "the mask material must be optically denser than air (fused silica: 1.46)")
+        raise out_of_range("refractive_index", refractive_index, "a finite number > 1",
+                           "the mask material must be optically denser than air (fused silica: 1.46)")
     return n
 
 

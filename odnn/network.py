@@ -44,7 +44,7 @@ from dataclasses import dataclass, field, replace
 import torch
 from torch import nn
 
-from ._checks import require_int, require_positive
+from .checks import require_int, require_positive
 from .perturbation import NOMINAL, Perturbation
 from .propagation import (
     apply_transfer_function,

@@ -24,7 +24,7 @@ from dataclasses import dataclass, fields
 
 import torch
 
-from ._checks import require_in_range, require_int, require_non_negative, require_positive, require_real
+from .checks import require_in_range, require_int, require_non_negative, require_positive, require_real
 
 
 def _pair(name: str, value: object) -> tuple[float, float]:
@@ -67,7 +67,7 @@ class Perturbation:
                            tuple(require_real(f"gap_errors_m[{i}]", e) for i, e in enumerate(self.gap_errors_m)))
         object.__setattr__(self, "image_shift_neurons", _pair("image_shift_neurons", self.image_shift_neurons))
         object.__setattr__(self, "level_scale", tuple(
-            require_positive(f"level_scale[{i}]", s, hint="1 is the design depth")
+            require_positive(f"level_scale[{i}]", s, fix="1 is the design depth")
             for i, s in enumerate(self.level_scale)))
         require_non_negative("phase_noise_rad", self.phase_noise_rad, "rad")
         require_int("phase_noise_seed", self.phase_noise_seed, minimum=0)

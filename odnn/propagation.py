@@ -25,7 +25,7 @@ from functools import lru_cache
 
 import torch
 
-from ._checks import require_int, require_positive, require_real
+from .checks import require_int, require_positive, require_real
 from .fourier import centered_coordinates
 
 
@@ -69,7 +69,7 @@ def _validate(n: int, pitch_m: float, wavelength_m: float, distance_m: float, pa
     require_positive("pitch_m", pitch_m, "m")
     require_positive("wavelength_m", wavelength_m, "m")
     require_real("distance_m", distance_m)
-    require_positive("pad_factor", pad_factor, hint="Use 2 for the paper's network.")
+    require_positive("pad_factor", pad_factor, fix="use 2 for the paper's network")
     if pad_factor < 1:
         raise ValueError(f"pad_factor must be >= 1, got {pad_factor}; use 1 (no padding) or more")
     return round(n * pad_factor)

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import torch
 
-from ._checks import require_int
+from .checks import require_int
 
 
 @dataclass(frozen=True)

@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ._io import atomic_write_text
 from .evaluation import BIN_FLOOR_RMSE_WAVES, EvalConfig, EvalResult, evaluate
+from .io import atomic_write_text
 from .network import DiffractiveNetwork, NetworkConfig, window_pad_factor
 from .plotting import (
     confusion_figure,

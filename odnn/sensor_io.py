@@ -26,7 +26,7 @@ from typing import Any
 
 import torch
 
-from ._io import atomic_path
+from .io import atomic_path
 from .network import DiffractiveNetwork, NetworkConfig
 from .regions import RegionLayout
 from .sensor import PistonSensor

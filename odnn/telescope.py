@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 import torch
 
-from ._checks import require_int, require_non_negative, require_positive, require_real
+from .checks import require_int, require_non_negative, require_positive, require_real
 from .fourier import centered_coordinates, centered_fft2
 from .propagation import pad_to
 from .zernike import DEFAULT_NOLL_INDICES, random_zernike_coefficients, zernike_basis

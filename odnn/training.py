@@ -38,9 +38,9 @@ from pathlib import Path
 import torch
 from tqdm.auto import tqdm
 
-from ._checks import require_in_range, require_int, require_non_negative, require_positive
-from ._io import atomic_path
+from .checks import require_in_range, require_int, require_non_negative, require_positive
 from .data import PistonDataset, label_of, make_dataset
+from .io import atomic_path
 from .network import DiffractiveNetwork, NetworkConfig
 from .perturbation import Perturbation, PerturbationRanges, draw_perturbations, predicted_piston_bias_waves
 from .sensor import PistonSensor, SensorResponse

@@ -14,7 +14,7 @@ import math
 
 import torch
 
-from ._checks import require_int, require_positive
+from .checks import require_int, require_positive
 
 #: Noll indices of the aberrations the paper draws (tip/tilt to secondary spherical).
 DEFAULT_NOLL_INDICES: tuple[int, ...] = tuple(range(2, 16))

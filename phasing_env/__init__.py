@@ -5,10 +5,14 @@ import, ``gymnasium.make("phasing_env:Piston-v0")``), with a vector entry point,
 ``gymnasium.make_vec("Piston-v0", num_envs=N, vectorization_mode="vector_entry_point")`` builds
 :class:`PistonVectorEnv`, and episodes of 1000 steps.
 
-Modules, one concept each: :mod:`~phasing_env.disturbances`, :mod:`~phasing_env.actuator`,
-:mod:`~phasing_env.photodiodes`, :mod:`~phasing_env.sensor_model` (the only one using torch),
-:mod:`~phasing_env.kernel` (the batched transition shared by both environments),
+Modules, one concept each: :mod:`~phasing_env.config` (:class:`EnvConfig`, every argument once),
+:mod:`~phasing_env.disturbances` (configuration and presets; one state object per kind),
+:mod:`~phasing_env.actuator`, :mod:`~phasing_env.exposure`, :mod:`~phasing_env.photodiodes`
+(noise drawn ahead, readout), :mod:`~phasing_env.sensor_model` (the only one using torch),
+:mod:`~phasing_env.kernel` (the batched transition shared by both environments, an orchestrator
+of those), :mod:`~phasing_env.scalar_step` (the single environment's step on floats),
 :mod:`~phasing_env.piston_env`, :mod:`~phasing_env.vector_env`, :mod:`~phasing_env.rendering`.
+Controllers read :class:`PlantSpec` (``env.unwrapped.plant``).
 """
 
 from __future__ import annotations

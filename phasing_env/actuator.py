@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import _validation as v
+from odnn.checks import require_int, require_non_negative, require_positive
 
 
 @dataclass(frozen=True)
@@ -53,13 +53,15 @@ class ActuatorConfig:
     dac_bits: int | None = 16
 
     def __post_init__(self) -> None:
-        v.positive("max_step_m", self.max_step_m, "m", "pass the largest increment per frame in metres (e.g. 60e-9)")
-        v.non_negative("lag_time_constant_s", self.lag_time_constant_s, "s",
-                       "pass the mirror's time constant in seconds (0 for an instant mirror)")
-        v.integer("latency_frames", self.latency_frames, 0, 1000, "pass a whole number of frames (default 1)")
-        v.positive("stroke_limit_m", self.stroke_limit_m, "m", "pass the largest |position| in metres (e.g. 10e-6)")
+        require_positive("max_step_m", self.max_step_m, "m",
+                         "pass the largest increment per frame in metres (e.g. 60e-9)")
+        require_non_negative("lag_time_constant_s", self.lag_time_constant_s, "s",
+                             "pass the mirror's time constant in seconds (0 for an instant mirror)")
+        require_int("latency_frames", self.latency_frames, 0, 1000, "pass a whole number of frames (default 1)")
+        require_positive("stroke_limit_m", self.stroke_limit_m, "m",
+                         "pass the largest |position| in metres (e.g. 10e-6)")
         if self.dac_bits is not None:
-            v.integer("dac_bits", self.dac_bits, 2, 52, "pass the DAC resolution in bits, or None for none")
+            require_int("dac_bits", self.dac_bits, 2, 52, "pass the DAC resolution in bits, or None for none")
 
     @property
     def dac_step_m(self) -> float | None:

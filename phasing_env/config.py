@@ -13,9 +13,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from odnn.checks import require_bool, require_in_range, require_int, require_non_negative, require_positive
 from odnn.telescope import TelescopeConfig
 
-from . import _validation as v
 from .actuator import ActuatorConfig
 from .disturbances import DisturbanceConfig, frame_parameters, resolve_scenario
 from .photodiodes import PhotodiodeConfig
@@ -49,8 +49,8 @@ def _sub_config(name: str, value: Any, cls: type) -> Any:
 
 def photon_flux_value(value: Any) -> float:
     """Validated photons per frame entering the network."""
-    return v.non_negative("photon_flux", value, "photons per frame",
-                          "pass the photons entering the network per frame (default 1e5; 0 for darkness)")
+    return require_non_negative("photon_flux", value, "photons per frame",
+                                "pass the photons entering the network per frame (default 1e5; 0 for darkness)")
 
 
 @dataclass(frozen=True)
@@ -97,19 +97,18 @@ class EnvConfig:
         put(self, "photon_flux", photon_flux_value(self.photon_flux))
         put(self, "actuator", _sub_config("actuator", self.actuator, ActuatorConfig))
         put(self, "photodiodes", _sub_config("photodiodes", self.photodiodes, PhotodiodeConfig))
-        put(self, "frame_rate_hz", v.positive("frame_rate_hz", self.frame_rate_hz, "Hz",
-                                              "pass the loop rate in hertz (default 1000)"))
+        put(self, "frame_rate_hz", require_positive("frame_rate_hz", self.frame_rate_hz, "Hz",
+                                                    "pass the loop rate in hertz (default 1000)"))
         for name in ("brute_force", "observe_command", "terminate_on_loss_of_lock"):
-            if not isinstance(getattr(self, name), bool):
-                raise TypeError(f"{name} must be True or False, got {getattr(self, name)!r}")
-        put(self, "aberration_rms_waves", v.in_range(
-            "aberration_rms_waves", self.aberration_rms_waves, 0.0, 0.5, "waves",
-            "pass the RMS Zernike aberration per sub-aperture (paper: 0.05)"))
-        put(self, "aberration_pool_size", v.integer(
-            "aberration_pool_size", self.aberration_pool_size, 0, 100_000,
-            "pass the number of calibrated realisations (0: fresh every reset)"))
-        put(self, "aberration_pool_seed", v.integer("aberration_pool_seed", self.aberration_pool_seed, 0, 2**63 - 1,
-                                                    "pass a non-negative integer"))
+            require_bool(name, getattr(self, name))
+        rms = require_in_range("aberration_rms_waves", self.aberration_rms_waves, 0.0, 0.5, "waves",
+                               "pass the RMS Zernike aberration per sub-aperture (paper: 0.05)")
+        put(self, "aberration_rms_waves", rms)
+        size = require_int("aberration_pool_size", self.aberration_pool_size, 0, 100_000,
+                           "pass the number of calibrated realisations (0: fresh every reset)")
+        put(self, "aberration_pool_size", size)
+        put(self, "aberration_pool_seed", require_int("aberration_pool_seed", self.aberration_pool_seed, 0,
+                                                      2**63 - 1, "pass a non-negative integer"))
         telescope = self.telescope if self.telescope is not None else TelescopeConfig()
         if not isinstance(telescope, TelescopeConfig):
             raise TypeError(f"telescope must be an odnn TelescopeConfig or None, got {type(telescope).__name__}")

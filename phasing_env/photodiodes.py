@@ -43,7 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import _validation as v
+from odnn.checks import require_in_range, require_int, require_non_negative, require_positive
 
 #: Expected counts below this are drawn by exact inversion, above by Giles's expansion.
 EXACT_POISSON_BELOW: float = 30.0
@@ -76,13 +76,13 @@ class PhotodiodeConfig:
     photon_noise: bool = True
 
     def __post_init__(self) -> None:
-        v.in_range("quantum_efficiency", self.quantum_efficiency, 0.0, 1.0, "",
-                   "pass photoelectrons per photon (silicon at 600 nm: about 0.8)", low_open=True)
-        v.non_negative("dark_current_e_per_s", self.dark_current_e_per_s, "e-/s",
-                       "pass electrons per second (0 for none)")
-        v.non_negative("read_noise_e", self.read_noise_e, "e-", "pass the RMS read noise in electrons")
-        v.integer("adc_bits", self.adc_bits, 1, 32, "pass the ADC resolution in bits (default 16)")
-        v.positive("gain_e_per_dn", self.gain_e_per_dn, "e-/DN", "pass electrons per digital number")
+        require_in_range("quantum_efficiency", self.quantum_efficiency, 0.0, 1.0, "",
+                         "pass photoelectrons per photon (silicon at 600 nm: about 0.8)", low_open=True)
+        require_non_negative("dark_current_e_per_s", self.dark_current_e_per_s, "e-/s",
+                             "pass electrons per second (0 for none)")
+        require_non_negative("read_noise_e", self.read_noise_e, "e-", "pass the RMS read noise in electrons")
+        require_int("adc_bits", self.adc_bits, 1, 32, "pass the ADC resolution in bits (default 16)")
+        require_positive("gain_e_per_dn", self.gain_e_per_dn, "e-/DN", "pass electrons per digital number")
         if not isinstance(self.photon_noise, bool):
             raise TypeError(f"photon_noise must be True or False, got {self.photon_noise!r}")
 

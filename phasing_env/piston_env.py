@@ -105,6 +105,10 @@ class PistonEnv(PlantAttributes, gym.Env[np.ndarray, np.ndarray]):
 
     ## Arguments
 
+    ``PistonEnv(config=None, render_mode=None, **fields)``: ``config`` is an
+    :class:`~phasing_env.config.EnvConfig` (default: its defaults) and the keywords replace its
+    fields, so ``gymnasium.make`` takes the fields by name:
+
     ```python
     gymnasium.make("Piston-v0", scenario="mixed", photon_flux=1e5, sensor=None,
                    actuator=None, photodiodes=None, frame_rate_hz=1000.0, brute_force=False,
@@ -140,10 +144,13 @@ class PistonEnv(PlantAttributes, gym.Env[np.ndarray, np.ndarray]):
 
     ## Attributes for controllers (on ``env.unwrapped``)
 
-    ``wavelength_m``, ``max_step_m``, ``frame_rate_hz``, ``frame_period_s``, ``latency_frames``,
-    ``photon_flux``, ``calibration`` (nominal ``a, b, c``, numpy ``(10,)``), ``dark_signal``,
-    ``n_regions``, ``command_index``, ``observation_variance(expected_signal)``, and the configs
-    ``actuator``, ``photodiodes``, ``scenario``.
+    ``plant``: a frozen :class:`~phasing_env.PlantSpec`, the data sheet a controller may use
+    (``wavelength_m``, ``actuator``, ``photodiodes``, ``frame_rate_hz``, ``photon_flux``,
+    ``calibration`` (nominal ``a, b, c``, numpy ``(10,)``), ``max_step_m``, ``frame_period_s``,
+    ``latency_frames``, ``dark_signal``, ``n_regions``, ``command_index``,
+    ``observation_variance(expected_signal)``, and ``scenario``, the simulator's disturbance
+    setting, which makes a controller that reads it an oracle); each is also an attribute of
+    ``env.unwrapped``. ``config`` is the :class:`~phasing_env.config.EnvConfig`.
 
     ## Randomness
 

@@ -12,7 +12,8 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from . import _validation as v
+from odnn.checks import require_int
+
 from ._setup import PlantAttributes, load, make_kernel, plant_spec, reset_overrides, single_spaces
 from .config import MAX_EPISODE_STEPS, EnvConfig
 from .rendering import TRACE_FRAMES, compose_frame
@@ -42,12 +43,13 @@ class PistonVectorEnv(PlantAttributes, VectorEnv):
         max_episode_steps: Truncation length of every episode (1000 as registered).
         render_mode: None or ``"rgb_array"``: ``render()`` returns one frame per sub-environment
             (one full propagation each).
-        **kwargs: The other arguments of :class:`~phasing_env.piston_env.PistonEnv`.
+        config: An :class:`~phasing_env.config.EnvConfig` (default: its defaults).
+        **kwargs: Fields of the configuration to replace (those of ``Piston-v0``).
 
     Attributes:
         episode_steps: ``(num_envs,)`` steps of each sub-environment's current episode.
         seeds: The seed of each sub-environment at the last seeded reset (None before).
-        Plus the controller attributes of ``Piston-v0`` (``wavelength_m``, ``max_step_m``, ...).
+        Plus ``plant``, ``config`` and the controller attributes of ``Piston-v0``.
 
     Reset options (``scenario``, ``photon_flux``) apply to the episodes the explicit reset starts;
     autoresets use the constructor's values, as Gymnasium's ``SyncVectorEnv`` would.
@@ -65,9 +67,9 @@ class PistonVectorEnv(PlantAttributes, VectorEnv):
         config: EnvConfig | None = None,
         **kwargs: Any,
     ) -> None:
-        self.num_envs = v.integer("num_envs", num_envs, 1, 10**7, "pass the number of sub-environments")
-        self.max_episode_steps = v.integer("max_episode_steps", max_episode_steps, 1, 2**62,
-                                           "pass the episode length in steps (registered: 1000)")
+        self.num_envs = require_int("num_envs", num_envs, 1, 10**7, "pass the number of sub-environments")
+        self.max_episode_steps = require_int("max_episode_steps", max_episode_steps, 1, 2**62,
+                                             "pass the episode length in steps (registered: 1000)")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode = {render_mode!r} is not supported: allowed None or 'rgb_array'")
         self.render_mode = render_mode
@@ -110,8 +112,7 @@ class PistonVectorEnv(PlantAttributes, VectorEnv):
                 if s is not None and (isinstance(s, bool) or not isinstance(s, (int, np.integer))):
                     raise TypeError(f"seed[{i}] must be an integer >= 0 or None, got {s!r} of type {type(s).__name__}")
                 if s is not None and s < 0:
-                    raise ValueError(f"seed[{i}] = {s} is out of range: allowed integers >= 0 or None; "
-                                     "pass a non-negative seed")
+                    raise ValueError(f"seed[{i}] must be an integer >= 0 or None, got {s}; pass a non-negative seed")
             seeds = [None if s is None else int(s) for s in seeds]
         else:
             raise TypeError(f"seed must be None, an integer >= 0 or a list of {self.num_envs} of them (one per "

@@ -48,9 +48,8 @@ import math
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
+from odnn.checks import require_in_range, require_int, require_positive, require_real_tuple
 from odnn.telescope import TelescopeConfig
-
-from .. import _validation as v
 
 #: The paper's wavelength; the presets are specified in waves of it and stored in metres.
 PAPER_WAVELENGTH_M: float = TelescopeConfig.wavelength_m
@@ -93,14 +92,14 @@ class DisturbanceConfig:
 
     def __post_init__(self) -> None:
         big = MAX_DISTURBANCE_M
-        v.in_range("static_offset_range_m", self.static_offset_range_m, 0.0, big, "m",
-                   "pass the half-width of the offset in metres (0 for none)")
-        v.in_range("drift_start_range_m", self.drift_start_range_m, 0.0, big, "m",
-                   "pass the half-width of the walk's start in metres (0 for none)")
-        v.in_range("drift_rate_m_per_sqrt_s", self.drift_rate_m_per_sqrt_s, 0.0, big, "m/sqrt(s)",
-                   "pass the walk's diffusion rate (0 for no drift)")
-        amps = v.real_tuple("vibration_amplitudes_m", self.vibration_amplitudes_m)
-        freqs = v.real_tuple("vibration_frequencies_hz", self.vibration_frequencies_hz)
+        require_in_range("static_offset_range_m", self.static_offset_range_m, 0.0, big, "m",
+                         "pass the half-width of the offset in metres (0 for none)")
+        require_in_range("drift_start_range_m", self.drift_start_range_m, 0.0, big, "m",
+                         "pass the half-width of the walk's start in metres (0 for none)")
+        require_in_range("drift_rate_m_per_sqrt_s", self.drift_rate_m_per_sqrt_s, 0.0, big, "m/sqrt(s)",
+                         "pass the walk's diffusion rate (0 for no drift)")
+        amps = require_real_tuple("vibration_amplitudes_m", self.vibration_amplitudes_m)
+        freqs = require_real_tuple("vibration_frequencies_hz", self.vibration_frequencies_hz)
         object.__setattr__(self, "vibration_amplitudes_m", amps)
         object.__setattr__(self, "vibration_frequencies_hz", freqs)
         if len(amps) != len(freqs):
@@ -109,12 +108,12 @@ class DisturbanceConfig:
                 f"{len(freqs)}; give one frequency per vibration line"
             )
         for i, a in enumerate(amps):
-            v.in_range(f"vibration_amplitudes_m[{i}]", a, 0.0, big, "m", "pass a peak amplitude in metres")
+            require_in_range(f"vibration_amplitudes_m[{i}]", a, 0.0, big, "m", "pass a peak amplitude in metres")
         for i, f in enumerate(freqs):
-            v.positive(f"vibration_frequencies_hz[{i}]", f, "Hz", "pass a frequency in hertz")
-        v.in_range("turbulence_rms_m", self.turbulence_rms_m, 0.0, big, "m", "pass an RMS in metres (0 for none)")
-        v.positive("turbulence_coherence_time_s", self.turbulence_coherence_time_s, "s",
-                   "pass the 1/e decorrelation time in seconds (the presets use 0.05)")
+            require_positive(f"vibration_frequencies_hz[{i}]", f, "Hz", "pass a frequency in hertz")
+        require_in_range("turbulence_rms_m", self.turbulence_rms_m, 0.0, big, "m", "pass an RMS in metres (0 for none)")
+        require_positive("turbulence_coherence_time_s", self.turbulence_coherence_time_s, "s",
+                         "pass the 1/e decorrelation time in seconds (the presets use 0.05)")
 
     @property
     def n_lines(self) -> int:
@@ -128,8 +127,8 @@ class DisturbanceConfig:
         ``w^2 / 3 + sigma^2 (n_frames - 1) / 2`` (walk from ``U(+-w)`` with per-frame step
         ``sigma``), ``sum A_j^2 / 2`` (vibration), ``turbulence_rms_m^2`` (stationary).
         """
-        n_frames = v.integer("n_frames", n_frames, 1, 10**12, "pass the episode length in frames")
-        frame_rate_hz = v.positive("frame_rate_hz", frame_rate_hz, "Hz", "pass the loop rate")
+        n_frames = require_int("n_frames", n_frames, 1, 10**12, "pass the episode length in frames")
+        frame_rate_hz = require_positive("frame_rate_hz", frame_rate_hz, "Hz", "pass the loop rate")
         step = self.drift_rate_m_per_sqrt_s / math.sqrt(frame_rate_hz)
         var = (self.static_offset_range_m**2 / 3 + self.drift_start_range_m**2 / 3
                + step**2 * (n_frames - 1) / 2
@@ -224,9 +223,9 @@ def frame_parameters(config: DisturbanceConfig, frame_rate_hz: float, block_rows
     if block_rows * period / tau_f > _MAX_BLOCK_EXPONENT:
         shortest = block_rows * period * _ONE_OVER_E_LAG / _MAX_BLOCK_EXPONENT
         raise ValueError(
-            f"turbulence_coherence_time_s = {config.turbulence_coherence_time_s!r} is out of range at "
-            f"frame_rate_hz = {frame_rate_hz}: allowed >= {shortest:.3g} s; the model needs the "
-            "turbulence to stay correlated over a fraction of a frame: raise it or the frame rate"
+            f"turbulence_coherence_time_s must be >= {shortest:.3g} s at frame_rate_hz = {frame_rate_hz}, got "
+            f"{config.turbulence_coherence_time_s!r}; the model needs the turbulence to stay correlated over a "
+            "fraction of a frame: raise it or the frame rate"
         )
     return FrameParameters(
         static_range_m=config.static_offset_range_m,

@@ -29,8 +29,8 @@ from odnn.telescope import Telescope, TelescopeConfig
         ({"aperture_centers_m": ((-16e-3, 0.0), (16e-3, 0.0))}, "Nyquist"),
         ({"aperture_centers_m": ((0.0, 0.0), (38e-3, 0.0))}, "pupil grid only spans"),
         ({"aperture_centers_m": ((-10e-3,), (10e-3, 0.0))}, r"must be an \(x, y\) pair"),
-        ({"grid_n": 4}, "grid_n must be >= 8"),
-        ({"supersample": 0}, "supersample must be >= 1"),
+        ({"grid_n": 4}, r"grid_n must be an integer in \[8, 8192\], got 4"),
+        ({"supersample": 0}, r"supersample must be an integer in \[1, 64\], got 0"),
         ({"noll_indices": (1, 2)}, "noll_indices entry must be >= 2"),
     ],
 )

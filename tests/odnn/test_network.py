@@ -141,9 +141,11 @@ def test_network_rejects_bad_input() -> None:
     with pytest.raises(ValueError, match="increase pad_factor"):
         DiffractiveNetwork(SMALL_TEL, NetworkConfig(pad_factor=2.0, regions=RegionLayout(size_px=6, radius_px=20),
                                                     pixels="point", subpixels=1))
-    for kwargs, match in [({"n_layers": 0}, "n_layers must be >= 1"), ({"layer_spacing_m": -0.1}, "layer_spacing_m"),
-                          ({"phase_levels": 1}, "phase_levels must be >= 2"), ({"pad_factor": 0.5}, "pad_factor"),
-                          ({"pixels": "round"}, "pixels must be one of"), ({"subpixels": 0}, "subpixels must be >= 1"),
+    for kwargs, match in [({"n_layers": 0}, r"n_layers must be an integer in \[1, 16\], got 0"),
+                          ({"layer_spacing_m": -0.1}, "layer_spacing_m"),
+                          ({"phase_levels": 1}, r"phase_levels must be an integer in \[2, 256\], got 1"),
+                          ({"pad_factor": 0.5}, "pad_factor"), ({"pixels": "round"}, "pixels must be one of"),
+                          ({"subpixels": 0}, r"subpixels must be an integer in \[1, 16\], got 0"),
                           ({"pixels": "point", "subpixels": 2}, "the point model samples each neuron once")]:
         with pytest.raises(ValueError, match=match):
             NetworkConfig(**kwargs)

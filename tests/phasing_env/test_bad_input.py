@@ -78,16 +78,17 @@ def test_bad_vector_actions_raise() -> None:
     [
         ({"scenario": "windy"}, ValueError, r"scenario = 'windy' is not a preset: allowed \['drift', 'mixed'"),
         ({"scenario": 3}, TypeError, "preset name"),
-        ({"photon_flux": -1.0}, ValueError, r"photon_flux = -1.0 is out of range: allowed >= 0"),
-        ({"photon_flux": float("nan")}, ValueError, "photon_flux = nan is out of range: allowed a finite number"),
-        ({"frame_rate_hz": 0.0}, ValueError, "frame_rate_hz = 0.0 is out of range: allowed > 0 Hz"),
+        ({"photon_flux": -1.0}, ValueError, "photon_flux must be >= 0 photons per frame, got -1.0"),
+        ({"photon_flux": float("nan")}, ValueError, "photon_flux must be finite, got nan"),
+        ({"frame_rate_hz": 0.0}, ValueError, "frame_rate_hz must be > 0 Hz, got 0.0"),
         ({"actuator": {"lag_time_constant_s": -1e-4}}, ValueError,
-         r"lag_time_constant_s = -0.0001 is out of range: allowed >= 0 s; pass the mirror's time constant"),
+         "lag_time_constant_s must be >= 0 s, got -0.0001; pass the mirror's time constant"),
         ({"actuator": {"lag": 1.0}}, TypeError, "fields of ActuatorConfig"),
         ({"actuator": "fast"}, TypeError, "actuator must be a ActuatorConfig"),
-        ({"photodiodes": {"quantum_efficiency": 1.5}}, ValueError, r"quantum_efficiency = 1.5 .* allowed \(0.0, 1.0\]"),
-        ({"aberration_rms_waves": 0.7}, ValueError, r"aberration_rms_waves = 0.7 .* allowed \[0.0, 0.5\] waves"),
-        ({"aberration_pool_size": -1}, ValueError, "aberration_pool_size = -1"),
+        ({"photodiodes": {"quantum_efficiency": 1.5}}, ValueError,
+         r"quantum_efficiency must lie in \(0.0, 1.0\], got 1.5"),
+        ({"aberration_rms_waves": 0.7}, ValueError, r"aberration_rms_waves must lie in \[0.0, 0.5\] waves, got 0.7"),
+        ({"aberration_pool_size": -1}, ValueError, r"aberration_pool_size must be an integer in \[0, 100000\], got -1"),
         ({"observe_command": "yes"}, TypeError, "observe_command must be True or False"),
         ({"telescope": "paper"}, TypeError, "TelescopeConfig"),
         ({"sensor": 42}, TypeError, "sensor must be a sensor file path"),
@@ -103,7 +104,7 @@ def test_bad_constructor_arguments_raise(kwargs: dict, error: type, match: str) 
     ("options", "error", "match"),
     [
         ({"scenario": "windy"}, ValueError, "not a preset"),
-        ({"photon_flux": -5}, ValueError, "photon_flux = -5 is out of range"),
+        ({"photon_flux": -5}, ValueError, "photon_flux must be >= 0 photons per frame, got -5"),
         ({"flux": 1e3}, ValueError, r"unknown reset options \['flux'\]: allowed \['scenario', 'photon_flux'\]"),
     ],
 )
@@ -115,20 +116,20 @@ def test_bad_reset_options_raise(env: PistonEnv, options: dict, error: type, mat
 @pytest.mark.parametrize(
     ("cls", "kwargs", "match"),
     [
-        (ActuatorConfig, {"max_step_m": 0.0}, r"max_step_m = 0.0 is out of range: allowed > 0 m"),
-        (ActuatorConfig, {"latency_frames": -1}, r"latency_frames = -1 .* allowed integers in \[0, 1000\]"),
+        (ActuatorConfig, {"max_step_m": 0.0}, r"max_step_m must be > 0 m, got 0.0"),
+        (ActuatorConfig, {"latency_frames": -1}, r"latency_frames must be an integer in \[0, 1000\], got -1"),
         (ActuatorConfig, {"stroke_limit_m": -1e-6}, "stroke_limit_m"),
-        (ActuatorConfig, {"dac_bits": 1}, r"dac_bits = 1 .* \[2, 52\]"),
-        (PhotodiodeConfig, {"read_noise_e": -1.0}, "read_noise_e = -1.0"),
+        (ActuatorConfig, {"dac_bits": 1}, r"dac_bits must be an integer in \[2, 52\], got 1"),
+        (PhotodiodeConfig, {"read_noise_e": -1.0}, "read_noise_e must be >= 0 e-, got -1.0"),
         (PhotodiodeConfig, {"dark_current_e_per_s": -3.0}, "dark_current_e_per_s"),
-        (PhotodiodeConfig, {"adc_bits": 0}, r"adc_bits = 0 .* \[1, 32\]"),
+        (PhotodiodeConfig, {"adc_bits": 0}, r"adc_bits must be an integer in \[1, 32\], got 0"),
         (PhotodiodeConfig, {"gain_e_per_dn": 0.0}, "gain_e_per_dn"),
         (DisturbanceConfig, {"turbulence_rms_m": -1e-9}, "turbulence_rms_m"),
         (DisturbanceConfig, {"turbulence_coherence_time_s": 0.0}, "turbulence_coherence_time_s"),
         (DisturbanceConfig, {"vibration_amplitudes_m": (1e-8,)}, "one frequency per vibration line"),
         (DisturbanceConfig, {"vibration_amplitudes_m": (1e-8,), "vibration_frequencies_hz": (-5.0,)},
-         r"vibration_frequencies_hz\[0\] = -5.0"),
-        (DisturbanceConfig, {"static_offset_range_m": float("inf")}, "allowed a finite number"),
+         r"vibration_frequencies_hz\[0\] must be > 0 Hz, got -5.0"),
+        (DisturbanceConfig, {"static_offset_range_m": float("inf")}, "static_offset_range_m must be finite, got inf"),
     ],
 )
 def test_configs_validate_in_post_init(cls: type, kwargs: dict, match: str) -> None:
@@ -138,7 +139,7 @@ def test_configs_validate_in_post_init(cls: type, kwargs: dict, match: str) -> N
 
 def test_turbulence_faster_than_the_loop_is_refused(env: PistonEnv) -> None:
     fast = DisturbanceConfig(turbulence_rms_m=1e-8, turbulence_coherence_time_s=1e-5)
-    match = "turbulence_coherence_time_s = 1e-05 is out of range at frame_rate_hz"
+    match = "turbulence_coherence_time_s must be >= 0.000229 s at frame_rate_hz = 1000.0, got 1e-05"
     with pytest.raises(ValueError, match=match):
         gym.make("Piston-v0", sensor=SENSOR, scenario=fast)
     with pytest.raises(ValueError, match=match):
