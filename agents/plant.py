@@ -18,10 +18,10 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 
+from odnn.sensor import SensorResponse
 from phasing_env import PlantSpec
 from phasing_env.actuator import ActuatorConfig, advance, queued_drives
 from phasing_env.disturbances import DisturbanceConfig
-from phasing_env.sensor_model import Calibration
 
 
 @dataclass(frozen=True)
@@ -78,7 +78,7 @@ class PlantModel:
         return self.spec.actuator
 
     @property
-    def calibration(self) -> Calibration:
+    def calibration(self) -> SensorResponse:
         """Nominal ``a, b, c`` ``(K,)`` of the sensor (fractions of the entering light)."""
         return self.spec.calibration
 

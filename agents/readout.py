@@ -8,8 +8,9 @@ Two estimates of the residual phase, both from one observation:
 * calibrated fit: with the calibration ``E_k(phi) = a_k + b_k cos(phi) + c_k sin(phi)`` the readings
   are linear in ``(s, u, v) = s (1, cos phi, sin phi)``, so weighted least squares gives
   ``(s, u, v) = M (e - dark)`` with one fixed ``(3, K)`` matrix ``M`` and ``phi = atan2(v, u)``.
-  This is :func:`odnn.readout.fit_phase` (torch, a solve per sample) with the normal equations
-  solved once; a test checks the two agree. Controllers call it every frame, so it is numpy.
+  The matrix is :func:`odnn.readout.readout_matrix`, the one least-squares readout of the project
+  (:func:`odnn.readout.fit_phase` applies it per sample in torch), computed once for the
+  calibration; controllers call it every frame, so it is numpy.
 
 Array layout: readings ``(K,)`` or ``(B, K)`` in observation units; phases in radians.
 """
@@ -19,6 +20,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from odnn.readout import readout_matrix
 
 from .plant import PlantModel
 
@@ -42,13 +45,11 @@ class PhaseReadout:
     def __init__(self, plant: PlantModel, weighted: bool = True) -> None:
         cal = plant.calibration
         self._dark = plant.dark_signal
-        basis = np.stack([cal.a, cal.b, cal.c], axis=1)  # (K, 3)
         if weighted:
             self.weights = 1.0 / np.maximum(plant.observation_variance(cal.a + plant.dark_signal), 1e-300)
         else:
             self.weights = np.ones(plant.n_regions)
-        gram = basis.T @ (self.weights[:, None] * basis)  # (3, 3) normal equations
-        self.matrix = np.linalg.solve(gram, basis.T * self.weights[None, :])  # (3, K)
+        self.matrix = readout_matrix(cal, self.weights)  # (3, K), odnn's readout
         self._plant = plant
 
     def solve(self, readings: np.ndarray) -> np.ndarray:

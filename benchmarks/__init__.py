@@ -40,11 +40,11 @@ class Plan:
     controller_repeats: int
 
 
-#: The full run (about twelve minutes on the 2-core development machine).
+#: The full run (its duration is in the report's ``duration_s``; docs/PERFORMANCE.md for the last one).
 FULL = Plan(optics_grids=(200, 400, 800), optics_repeats=5, training_grids=(200, 400, 800), training_batch=64,
             training_repeats=3, env_counts=(1, 64, 1024, 8192), env_repeats=7, controller_steps=1000,
             controller_repeats=3)
-#: ``--quick``: the same figures at the smallest sizes (under a minute there; the goal is two).
+#: ``--quick``: the same figures at the smallest sizes.
 QUICK = Plan(optics_grids=(200,), optics_repeats=3, training_grids=(200,), training_batch=64, training_repeats=2,
              env_counts=(1, 64, 1024), env_repeats=3, controller_steps=300, controller_repeats=1)
 

@@ -14,9 +14,31 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 
 from .sensor import SensorResponse
+
+
+def readout_matrix(response: SensorResponse, weights: torch.Tensor | np.ndarray | None = None
+                   ) -> torch.Tensor | np.ndarray:
+    """The weighted least-squares readout ``(s, u, v) = M e`` of energies ``e`` under the model
+    ``e_k = s a_k + u b_k + v c_k``: ``M = (B^T W B)^-1 B^T W`` with ``B = [a b c]`` and ``W`` the
+    diagonal of the inverse variances, in the response's array type (torch or numpy).
+
+    Args:
+        response: ``(K,)`` or ``(1 | B, K)`` rows.
+        weights: ``(K,)`` or ``(B, K)`` inverse variances (None: unweighted).
+
+    Returns:
+        ``(3, K)`` or ``(B, 3, K)``; the phase is ``atan2(v, u)``.
+    """
+    xp = torch if isinstance(response.a, torch.Tensor) else np
+    basis = xp.stack([response.a, response.b, response.c], -1)  # (..., K, 3)
+    w = xp.ones_like(response.a) if weights is None else weights
+    basis_t = basis.swapaxes(-1, -2) if xp is np else basis.transpose(-1, -2)
+    gram = basis_t @ (w[..., None] * basis)  # (..., 3, 3) normal equations, well conditioned for a sensor
+    return xp.linalg.solve(gram, basis_t * w[..., None, :])
 
 
 def fit_phase(
@@ -24,11 +46,12 @@ def fit_phase(
     response: SensorResponse,
     weights: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """Least-squares piston phase (radians, in (-pi, pi]) from region energies.
+    """Least-squares piston phase (radians, in (-pi, pi]) from region energies
+    (:func:`readout_matrix`, one per sample when the weights are per sample).
 
     Args:
         energies: ``(B, K)`` measured energies or counts.
-        response: Calibration with batch 1 (shared) or B.
+        response: The sensor's response with batch 1 (shared) or B.
         weights: ``(B, K)`` inverse variances; ``None`` for unweighted. For Poisson counts use
             ``1 / max(counts, 1)``.
 
@@ -36,16 +59,9 @@ def fit_phase(
         ``(B,)`` float64 phases.
     """
     e = energies.to(torch.float64)
-    basis = torch.stack([response.a, response.b, response.c], dim=-1).to(e.device)  # (1|B, K, 3)
-    basis = basis.expand(e.shape[0], -1, -1)
-    w = torch.ones_like(e) if weights is None else weights.to(torch.float64)
-    sw = w.sqrt()
-    design = basis * sw[..., None]  # (B, K, 3)
-    target = (e * sw)[..., None]  # (B, K, 1)
-    # Normal equations: 3 x 3 per sample, well conditioned for a trained sensor.
-    gram = design.transpose(-2, -1) @ design
-    rhs = design.transpose(-2, -1) @ target
-    sol = torch.linalg.solve(gram, rhs)[..., 0]  # (B, 3)
+    r = SensorResponse(*(x.to(device=e.device, dtype=torch.float64) for x in (response.a, response.b, response.c)))
+    w = None if weights is None else weights.to(device=e.device, dtype=torch.float64)
+    sol = (readout_matrix(r, w) @ e[..., None])[..., 0]  # (B, 3)
     return torch.atan2(sol[:, 2], sol[:, 1])
 
 

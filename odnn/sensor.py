@@ -19,7 +19,9 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from types import ModuleType
 
+import numpy as np
 import torch
 
 from .network import DiffractiveNetwork
@@ -29,40 +31,79 @@ from .telescope import Telescope
 
 @dataclass(frozen=True)
 class SensorResponse:
-    """Calibrated response ``E_k(phi) = a_k + b_k cos(phi) + c_k sin(phi)`` of each region.
+    """Calibrated response ``E_k(phi) = a_k + b_k cos(phi) + c_k sin(phi)`` of each region: the
+    one response type of the project, in torch (training, evaluation) or numpy (the environment,
+    the controllers; :meth:`numpy` converts at that boundary).
 
     Energies are fractions of the light entering the telescope (the focal field has unit
-    energy). Rows are aberration realisations.
+    energy). Rows are aberration realisations: ``(batch, n_regions)``; the environment's nominal
+    calibration is a single ``(n_regions,)`` row.
 
     Attributes:
-        a: ``(batch, n_regions)`` mean energy of each region.
-        b: ``(batch, n_regions)`` cosine coefficient.
-        c: ``(batch, n_regions)`` sine coefficient.
+        a: ``(batch, n_regions)`` or ``(n_regions,)`` mean energy of each region.
+        b: Cosine coefficients, the same shape.
+        c: Sine coefficients, the same shape.
     """
 
-    a: torch.Tensor
-    b: torch.Tensor
-    c: torch.Tensor
+    a: torch.Tensor | np.ndarray
+    b: torch.Tensor | np.ndarray
+    c: torch.Tensor | np.ndarray
 
-    def energies(self, phi_rad: torch.Tensor) -> torch.Tensor:
-        """Region energies for piston phases ``(batch,)`` -> ``(batch, K)``, or ``(batch, T)`` ->
-        ``(batch, T, K)``; a batch of 1 broadcasts against any batch of phases."""
-        phi = torch.as_tensor(phi_rad, dtype=self.a.dtype, device=self.a.device)
+    @property
+    def _xp(self) -> ModuleType:
+        """The array module of the coefficients (torch or numpy)."""
+        return torch if isinstance(self.a, torch.Tensor) else np
+
+    def energies(self, phi_rad: torch.Tensor | np.ndarray | float) -> torch.Tensor | np.ndarray:
+        """Region energies at piston phases (radians). Rows ``(batch, K)``: phases ``(batch,)`` ->
+        ``(batch, K)``, or ``(batch, T)`` -> ``(batch, T, K)``; a batch of 1 broadcasts against
+        any batch of phases. One row ``(K,)``: phases of any shape ``(...)`` -> ``(..., K)``."""
+        xp = self._xp
+        if xp is torch:
+            phi = torch.as_tensor(phi_rad, dtype=self.a.dtype, device=self.a.device)
+        else:
+            phi = np.asarray(phi_rad, dtype=np.float64)
+        if self.a.ndim == 1:
+            return self.a + self.b * xp.cos(phi)[..., None] + self.c * xp.sin(phi)[..., None]
         if phi.ndim == 1:
-            return self.a + self.b * torch.cos(phi)[:, None] + self.c * torch.sin(phi)[:, None]
-        return (self.a[:, None] + self.b[:, None] * torch.cos(phi)[..., None]
-                + self.c[:, None] * torch.sin(phi)[..., None])
+            return self.a + self.b * xp.cos(phi)[:, None] + self.c * xp.sin(phi)[:, None]
+        return (self.a[:, None] + self.b[:, None] * xp.cos(phi)[..., None]
+                + self.c[:, None] * xp.sin(phi)[..., None])
 
     @property
-    def modulation(self) -> torch.Tensor:
+    def modulation(self) -> torch.Tensor | np.ndarray:
         """Fringe visibility ``m_k = sqrt(b^2 + c^2) / a`` of each region (<= 1)."""
-        return torch.sqrt(self.b**2 + self.c**2) / self.a.clamp_min(1e-300)
+        if self._xp is torch:
+            return torch.sqrt(self.b**2 + self.c**2) / self.a.clamp_min(1e-300)
+        return np.hypot(self.b, self.c) / np.maximum(self.a, 1e-300)
 
     @property
-    def phase_offset_rad(self) -> torch.Tensor:
+    def phase_offset_rad(self) -> torch.Tensor | np.ndarray:
         """Piston phase ``theta_k`` at which region ``k`` is brightest."""
-        return torch.atan2(self.c, self.b)
+        return self._xp.atan2(self.c, self.b) if self._xp is torch else np.arctan2(self.c, self.b)
 
+    @property
+    def efficiency(self) -> float:
+        """Mean fraction of the light that reaches the photodiodes (``sum_k a_k``, averaged over rows)."""
+        a = self.a if self.a.ndim == 1 else self.a.mean(0)
+        return float(a.sum())
+
+    def numpy(self) -> SensorResponse:
+        """The same response as read-only float64 numpy arrays (the environment's side)."""
+        def convert(x: torch.Tensor | np.ndarray) -> np.ndarray:
+            out = (x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)).astype(np.float64)
+            out.setflags(write=False)
+            return out
+
+        return SensorResponse(convert(self.a), convert(self.b), convert(self.c))
+
+    def row(self, i: int) -> SensorResponse:
+        """Realisation ``i`` as a single ``(K,)`` row."""
+        return SensorResponse(self.a[i], self.b[i], self.c[i])
+
+    def rows(self, index: np.ndarray | torch.Tensor) -> SensorResponse:
+        """The realisations at ``index`` (an integer array), ``(len(index), K)``."""
+        return SensorResponse(self.a[index], self.b[index], self.c[index])
 
 
 #: Detuned telescopes a sensor keeps (each holds its pupil and Zernike maps, a few MB; training draws

@@ -25,7 +25,7 @@ from .config import MAX_EPISODE_STEPS, EnvConfig
 from .disturbances import PRESETS, DisturbanceConfig, resolve_scenario
 from .photodiodes import PhotodiodeConfig
 from .piston_env import PistonEnv
-from .sensor_model import Calibration, clear_cache
+from .sensor_model import clear_cache
 from .vector_env import PistonVectorEnv
 
 ENV_ID = "Piston-v0"
@@ -43,7 +43,6 @@ __all__ = [
     "MAX_EPISODE_STEPS",
     "PRESETS",
     "ActuatorConfig",
-    "Calibration",
     "DisturbanceConfig",
     "EnvConfig",
     "PhotodiodeConfig",

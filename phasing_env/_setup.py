@@ -10,12 +10,14 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from odnn.sensor import SensorResponse
+
 from .actuator import ActuatorConfig
 from .config import NOISE_BLOCK_FRAMES, EnvConfig, photon_flux_value
 from .disturbances import DisturbanceConfig, frame_parameters, resolve_scenario
 from .kernel import SIGNAL_HIGH, PistonKernel
 from .photodiodes import PhotodiodeConfig
-from .sensor_model import Calibration, SensorModel, get_sensor_model
+from .sensor_model import SensorModel, get_sensor_model
 
 #: Reset options understood by both environments.
 RESET_OPTIONS = ("scenario", "photon_flux")
@@ -88,7 +90,7 @@ class PlantSpec:
     photodiodes: PhotodiodeConfig
     frame_rate_hz: float
     photon_flux: float
-    calibration: Calibration
+    calibration: SensorResponse
     observe_command: bool
     scenario: DisturbanceConfig
 

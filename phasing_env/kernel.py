@@ -188,20 +188,20 @@ class PistonKernel:
         """The episodes' aberrations, expected-count constants and ADC scaling."""
         if self.pool is not None:
             rows = np.minimum((pick_uniform * self.pool.size).astype(np.int64), self.pool.size - 1)
-            a, b, c, ab = self.pool.a[rows], self.pool.b[rows], self.pool.c[rows], self.pool.aberrations_m
+            r, ab = self.pool.response.rows(rows), self.pool.aberrations_m
             self.aberration_index[idx] = rows
         else:
             fresh = self.model.fresh(self.settings.aberration_rms_waves, fresh_seeds)
-            a, b, c, ab, rows = fresh.a, fresh.b, fresh.c, fresh.aberrations_m, np.arange(idx.size)
+            r, ab, rows = fresh.response, fresh.aberrations_m, np.arange(idx.size)
             self.aberration_index[idx] = -1
         for j, i in enumerate(idx):
             self._episode_aberrations[i] = None if ab is None else ab[rows[j]:rows[j] + 1]
         pd = self.photodiodes
         electrons = pd.quantum_efficiency * photon_flux  # photoelectrons per frame if all the light were detected
         self.photon_flux[idx] = photon_flux
-        self.alpha[idx] = electrons * a + self.dark_e
-        self.kb[idx] = electrons * b
-        self.kc[idx] = electrons * c
+        self.alpha[idx] = electrons * r.a + self.dark_e
+        self.kb[idx] = electrons * r.b
+        self.kc[idx] = electrons * r.c
         self._floor_e[idx] = (self.alpha[idx] - np.hypot(self.kb[idx], self.kc[idx])).min(axis=1)
         self._all_bright = bool(self._floor_e.min() >= EXACT_POISSON_BELOW) and not self.settings.brute_force
         scale = pd.gain_e_per_dn / max(electrons, 1.0)  # normalise by the expected total (at least 1 e-)

@@ -112,9 +112,9 @@ def box_muller(uniform: np.ndarray, out: tuple[np.ndarray, np.ndarray] | None = 
     """Standard normal deviates from float32 uniforms ``(..., 2 P)`` in [0, 1): the Box-Muller
     transform of the pairs ``(u[..., j], u[..., P + j])`` gives two ``(..., P)`` arrays.
 
-    float32 keeps numpy's vectorised transcendental functions (about three times faster than its
-    ziggurat sampler); the deviates are exact to float32 rounding except that their tails stop at
-    ``sqrt(-2 ln 2^-24) = 5.77`` (a probability of 8e-9). ``out`` may be the two halves of
+    float32 keeps numpy's vectorised transcendental functions (faster than its ziggurat sampler;
+    ``piston bench`` times the environment); the deviates are exact to float32 rounding except
+    that their tails stop at ``sqrt(-2 ln 2^-24) = 5.77`` (a probability of 8e-9). ``out`` may be the two halves of
     ``uniform`` itself (the uniforms are read before anything is written).
     """
     p = uniform.shape[-1] // 2

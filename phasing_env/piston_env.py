@@ -134,8 +134,8 @@ class PistonEnv(PlantAttributes, gym.Env[np.ndarray, np.ndarray]):
       nodes of every frame instead of the exact closed form (for checks; thousands of times slower).
     * ``observe_command``: append the previous action to the observation.
     * ``aberration_rms_waves``, ``aberration_pool_size``, ``aberration_pool_seed``: the per-episode
-      aberrations (pool size 0 calibrates a fresh realisation at every reset: 0.1-0.5 s each in the
-      point model, a few seconds with physical pixels).
+      aberrations (pool size 0 calibrates a fresh realisation at every reset: two network passes
+      each, slower with physical pixels; docs/PERFORMANCE.md times the calibration).
     * ``terminate_on_loss_of_lock``: end the episode when ``|r| > lambda / 2``.
     * ``render_mode``: None or ``"rgb_array"`` (:mod:`phasing_env.rendering`).
 

@@ -1,8 +1,9 @@
 """The single environment's step on Python floats: :meth:`PistonKernel.step` transcribed for
 ``n = 1`` (numpy only).
 
-A numpy call on a 10-element array costs about 0.5 us, so the batched path would spend most of a
-single environment's step in call overhead. :class:`ScalarPath` runs the same frame on Python
+Each numpy call on a 10-element array costs a fixed overhead, so the batched path would spend most
+of a single environment's step in call overhead (docs/PERFORMANCE.md times both paths against
+CartPole). :class:`ScalarPath` runs the same frame on Python
 floats: each line is the operation of :func:`phasing_env.actuator.advance`,
 :func:`phasing_env.exposure.fringe_average`, :func:`phasing_env.photodiodes.poisson_from_normal`
 and :func:`phasing_env.photodiodes.read_out`, in the same order. ``+ - * /``, ``sqrt``, ``floor``

@@ -44,71 +44,21 @@ SensorLike = str | os.PathLike | DiffractiveNetwork | PistonSensor | None
 
 
 @dataclass(frozen=True)
-class Calibration:
-    """Region energies ``E_k(phi) = a_k + b_k cos(phi) + c_k sin(phi)`` of one aberration state,
-    as fractions of the light entering the telescope.
-
-    Attributes:
-        a: ``(K,)`` mean energy of each region.
-        b: ``(K,)`` cosine coefficient.
-        c: ``(K,)`` sine coefficient.
-    """
-
-    a: np.ndarray
-    b: np.ndarray
-    c: np.ndarray
-
-    def energies(self, phi_rad: np.ndarray | float) -> np.ndarray:
-        """Energies ``(..., K)`` at piston phases ``(...)`` in radians."""
-        phi = np.asarray(phi_rad, dtype=np.float64)[..., None]
-        return self.a + self.b * np.cos(phi) + self.c * np.sin(phi)
-
-    @property
-    def modulation(self) -> np.ndarray:
-        """Fringe visibility ``sqrt(b^2 + c^2) / a`` of each region (<= 1)."""
-        return np.hypot(self.b, self.c) / np.maximum(self.a, 1e-300)
-
-    @property
-    def phase_offset_rad(self) -> np.ndarray:
-        """Phase ``theta_k`` at which region ``k`` is brightest."""
-        return np.arctan2(self.c, self.b)
-
-    @property
-    def efficiency(self) -> float:
-        """Mean fraction of the light that reaches the photodiodes (``sum_k a_k``)."""
-        return float(self.a.sum())
-
-
-@dataclass(frozen=True)
 class AberrationPool:
     """Calibrated aberration realisations.
 
     Attributes:
         aberrations_m: ``(P, 2, n_modes)`` Zernike coefficients in metres, or None (no aberration).
-        a: ``(P, K)``.
-        b: ``(P, K)``.
-        c: ``(P, K)``.
+        response: Their responses, numpy ``(P, K)`` rows.
     """
 
     aberrations_m: torch.Tensor | None
-    a: np.ndarray
-    b: np.ndarray
-    c: np.ndarray
+    response: SensorResponse
 
     @property
     def size(self) -> int:
         """Number of realisations."""
-        return self.a.shape[0]
-
-
-def _readonly(x: torch.Tensor) -> np.ndarray:
-    out = x.detach().cpu().numpy().astype(np.float64, copy=True)
-    out.setflags(write=False)
-    return out
-
-
-def _pool_from_response(aberrations_m: torch.Tensor | None, r: SensorResponse) -> AberrationPool:
-    return AberrationPool(aberrations_m, _readonly(r.a), _readonly(r.b), _readonly(r.c))
+        return self.response.a.shape[0]
 
 
 class SensorModel:
@@ -120,8 +70,8 @@ class SensorModel:
 
     def __init__(self, sensor: PistonSensor) -> None:
         self.sensor = sensor
-        nominal = sensor.calibrate()
-        self.nominal = Calibration(_readonly(nominal.a[0]), _readonly(nominal.b[0]), _readonly(nominal.c[0]))
+        #: The aberration-free calibration, numpy ``(K,)`` (:meth:`odnn.sensor.SensorResponse.numpy`).
+        self.nominal = sensor.calibrate().numpy().row(0)
         self._pools: dict[tuple[float, int, int], AberrationPool] = {}
 
     @property
@@ -144,7 +94,7 @@ class SensorModel:
         parts = [self.sensor.calibrate(aberrations_m[i:i + _CALIBRATION_CHUNK])
                  for i in range(0, aberrations_m.shape[0], _CALIBRATION_CHUNK)]
         response = SensorResponse(*(torch.cat([getattr(p, k) for p in parts]) for k in ("a", "b", "c")))
-        return _pool_from_response(aberrations_m, response)
+        return AberrationPool(aberrations_m, response.numpy())
 
     def pool(self, rms_waves: float, size: int, seed: int) -> AberrationPool:
         """The pool of ``size`` realisations of ``rms_waves`` RMS (cached); rms 0 gives the
@@ -153,7 +103,7 @@ class SensorModel:
         if key not in self._pools:  # (explicit generators only: global random state stays untouched)
             if rms_waves == 0:
                 n = self.nominal
-                self._pools[key] = AberrationPool(None, n.a[None], n.b[None], n.c[None])
+                self._pools[key] = AberrationPool(None, SensorResponse(n.a[None], n.b[None], n.c[None]))
             else:
                 gen = torch.Generator().manual_seed(int(seed))
                 self._pools[key] = self.calibrate(self.sensor.telescope.random_aberrations(size, rms_waves, gen))
@@ -162,10 +112,8 @@ class SensorModel:
     def fresh(self, rms_waves: float, seeds: list[int]) -> AberrationPool:
         """One new realisation per seed (each from its own ``torch.Generator``), calibrated."""
         if rms_waves == 0:
-            n = self.nominal
-            k = len(seeds)
-            return AberrationPool(None, np.repeat(n.a[None], k, 0), np.repeat(n.b[None], k, 0),
-                                  np.repeat(n.c[None], k, 0))
+            n, k = self.nominal, len(seeds)
+            return AberrationPool(None, SensorResponse(*(np.repeat(x[None], k, 0) for x in (n.a, n.b, n.c))))
         draws = [self.sensor.telescope.random_aberrations(1, rms_waves, torch.Generator().manual_seed(s))
                  for s in seeds]
         return self.calibrate(torch.cat(draws))

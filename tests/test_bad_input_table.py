@@ -6,7 +6,6 @@ the field)."""
 from __future__ import annotations
 
 import math
-import os
 import re
 from collections.abc import Callable
 from pathlib import Path
@@ -28,7 +27,7 @@ from phasing_env import DisturbanceConfig, PistonEnv, PistonVectorEnv
 from phasing_env.actuator import ActuatorConfig
 from phasing_env.photodiodes import PhotodiodeConfig
 
-SENSOR = os.environ.get("PHASING_ENV_TEST_SENSOR")  # None: the shipped sensor
+from .phasing_env import SENSOR
 
 
 @pytest.fixture(scope="module")

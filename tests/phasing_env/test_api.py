@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 import warnings
@@ -17,7 +16,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 import phasing_env
 from phasing_env import PistonEnv, PistonVectorEnv
 
-SENSOR = os.environ.get("PHASING_ENV_TEST_SENSOR")  # None: the shipped sensor
+from . import SENSOR
 
 
 @pytest.fixture(scope="module")

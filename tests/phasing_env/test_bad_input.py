@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import gymnasium as gym
@@ -17,14 +16,7 @@ from odnn.sensor_io import SensorFileError, save_network
 from odnn.telescope import TelescopeConfig
 from phasing_env import ActuatorConfig, DisturbanceConfig, PhotodiodeConfig, PistonEnv, PistonVectorEnv
 
-SENSOR = os.environ.get("PHASING_ENV_TEST_SENSOR")  # None: the shipped sensor
-
-
-@pytest.fixture(scope="module")
-def env() -> PistonEnv:
-    env = gym.make("Piston-v0", sensor=SENSOR).unwrapped
-    env.reset(seed=0)
-    return env
+from . import SENSOR
 
 
 @pytest.mark.parametrize(

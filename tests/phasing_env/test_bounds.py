@@ -3,8 +3,6 @@ exact fast path agrees with brute-force propagation."""
 
 from __future__ import annotations
 
-import os
-
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -12,7 +10,7 @@ import pytest
 import phasing_env
 from phasing_env import ActuatorConfig, PhotodiodeConfig, PistonVectorEnv
 
-SENSOR = os.environ.get("PHASING_ENV_TEST_SENSOR")  # None: the shipped sensor
+from . import SENSOR
 
 EXTREMES = {
     "no light": {"photon_flux": 0.0},

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import random
 
 import gymnasium as gym
@@ -14,7 +13,7 @@ import phasing_env  # noqa: F401  (registers Piston-v0)
 from phasing_env import PistonVectorEnv
 from phasing_env.kernel import PRECOMPUTE_MAX_ENVS
 
-SENSOR = os.environ.get("PHASING_ENV_TEST_SENSOR")  # None: the shipped sensor
+from . import SENSOR
 
 
 def rollout(env: gym.Env, seed: int, actions: np.ndarray) -> dict[str, np.ndarray]:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import os
 
 import gymnasium as gym
 import numpy as np
@@ -24,7 +23,8 @@ from phasing_env.photodiodes import (
     poisson_from_normal,
 )
 
-SENSOR = os.environ.get("PHASING_ENV_TEST_SENSOR")  # None: the shipped sensor
+from . import SENSOR
+
 WAVE = 600e-9
 STILL = DisturbanceConfig()  # nothing moves: the residual is what the actuator does
 
