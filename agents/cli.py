@@ -46,15 +46,15 @@ def add_compare_command(sub: argparse._SubParsersAction) -> None:
     from phasing_env import PRESETS
 
     from .comparison import DEFAULT_EPISODES
-    from .registry import CONTROLLER_NAMES
+    from .registry import controller_names
 
     p = sub.add_parser(
         "compare", help="compare controllers over disturbance scenarios (the main job)",
         description="Run controllers over scenarios and seeded episodes of Piston-v0 and report, per controller "
                     "and scenario, residual RMS (waves and nm), mean Strehl proxy, time to lock (|r| < lambda/20), "
                     "fraction of time locked, loss-of-lock events and compute time per step.")
-    p.add_argument("--controllers", type=_csv, default=list(CONTROLLER_NAMES),
-                   help=f"comma-separated names (default: all: {','.join(CONTROLLER_NAMES)})")
+    p.add_argument("--controllers", type=_csv, default=list(controller_names()),
+                   help=f"comma-separated names (default: all: {','.join(controller_names())})")
     p.add_argument("--scenarios", type=_csv, default=list(PRESETS),
                    help=f"comma-separated presets (default: all: {','.join(PRESETS)})")
     p.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="episodes per controller and scenario")
@@ -74,11 +74,11 @@ def add_compare_command(sub: argparse._SubParsersAction) -> None:
 def run_compare(args: argparse.Namespace) -> None:
     """``piston compare``."""
     from .comparison import compare, format_table, write_json, write_plot
-    from .registry import CONTROLLER_NAMES, entry
+    from .registry import controller_names, entry
 
-    unknown = [c for c in args.controllers if c not in CONTROLLER_NAMES]
+    unknown = [c for c in args.controllers if c not in controller_names()]
     if unknown:
-        raise UserError(f"--controllers: unknown {unknown}; allowed {list(CONTROLLER_NAMES)}")
+        raise UserError(f"--controllers: unknown {unknown}; allowed {list(controller_names())}")
     if not args.controllers or not args.scenarios:
         raise UserError("--controllers and --scenarios need at least one name each")
     _no_repeats("--controllers", args.controllers)
@@ -87,7 +87,7 @@ def run_compare(args: argparse.Namespace) -> None:
         raise UserError(f"--episodes must be >= 1, got {args.episodes}")
     check_seed("--seed", args.seed)
     if args.policy is not None and not any(entry(c).learned for c in args.controllers):
-        learned = [n for n in CONTROLLER_NAMES if entry(n).learned]
+        learned = [n for n in controller_names() if entry(n).learned]
         raise UserError(f"--policy {args.policy} is only used by a trained controller ({', '.join(learned)}), which "
                         f"--controllers {','.join(args.controllers)} leaves out; add one or drop --policy")
     if args.rerun is not None and args.rerun.suffix != ".rrd":

@@ -81,8 +81,7 @@ def compare(
     import sys
 
     for name in controllers:
-        if name not in CONTROLLER_NAMES:
-            raise ValueError(f"unknown controller {name!r}: allowed {list(CONTROLLER_NAMES)}")
+        entry(name)  # unknown names: ValueError listing the registered ones
     for s in scenarios:
         phasing_env.resolve_scenario(s)
     start = time.perf_counter()

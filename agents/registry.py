@@ -67,10 +67,16 @@ for _cls in (BangBang, Integrator, KalmanController, EKFController, UKFControlle
     register(_classical(_cls))
 register(Entry("ppo", _trained_policy, learned=True))  # the shipped policy by default
 
-#: Every name :func:`make` accepts, in the order comparisons list them.
+#: The built-in controllers, in the order comparisons list them (:func:`controller_names` adds any
+#: registered since).
 CONTROLLER_NAMES: tuple[str, ...] = tuple(_REGISTRY)
-#: The classical (non-learned) controllers.
+#: The built-in classical (non-learned) controllers.
 CLASSICAL_NAMES: tuple[str, ...] = tuple(n for n, e in _REGISTRY.items() if not e.learned)
+
+
+def controller_names() -> tuple[str, ...]:
+    """Every name :func:`make` accepts now, built-in first, then in the order they were registered."""
+    return tuple(_REGISTRY)
 
 
 def entry(name: str) -> Entry:

@@ -143,3 +143,11 @@ def test_bench_rejects_unknown_sections_and_non_reports(tmp_path: Path, capsys: 
     broken.write_text("{")
     assert main(["bench", "--from-json", str(broken), "--markdown", str(tmp_path / "p.md")]) == 2
     assert "invalid JSON" in capsys.readouterr().err
+
+
+def test_python_m_benchmarks_maps_sections_to_piston_bench() -> None:
+    from benchmarks.__main__ import bench_argv
+
+    assert bench_argv([]) == ["bench"]
+    assert bench_argv(["env", "optics", "--quick"]) == ["bench", "--sections", "env,optics", "--quick"]
+    assert bench_argv(["--json", "x.json"]) == ["bench", "--json", "x.json"]

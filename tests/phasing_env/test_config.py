@@ -1,0 +1,60 @@
+"""The environment's configuration: one validated record behind both environments and gymnasium.make."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import phasing_env
+from phasing_env import EnvConfig, PistonEnv, PistonVectorEnv, PlantSpec
+
+from . import SENSOR
+
+
+def test_config_resolves_and_validates_its_fields() -> None:
+    cfg = EnvConfig(scenario="static", actuator={"latency_frames": 2}, sensor=SENSOR)
+    assert cfg.scenario == phasing_env.PRESETS["static"]
+    assert cfg.actuator.latency_frames == 2 and cfg.photodiodes == phasing_env.PhotodiodeConfig()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.photon_flux = 1.0  # type: ignore[misc]
+    with pytest.raises(ValueError, match=r"photon_flux must be >= 0 photons per frame, got -1\.0"):
+        cfg.replace(photon_flux=-1.0)
+    assert cfg.replace(photon_flux=10.0).photon_flux == 10.0 and cfg.photon_flux == 1e5
+
+
+def test_a_config_and_the_same_keywords_give_the_same_trajectory() -> None:
+    cfg = EnvConfig(scenario="drift", photon_flux=2e4, sensor=SENSOR)
+    envs = [PistonEnv(cfg), gym.make("Piston-v0", scenario="drift", photon_flux=2e4, sensor=SENSOR).unwrapped,
+            PistonEnv(EnvConfig(sensor=SENSOR), scenario="drift", photon_flux=2e4)]
+    actions = np.random.default_rng(1).uniform(-1, 1, (200, 1)).astype(np.float32)
+    runs = []
+    for env in envs:
+        assert env.config == cfg
+        env.reset(seed=5)
+        runs.append(np.array([env.step(a)[0] for a in actions]))
+    assert np.array_equal(runs[0], runs[1]) and np.array_equal(runs[0], runs[2])
+    venv = PistonVectorEnv(2, config=cfg)
+    assert venv.config == cfg
+
+
+def test_unknown_keywords_and_a_wrong_config_are_refused() -> None:
+    with pytest.raises(TypeError, match=r"unknown environment arguments \['colour'\]: the fields are"):
+        PistonEnv(colour="red", sensor=SENSOR)
+    with pytest.raises(TypeError, match="config must be an EnvConfig or None, got str"):
+        PistonEnv("static")  # type: ignore[arg-type]
+
+
+def test_the_plant_record_is_published_frozen_and_mirrored_by_the_env() -> None:
+    env = gym.make("Piston-v0", sensor=SENSOR, frame_rate_hz=500.0).unwrapped
+    spec = env.plant
+    assert isinstance(spec, PlantSpec) and spec.frame_rate_hz == 500.0 and spec.frame_period_s == 2e-3
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        spec.photon_flux = 1.0  # type: ignore[misc]
+    for name in ("wavelength_m", "max_step_m", "latency_frames", "n_regions", "command_index", "dark_signal"):
+        assert getattr(env, name) == getattr(spec, name), name
+    assert env.calibration is spec.calibration and spec.calibration.a.shape == (spec.n_regions,)
+    with pytest.raises(AttributeError, match="no attribute 'nonsense'"):
+        env.nonsense  # noqa: B018
