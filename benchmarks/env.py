@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 from gymnasium.envs.classic_control.cartpole import CartPoleEnv, CartPoleVectorEnv
 
-from phasing_env import PistonEnv, PistonVectorEnv
+from phasing_env import EnvConfig, PistonEnv, PistonVectorEnv
 
 from .timing import Record, median_spread, paired
 
@@ -96,7 +96,6 @@ def calibration(sensor: Path | None, repeats: int) -> Record:
     """What an environment pays once per process for its sensor: the nominal calibration and the default
     pool of aberration realisations (two network passes each), in the sensor's own optical model,
     against the same layers in the paper's point model."""
-    import inspect
     from dataclasses import replace
 
     from odnn.sensor import PistonSensor
@@ -107,9 +106,8 @@ def calibration(sensor: Path | None, repeats: int) -> Record:
 
     network = load_network(sensor)
     point = network.clone(replace(network.config, pixels="point", subpixels=1))
-    defaults = inspect.signature(PistonEnv).parameters  # the environment's own defaults
-    size, rms, seed = (defaults[k].default for k in ("aberration_pool_size", "aberration_rms_waves",
-                                                     "aberration_pool_seed"))
+    d = EnvConfig()  # the environment's own defaults
+    size, rms, seed = d.aberration_pool_size, d.aberration_rms_waves, d.aberration_pool_seed
 
     def calibrate(net: object) -> None:
         SensorModel(PistonSensor(net)).pool(rms, size, seed)

@@ -151,3 +151,12 @@ def test_python_m_benchmarks_maps_sections_to_piston_bench() -> None:
     assert bench_argv([]) == ["bench"]
     assert bench_argv(["env", "optics", "--quick"]) == ["bench", "--sections", "env,optics", "--quick"]
     assert bench_argv(["--json", "x.json"]) == ["bench", "--json", "x.json"]
+
+
+def test_env_calibration_figure_runs_on_a_shipped_sensor() -> None:
+    from benchmarks.env import calibration
+    from odnn.sensor_io import resolve_sensor
+
+    record = calibration(resolve_sensor("paper-model"), 1)
+    assert record.section == "env" and record.unit == "s" and record.value > 0
+    assert record.ratio is not None and record.ratio > 0 and record.params == {"pool": 8}
