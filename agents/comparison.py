@@ -128,8 +128,8 @@ def compare(
 
 def format_table(result: CompareResult) -> str:
     """The results as a plain-text table, one block per scenario."""
-    header = (f"{'controller':<11} {'RMS waves':>10} {'RMS nm':>8} {'Strehl':>7} {'t_lock ms':>9} "
-              f"{'locked':>7} {'LoL':>4} {'us/step':>8}")
+    header = (f"{'controller':<11} {'RMS waves':>10} {'RMS nm':>8} {'steady':>8} {'Strehl':>7} {'acq ms':>7} "
+              f"{'locked':>7} {'jumps':>5} {'LoL':>4} {'sat':>5} {'stroke':>6} {'us/step':>8}")
     lines = []
     scenarios = list(next(iter(result.results.values())).keys()) if result.results else []
     for scenario in scenarios:
@@ -137,9 +137,11 @@ def format_table(result: CompareResult) -> str:
         lines.append(header)
         for name, per in result.results.items():
             m = per[scenario]
-            lines.append(f"{name:<11} {m['residual_rms_waves']:>10.4f} {m['residual_rms_nm']:>8.2f} "
-                         f"{m['strehl_mean']:>7.4f} {m['time_to_lock_s'] * 1e3:>9.1f} "
-                         f"{m['locked_fraction']:>7.3f} {m['loss_of_lock_events']:>4d} "
+            steady = "-" if m["steady_rms_waves"] is None else f"{m['steady_rms_waves']:.4f}"
+            lines.append(f"{name:<11} {m['residual_rms_waves']:>10.4f} {m['residual_rms_nm']:>8.2f} {steady:>8} "
+                         f"{m['strehl_mean']:>7.4f} {m['acquisition_s'] * 1e3:>7.1f} "
+                         f"{m['locked_fraction']:>7.3f} {m['fringe_jumps']:>5d} {m['loss_of_lock_events']:>4d} "
+                         f"{m['saturated_frames']:>5d} {m['stroke_limited_frames']:>6d} "
                          f"{m['compute_us_per_step']:>8.1f}")
         lines.append("")
     s = result.settings

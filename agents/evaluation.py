@@ -4,17 +4,26 @@ Episodes are seeded ``seed, seed + 1, ...``: the disturbance does not depend on 
 every controller evaluated with the same seed meets the same disturbances and noise draws
 (common random numbers make differences between controllers meaningful with few episodes).
 
-Metrics, over all frames of all episodes (the residual after each step, in waves of the
-environment's wavelength; never wrapped, so a loop that slips by a wave keeps a residual near one
-wave and is not hidden):
+Metrics, over all frames of all episodes (the residual ``r`` after each step, in waves of the
+environment's wavelength). A frame is *locked* when the residual is within ``lambda / 20`` of a
+fringe, ``|r - k| < 0.05`` with ``k`` the nearest integer (the fringe order): a loop settled one
+fringe off is locked on fringe ``k``, which a single-wavelength sensor cannot tell from fringe 0.
 
-* ``residual_rms_waves`` / ``residual_rms_nm``: root mean square of the true residual;
+* ``residual_rms_waves`` / ``residual_rms_nm``: root mean square of the true residual, never
+  wrapped (a loop that slips by a wave keeps a residual near one wave and is not hidden);
+* ``steady_rms_waves``: RMS of ``r - k`` over the frames from each episode's first lock on (the
+  loop's performance once acquired; None when no episode locked);
+* ``phase_rms_waves``: RMS of ``r - k`` over all frames (the residual to the nearest fringe);
 * ``strehl_mean``: mean of the two-aperture Strehl proxy ``cos^2(pi r / lambda)`` (the reward);
-* ``time_to_lock_s``: mean over episodes of the time of the first frame with
-  ``|r| < lambda / 20``; an episode that never locks counts as its full duration;
-* ``locked_fraction``: fraction of frames with ``|r| < lambda / 20``;
+* ``acquisition_s``: mean over episodes of the time of the first locked frame; an episode that
+  never locks counts as its full duration;
+* ``locked_fraction``: fraction of locked frames;
+* ``fringe_jumps``: changes of the fringe order between consecutive locked frames, summed over
+  episodes;
 * ``loss_of_lock_events``: number of times ``|r|`` went above ``lambda / 2`` (rising edges of the
   environment's ``loss_of_lock`` flag, the first frame included), summed over episodes;
+* ``saturated_frames`` / ``stroke_limited_frames``: frames in which a photodiode reached the ADC's
+  full scale / the command was clipped at the stroke limit (the environment's ``info``), summed;
 * ``compute_us_per_step``: mean wall time of ``predict`` per step, microseconds.
 """
 
@@ -31,11 +40,12 @@ from odnn.checks import require_int
 
 from .base import PolicyPredictor
 
-#: A frame counts as locked when ``|residual| < LOCK_THRESHOLD_WAVES`` (lambda / 20).
+#: A frame counts as locked when the residual is within ``LOCK_THRESHOLD_WAVES`` (lambda / 20) of a fringe.
 LOCK_THRESHOLD_WAVES = 0.05
 #: The metric keys of :func:`evaluate`, in the order the report tables them.
-METRIC_KEYS = ("residual_rms_waves", "residual_rms_nm", "strehl_mean", "time_to_lock_s", "locked_fraction",
-               "loss_of_lock_events", "compute_us_per_step")
+METRIC_KEYS = ("residual_rms_waves", "residual_rms_nm", "steady_rms_waves", "phase_rms_waves", "strehl_mean",
+               "acquisition_s", "locked_fraction", "fringe_jumps", "loss_of_lock_events", "saturated_frames",
+               "stroke_limited_frames", "compute_us_per_step")
 
 
 @dataclass(frozen=True)
@@ -49,6 +59,8 @@ class Episode:
         estimate_waves: The controller's residual estimate behind each action (NaN if it has none).
         reward: Reward (Strehl proxy).
         loss_of_lock: Whether ``|residual| > lambda / 2``.
+        saturated: Whether a photodiode reached the ADC's full scale.
+        stroke_limited: Whether the command was clipped at the stroke limit.
         compute_s: Wall time of each ``predict``.
         env_step_s: Wall time of each ``env.step`` it drove.
         initial_residual_waves: Residual of the first observation's frame.
@@ -63,6 +75,8 @@ class Episode:
     estimate_waves: np.ndarray
     reward: np.ndarray
     loss_of_lock: np.ndarray
+    saturated: np.ndarray
+    stroke_limited: np.ndarray
     compute_s: np.ndarray
     env_step_s: np.ndarray
     initial_residual_waves: float
@@ -91,7 +105,7 @@ def rollout(controller: PolicyPredictor, env: gym.Env, seed: int | None = None, 
     initial = float(info["residual_waves"])
     initial_lost = bool(info["loss_of_lock"])
     rows: dict[str, list[float]] = {k: [] for k in ("residual", "disturbance", "command", "estimate", "reward",
-                                                     "lost", "compute", "env_step")}
+                                                     "lost", "saturated", "stroke", "compute", "env_step")}
     state = None
     start = np.ones((1,), dtype=bool)
     clock = time.perf_counter
@@ -109,11 +123,15 @@ def rollout(controller: PolicyPredictor, env: gym.Env, seed: int | None = None, 
         rows["command"].append(info["command_m"] / wavelength)
         rows["reward"].append(reward)
         rows["lost"].append(info["loss_of_lock"])
+        rows["saturated"].append(info["saturated"])
+        rows["stroke"].append(info["stroke_limited"])
         if terminated or truncated:
             break
-    arr = {k: np.asarray(v, dtype=bool if k == "lost" else np.float64) for k, v in rows.items()}
+    flags = ("lost", "saturated", "stroke")
+    arr = {k: np.asarray(v, dtype=bool if k in flags else np.float64) for k, v in rows.items()}
     return Episode(arr["residual"], arr["disturbance"], arr["command"], arr["estimate"], arr["reward"], arr["lost"],
-                   arr["compute"], arr["env_step"], initial, initial_lost, float(u.frame_period_s), wavelength)
+                   arr["saturated"], arr["stroke"], arr["compute"], arr["env_step"], initial, initial_lost,
+                   float(u.frame_period_s), wavelength)
 
 
 def rollouts(controller: PolicyPredictor, env: gym.Env, episodes: int, seed: int = 0, options: dict | None = None
@@ -123,30 +141,41 @@ def rollouts(controller: PolicyPredictor, env: gym.Env, episodes: int, seed: int
     return [rollout(controller, env, seed + i, options) for i in range(int(episodes))]
 
 
+def _rms(x: np.ndarray) -> float | None:
+    return float(np.sqrt(np.mean(x**2))) if x.size else None
+
+
 def metrics(episodes: list[Episode]) -> dict[str, float | int | None]:
     """The metrics of the module docstring over ``episodes``."""
     if not episodes:
         raise ValueError("metrics need at least one episode")
     residual = np.concatenate([e.residual_waves for e in episodes])
-    reward = np.concatenate([e.reward for e in episodes])
-    compute = np.concatenate([e.compute_s for e in episodes])
-    locked = np.abs(residual) < LOCK_THRESHOLD_WAVES
-    lock_times = []
-    events = 0
+    phase = residual - np.rint(residual)  # to the nearest fringe
+    lock_times, steady, jumps, events = [], [], 0, 0
     for e in episodes:
-        hits = np.flatnonzero(np.abs(e.residual_waves) < LOCK_THRESHOLD_WAVES)
+        order = np.rint(e.residual_waves)
+        locked = np.abs(e.residual_waves - order) < LOCK_THRESHOLD_WAVES
+        hits = np.flatnonzero(locked)
         lock_times.append(e.time_s[hits[0]] if hits.size else e.time_s[-1])
+        if hits.size:
+            steady.append(e.residual_waves[hits[0]:] - order[hits[0]:])
+            jumps += int(np.count_nonzero(np.diff(order[hits]) != 0))
         lost = np.concatenate([[e.initial_loss_of_lock], e.loss_of_lock])
         events += int(lost[0]) + int(np.count_nonzero(lost[1:] & ~lost[:-1]))
-    rms = float(np.sqrt(np.mean(residual**2)))
+    rms = _rms(residual)
     return {
         "residual_rms_waves": rms,
         "residual_rms_nm": rms * episodes[0].wavelength_m * 1e9,
-        "strehl_mean": float(reward.mean()),
-        "time_to_lock_s": float(np.mean(lock_times)),
-        "locked_fraction": float(locked.mean()),
+        "steady_rms_waves": _rms(np.concatenate(steady)) if steady else None,
+        "phase_rms_waves": _rms(phase),
+        "strehl_mean": float(np.concatenate([e.reward for e in episodes]).mean()),
+        "acquisition_s": float(np.mean(lock_times)),
+        "locked_fraction": float((np.abs(phase) < LOCK_THRESHOLD_WAVES).mean()),
+        "fringe_jumps": jumps,
         "loss_of_lock_events": events,
-        "compute_us_per_step": float(compute.mean() * 1e6),
+        "saturated_frames": int(sum(np.count_nonzero(e.saturated) for e in episodes)),
+        "stroke_limited_frames": int(sum(np.count_nonzero(e.stroke_limited) for e in episodes)),
+        "compute_us_per_step": float(np.concatenate([e.compute_s for e in episodes]).mean() * 1e6),
     }
 
 

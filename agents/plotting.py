@@ -57,11 +57,19 @@ def comparison_figure(results: Mapping[str, Mapping[str, Mapping]], traces: Mapp
             ax.legend(fontsize=7, ncol=2)
     table_ax = fig.add_subplot(grid[rows - 1, :])
     table_ax.axis("off")
-    cells = [[f"{results[c][s]['residual_rms_waves']:.4f} ({results[c][s]['residual_rms_nm']:.1f} nm)"
-              for s in scenarios] for c in controllers]
+    def cell(m: dict) -> str:
+        steady = "-" if m.get("steady_rms_waves") is None else f"{m['steady_rms_waves']:.4f}"
+        limits = f"; sat {m['saturated_frames']}, stroke {m['stroke_limited_frames']}" if (
+            m.get("saturated_frames") or m.get("stroke_limited_frames")) else ""
+        return (f"{m['residual_rms_waves']:.4f} ({m['residual_rms_nm']:.1f} nm), steady {steady}, "
+                f"jumps {m.get('fringe_jumps', 0)}{limits}")
+
+    cells = [[cell(results[c][s]) for s in scenarios] for c in controllers]
     table = table_ax.table(cellText=cells, rowLabels=controllers, colLabels=scenarios, loc="center")
+    table.auto_set_font_size(False)
+    table.set_fontsize(6)
     table.scale(1, 1.3)
-    table_ax.set_title("residual RMS, waves (nm)")
+    table_ax.set_title("residual RMS, waves (nm); steady-state RMS to the fringe after the first lock; fringe jumps")
     return fig
 
 

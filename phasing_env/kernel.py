@@ -76,7 +76,7 @@ class PistonKernel:
 
     The state of the last frame is read through properties (``(n,)`` arrays, valid until the next
     call): ``command_m``, ``mirror_m``, ``residual_m``, ``disturbance_m``, ``loss_of_lock``,
-    ``counts_e`` (``(n, K)``) and ``steps``.
+    ``saturated``, ``stroke_limited``, ``counts_e`` (``(n, K)``) and ``steps``.
 
     Attributes:
         aberration_index: ``(n,)`` pool index of each episode's aberration (-1: fresh draw).
@@ -104,6 +104,7 @@ class PistonKernel:
         self.psi = z(n)  # residual phase pi r / lambda at the end of the last frame
         self._counts_e: np.ndarray | None = z((n, k))
         self._lost = np.zeros(n, dtype=bool)
+        self._saturated = np.zeros(n, dtype=bool)
         self.frames = 0  # step calls so far; an episode's steps are counted from its start
         self._episode_start = np.zeros(n, dtype=np.int64)
         self.aberration_index = np.full(n, -1, dtype=np.int64)
@@ -250,10 +251,11 @@ class PistonKernel:
             terminated[reset_idx] = False
         return obs, reward, terminated
 
-    def set_state(self, command: float, mirror: float, residual: float, psi: float, lost: bool) -> None:
+    def set_state(self, command: float, mirror: float, residual: float, psi: float, lost: bool,
+                  saturated: bool) -> None:
         """Write environment 0's state (the scalar path's frame) into the state arrays."""
-        self._command[0], self._mirror[0], self._residual[0], self.psi[0], self._lost[0] = (command, mirror, residual,
-                                                                                            psi, lost)
+        self._command[0], self._mirror[0], self._residual[0], self.psi[0] = command, mirror, residual, psi
+        self._lost[0], self._saturated[0] = lost, saturated
 
     def _exposure(self, psi0: np.ndarray, psi1: np.ndarray, idx: np.ndarray | None) -> np.ndarray:
         """Expected photoelectrons ``(n, K)`` of a frame whose residual phase ``pi r / lambda``
@@ -288,13 +290,14 @@ class PistonKernel:
             counts = poisson_counts(mean, w, t0, t1, t2)
         dn_clip, obs_scale = (self.dn_clip, self.obs_scale) if idx is None else (self.dn_clip[idx], self.obs_scale[idx])
         obs = np.empty((counts.shape[0], self.obs_dim), dtype=np.float32)
-        read_out(counts, read, pd, dn_clip, obs_scale, obs[:, :self.n_regions])
+        saturated = read_out(counts, read, pd, dn_clip, obs_scale, obs[:, :self.n_regions])
         if self.settings.observe_command:
             obs[:, self.n_regions] = action
         if idx is None:
-            self._counts_e = counts
+            self._counts_e, self._saturated = counts, saturated
         else:
             self.counts_e[idx] = counts
+            self.saturated[idx] = saturated
         return obs
 
     # ------------------------------------------------------------------ state of the last frame
@@ -321,6 +324,17 @@ class PistonKernel:
         """``(n,)`` whether ``|residual| > lambda / 2`` at the end of the last frame."""
         self.scalar.publish()
         return self._lost
+
+    @property
+    def saturated(self) -> np.ndarray:
+        """``(n,)`` whether a photodiode reached the ADC's full scale in the last frame."""
+        self.scalar.publish()
+        return self._saturated
+
+    @property
+    def stroke_limited(self) -> np.ndarray:
+        """``(n,)`` whether the last command was clipped at the stroke limit (a new array)."""
+        return np.abs(self.command_m) >= self.act.stroke
 
     @property
     def counts_e(self) -> np.ndarray:

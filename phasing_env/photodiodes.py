@@ -279,11 +279,14 @@ class NoiseBlock:
 
 
 def read_out(counts: np.ndarray, read_e: np.ndarray, pd: PhotodiodeConfig, dn_clip: np.ndarray,
-             obs_scale: np.ndarray, out: np.ndarray) -> None:
+             obs_scale: np.ndarray, out: np.ndarray) -> np.ndarray:
     """Read noise, ADC and normalisation of photoelectron counts ``(m, K)`` into ``out`` ``(m, K)``
-    float32: ``clip(round((counts + read) / gain), 0, dn_clip) * obs_scale``."""
+    float32: ``clip(round((counts + read) / gain), 0, dn_clip) * obs_scale``. Returns ``(m,)``:
+    whether any photodiode reached the ADC's full scale (``2**adc_bits - 1`` DN, saturation)."""
     electrons = counts + read_e if pd.read_noise_e else counts
     dn = np.rint(electrons * (1.0 / pd.gain_e_per_dn) if pd.gain_e_per_dn != 1.0 else electrons)
+    saturated = (dn >= pd.max_dn).any(axis=1)
     np.maximum(dn, 0.0, out=dn)
     np.minimum(dn, dn_clip, out=dn)
     np.multiply(dn, obs_scale, out=out)
+    return saturated

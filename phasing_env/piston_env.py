@@ -99,9 +99,12 @@ class PistonEnv(PlantAttributes, gym.Env[np.ndarray, np.ndarray]):
     ## Information
 
     ``info`` of ``reset`` and ``step``: ``residual_m`` and ``residual_waves`` (true residual),
+    ``fringe_order`` (the integer ``k`` nearest to ``r / lambda``: the fringe the loop sits on),
     ``disturbance_m``, ``actuator_m`` (mirror position), ``command_m`` (commanded position after
     the stroke clip), ``photon_counts`` (``(10,)`` photoelectrons of the frame before read noise),
-    ``loss_of_lock`` (bool), ``aberration_index`` (pool index of the episode's aberrations).
+    ``loss_of_lock`` (bool), ``saturated`` (a photodiode reached the ADC's full scale this frame),
+    ``stroke_limited`` (the command was clipped at the stroke limit), ``aberration_index`` (pool
+    index of the episode's aberrations).
 
     ## Arguments
 
@@ -180,6 +183,7 @@ class PistonEnv(PlantAttributes, gym.Env[np.ndarray, np.ndarray]):
         self.kernel = make_kernel(self._setup, 1)
         self._ready = False
         self._wave_per_m = 1.0 / self.wavelength_m
+        self._stroke_m = self.config.actuator.stroke_limit_m
         self._trace: deque[float] = deque(maxlen=TRACE_FRAMES)
         self._last_obs: np.ndarray | None = None
 
@@ -195,7 +199,8 @@ class PistonEnv(PlantAttributes, gym.Env[np.ndarray, np.ndarray]):
         self._ready = True
         self._trace.clear()
         return obs, self._finish(obs, k.residual_m.item(0), k.disturbance_m.item(0), k.mirror_m.item(0),
-                                 k.command_m.item(0), k.counts_e[0].tolist(), k.loss_of_lock.item(0))
+                                 k.command_m.item(0), k.counts_e[0].tolist(), k.loss_of_lock.item(0),
+                                 k.saturated.item(0))
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if not self._ready:
@@ -204,20 +209,24 @@ class PistonEnv(PlantAttributes, gym.Env[np.ndarray, np.ndarray]):
         return obs, reward, terminated, False, self._finish(obs, *frame)
 
     def _finish(self, obs: np.ndarray, residual: float, disturbance: float, mirror: float, command: float,
-                counts: list[float], lost: bool) -> dict[str, Any]:
+                counts: list[float], lost: bool, saturated: bool) -> dict[str, Any]:
         """The info dict of the frame just made (and the render trace)."""
+        waves = residual * self._wave_per_m
         info = {
             "residual_m": residual,
-            "residual_waves": residual * self._wave_per_m,
+            "residual_waves": waves,
+            "fringe_order": round(waves),
             "disturbance_m": disturbance,
             "actuator_m": mirror,
             "command_m": command,
             "photon_counts": np.array(counts, dtype=np.float64),
             "loss_of_lock": lost,
+            "saturated": saturated,
+            "stroke_limited": abs(command) >= self._stroke_m,
             "aberration_index": self.kernel.aberration_index.item(0),
         }
         if self.render_mode is not None:
-            self._trace.append(residual * self._wave_per_m)
+            self._trace.append(waves)
             self._last_obs = obs
         return info
 

@@ -57,7 +57,8 @@ class ScalarPath:
         self.kernel = kernel
         self.ready = False
         self.counts: list[float] = []
-        self.pending: tuple[float, float, float, float, bool] | None = None  # command, mirror, residual, psi, lost
+        #: command, mirror, residual, psi, loss of lock, saturation of the frame not yet published.
+        self.pending: tuple[float, float, float, float, bool, bool] | None = None
         self._block: tuple[list[list[float]], ...] | None = None
         self._episode: tuple[list[float], list[float], list[float], float, float] | None = None
 
@@ -76,7 +77,7 @@ class ScalarPath:
             self.kernel.set_state(*self.pending)
             self.pending = None
 
-    def step(self, action: float) -> tuple[np.ndarray, float, bool, tuple[float, float, float, float, list, bool]]:
+    def step(self, action: float) -> tuple[np.ndarray, float, bool, tuple]:
         """:meth:`PistonKernel.step <phasing_env.kernel.PistonKernel.step>` of the only environment,
         on floats where :attr:`ready`, else through the batched path.
 
@@ -86,13 +87,14 @@ class ScalarPath:
         Returns:
             The observation ``(obs_dim,)`` float32 (a new array), the reward, the termination, and
             the frame's residual, disturbance, mirror position, command (metres), photoelectron
-            counts (a list of ``K``) and loss of lock.
+            counts (a list of ``K``), loss of lock and saturation.
         """
         kern = self.kernel
         if not self.ready:
             obs, reward, terminated = kern.step(np.array([action]))
             frame = (kern.residual_m.item(0), kern.disturbance_m.item(0), kern.mirror_m.item(0),
-                     kern.command_m.item(0), kern.counts_e[0].tolist(), kern.loss_of_lock.item(0))
+                     kern.command_m.item(0), kern.counts_e[0].tolist(), kern.loss_of_lock.item(0),
+                     kern.saturated.item(0))
             return obs[0], reward.item(0), terminated.item(0), frame
         row = kern.row + 1
         if row == len(kern.disturbance.values) or not kern.block_valid:
@@ -106,7 +108,7 @@ class ScalarPath:
         # 1. Actuator.
         k = kern.act
         if self.pending is not None:
-            command, mirror, _, psi0, _ = self.pending
+            command, mirror, _, psi0, _, _ = self.pending
         else:
             command, mirror, psi0 = kern.command_m.item(0), kern.mirror_m.item(0), kern.psi.item(0)
         command = max(min(command + action * k.max_step, k.stroke), -k.stroke)
@@ -135,6 +137,7 @@ class ScalarPath:
         obs = []
         sqrt, floor = math.sqrt, math.floor
         inv_gain = 1.0 / pd.gain_e_per_dn
+        max_dn, saturated = pd.max_dn, False
         if self._block is None:
             self._block = kern.noise.first_env_rows()
         block = self._block
@@ -149,7 +152,12 @@ class ScalarPath:
                     n_e = 0
                 counts.append(n_e)
                 dn = round(n_e + re)
-                obs.append((0 if dn < 0 else dn_clip if dn > dn_clip else dn) * scale)
+                if dn >= dn_clip:  # dn_clip <= the ADC's full scale: saturation is only possible here
+                    saturated = saturated or dn >= max_dn
+                    dn = dn_clip
+                elif dn < 0:
+                    dn = 0
+                obs.append(dn * scale)
         else:
             for al, b, c, wk, s0, s1, s2, re in terms:
                 n_e = mean = b * fr + al + c * fi
@@ -161,14 +169,19 @@ class ScalarPath:
                 counts.append(n_e)
                 electrons = n_e + re if pd.read_noise_e else n_e
                 dn = round(electrons * inv_gain if inv_gain != 1.0 else electrons)
-                obs.append((0 if dn < 0 else dn_clip if dn > dn_clip else dn) * scale)
+                if dn >= dn_clip:
+                    saturated = saturated or dn >= max_dn
+                    dn = dn_clip
+                elif dn < 0:
+                    dn = 0
+                obs.append(dn * scale)
         if kern.settings.observe_command:
             obs.append(action)
         # 5. Reward and loss of lock.
         strehl = math.cos(psi)
         lost = abs(psi) > _HALF_PI
-        self.pending = (command, mirror, residual, psi, lost)
+        self.pending = (command, mirror, residual, psi, lost, saturated)
         kern.counts_e, self.counts = None, counts
         kern.frames += 1
         return (np.array(obs, dtype=np.float32), strehl * strehl, lost and kern.settings.terminate_on_loss_of_lock,
-                (residual, disturbance, mirror, command, counts, lost))
+                (residual, disturbance, mirror, command, counts, lost, saturated))

@@ -18,8 +18,8 @@ from ._setup import PlantAttributes, load, make_kernel, plant_spec, reset_overri
 from .config import MAX_EPISODE_STEPS, EnvConfig
 from .rendering import TRACE_FRAMES, compose_frame
 
-_INFO_KEYS = ("residual_m", "residual_waves", "disturbance_m", "actuator_m", "command_m", "photon_counts",
-              "loss_of_lock", "aberration_index")
+_INFO_KEYS = ("residual_m", "residual_waves", "fringe_order", "disturbance_m", "actuator_m", "command_m",
+              "photon_counts", "loss_of_lock", "saturated", "stroke_limited", "aberration_index")
 
 
 class PistonVectorEnv(PlantAttributes, VectorEnv):
@@ -162,14 +162,18 @@ class PistonVectorEnv(PlantAttributes, VectorEnv):
     def _info(self, obs: np.ndarray) -> dict[str, Any]:
         k = self.kernel
         residual = k.residual_m.copy()
+        waves = residual * self._wave_per_m
         info = {
             "residual_m": residual,
-            "residual_waves": residual * self._wave_per_m,
+            "residual_waves": waves,
+            "fringe_order": np.rint(waves).astype(np.int64),
             "disturbance_m": k.disturbance_m.copy(),
             "actuator_m": k.mirror_m.copy(),
             "command_m": k.command_m.copy(),
             "photon_counts": k.counts_e.copy(),
             "loss_of_lock": k.loss_of_lock.copy(),
+            "saturated": k.saturated.copy(),
+            "stroke_limited": k.stroke_limited,
             "aberration_index": k.aberration_index.copy(),
         }
         info.update(self._info_masks)

@@ -100,8 +100,8 @@ def test_controller_attributes(env: PistonEnv) -> None:
 
 def test_info_keys_and_reward_is_the_strehl_proxy(env: PistonEnv) -> None:
     _, info = env.reset(seed=4)
-    keys = {"residual_m", "residual_waves", "disturbance_m", "actuator_m", "command_m", "photon_counts",
-            "loss_of_lock", "aberration_index"}
+    keys = {"residual_m", "residual_waves", "fringe_order", "disturbance_m", "actuator_m", "command_m",
+            "photon_counts", "loss_of_lock", "saturated", "stroke_limited", "aberration_index"}
     assert set(info) == keys
     for _ in range(30):
         _, reward, _, _, info = env.step(np.array([0.3], dtype=np.float32))
@@ -110,6 +110,22 @@ def test_info_keys_and_reward_is_the_strehl_proxy(env: PistonEnv) -> None:
         assert info["residual_m"] == pytest.approx(info["disturbance_m"] - info["actuator_m"], abs=1e-18)
         assert info["residual_waves"] == pytest.approx(info["residual_m"] / env.wavelength_m)
         assert info["photon_counts"].shape == (10,) and isinstance(info["loss_of_lock"], bool)
+        assert info["fringe_order"] == round(info["residual_waves"]) and isinstance(info["fringe_order"], int)
+        assert info["saturated"] is False and info["stroke_limited"] is False  # the default flux and stroke
+
+
+def test_info_says_when_the_adc_saturates_and_the_stroke_clips() -> None:
+    bright = gym.make("Piston-v0", sensor=SENSOR, photon_flux=1e7, scenario="static").unwrapped  # > 65535 e-
+    _, info = bright.reset(seed=2)
+    full_scale = bright.photodiodes.full_scale_e
+    assert info["saturated"] is True and info["photon_counts"].max() > full_scale
+    env = gym.make("Piston-v0", sensor=SENSOR, scenario="static", actuator={"stroke_limit_m": 1.5e-7}).unwrapped
+    env.reset(seed=2)
+    limited = [env.step(np.array([1.0], dtype=np.float32))[4]["stroke_limited"] for _ in range(4)]
+    assert limited == [False, False, True, True]  # 60 nm per step against a 150 nm stroke
+    venv = PistonVectorEnv(num_envs=2, sensor=SENSOR, photon_flux=1e7, scenario="static")
+    _, vinfo = venv.reset(seed=2)
+    assert vinfo["saturated"].dtype == bool and vinfo["saturated"].all() and vinfo["_saturated"].all()
 
 
 def test_reset_options_override_scenario_and_flux_for_one_episode(env: PistonEnv) -> None:

@@ -93,7 +93,7 @@ def run_single_and_vector(n: int, steps: int, max_steps: int, seed: int, actions
             assert (reward, term, trunc) == (v_reward[i], v_term[i], v_trunc[i]), (t, i)
             for key in ("residual_m", "disturbance_m", "actuator_m", "command_m"):  # bytes: the sign of zero too
                 assert np.float64(info[key]).tobytes() == np.float64(v_info[key][i]).tobytes(), (t, i, key)
-            for key in ("loss_of_lock", "aberration_index"):
+            for key in ("loss_of_lock", "aberration_index", "saturated", "stroke_limited", "fringe_order"):
                 assert info[key] == v_info[key][i], (t, i, key)
             assert np.array_equal(info["photon_counts"], v_info["photon_counts"][i]), (t, i)
 
