@@ -48,7 +48,7 @@ import math
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
-from odnn.checks import require_in_range, require_int, require_positive, require_real_tuple
+from odnn.checks import require_bool, require_in_range, require_int, require_positive, require_real_tuple
 from odnn.telescope import TelescopeConfig
 
 #: The paper's wavelength; the presets are specified in waves of it and stored in metres.
@@ -78,6 +78,9 @@ class DisturbanceConfig:
         vibration_frequencies_hz: Frequency of each vibration line, hertz (same length).
         turbulence_rms_m: RMS of the atmospheric differential piston, metres (0 switches it off).
         turbulence_coherence_time_s: Lag at which its autocorrelation falls to ``1/e``, seconds.
+        allow_aliasing: Accept vibration lines at or above the loop's Nyquist frequency (half the
+            frame rate), which the frames sample at an alias (a 1010 Hz line at 1 kHz shows at
+            10 Hz); False (default) refuses them when the environment is built.
 
     Every size, and the drift rate, lies in ``[0, MAX_DISTURBANCE_M]`` (1 mm).
     """
@@ -89,6 +92,7 @@ class DisturbanceConfig:
     vibration_frequencies_hz: tuple[float, ...] = field(default=())
     turbulence_rms_m: float = 0.0
     turbulence_coherence_time_s: float = 0.05
+    allow_aliasing: bool = False
 
     def __post_init__(self) -> None:
         big = MAX_DISTURBANCE_M
@@ -114,6 +118,7 @@ class DisturbanceConfig:
         require_in_range("turbulence_rms_m", self.turbulence_rms_m, 0.0, big, "m", "pass an RMS in metres (0 for none)")
         require_positive("turbulence_coherence_time_s", self.turbulence_coherence_time_s, "s",
                          "pass the 1/e decorrelation time in seconds (the presets use 0.05)")
+        require_bool("allow_aliasing", self.allow_aliasing)
 
     @property
     def n_lines(self) -> int:
@@ -219,6 +224,16 @@ class FrameParameters:
 def frame_parameters(config: DisturbanceConfig, frame_rate_hz: float, block_rows: int) -> FrameParameters:
     """Discretise ``config`` at ``frame_rate_hz`` for blocks of ``block_rows`` frames."""
     period = 1.0 / frame_rate_hz
+    nyquist = 0.5 * frame_rate_hz
+    if not config.allow_aliasing:
+        for i, f in enumerate(config.vibration_frequencies_hz):
+            if f >= nyquist:
+                raise ValueError(
+                    f"vibration_frequencies_hz[{i}] must be < {nyquist:g} Hz (the Nyquist frequency at "
+                    f"frame_rate_hz = {frame_rate_hz:g}), got {f!r}; the frames would sample it at an alias "
+                    f"of {abs(f - frame_rate_hz * round(f / frame_rate_hz)):g} Hz: raise the frame rate, or set "
+                    "allow_aliasing=True if that is intended"
+                )
     tau_f = config.turbulence_coherence_time_s / _ONE_OVER_E_LAG
     if block_rows * period / tau_f > _MAX_BLOCK_EXPONENT:
         shortest = block_rows * period * _ONE_OVER_E_LAG / _MAX_BLOCK_EXPONENT

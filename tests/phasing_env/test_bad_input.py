@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import gymnasium as gym
@@ -163,3 +164,18 @@ def test_missing_or_corrupt_sensor_file_raises(tmp_path: Path) -> None:
     bad.write_bytes(b"not a torch file")
     with pytest.raises(SensorFileError, match="corrupt"):
         gym.make("Piston-v0", sensor=bad)
+
+
+def test_a_vibration_line_above_nyquist_is_refused_unless_aliasing_is_intended() -> None:
+    fast = DisturbanceConfig(vibration_amplitudes_m=(3e-8,), vibration_frequencies_hz=(1010.0,))
+    with pytest.raises(ValueError, match=r"must be < 500 Hz \(the Nyquist frequency at frame_rate_hz = 1000\), got "
+                                         r"1010\.0; the frames would sample it at an alias of 10 Hz"):
+        gym.make("Piston-v0", sensor=SENSOR, scenario=fast)
+    # Intended: the frames see the 10 Hz alias, sample for sample.
+    aliased = gym.make("Piston-v0", sensor=SENSOR, scenario=dataclasses.replace(fast, allow_aliasing=True))
+    slow = gym.make("Piston-v0", sensor=SENSOR, scenario=dataclasses.replace(fast, vibration_frequencies_hz=(10.0,)))
+    a = [aliased.reset(seed=3)[1]["disturbance_m"]] + [aliased.step(np.zeros(1, np.float32))[4]["disturbance_m"]
+                                                       for _ in range(300)]
+    b = [slow.reset(seed=3)[1]["disturbance_m"]] + [slow.step(np.zeros(1, np.float32))[4]["disturbance_m"]
+                                                    for _ in range(300)]
+    assert np.allclose(a, b, rtol=0, atol=1e-20) and np.ptp(a) > 3e-8
