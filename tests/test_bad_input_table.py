@@ -414,8 +414,10 @@ ENV_CASES: list[tuple[str, dict, type, str]] = [
     ("make", {"frame_rate_hz": math.nan}, ValueError, "frame_rate_hz must be finite, got nan"),
     ("env", {"frame_rate_hz": math.inf}, ValueError, "frame_rate_hz must be finite, got inf"),
     ("make", {"frame_rate_hz": "1kHz"}, TypeError, "frame_rate_hz must be a real number, got '1kHz'"),
-    ("make", {"frame_rate_hz": 1.0}, ValueError,
+    ("make", {"frame_rate_hz": 1.0, "scenario": "turbulence"}, ValueError,
      "turbulence_coherence_time_s must be >= 0.229 s at frame_rate_hz = 1.0, got 0.05"),
+    ("make", {"frame_rate_hz": 1.0}, ValueError,  # the mixed preset's 17 Hz line at a 1 Hz loop
+     "vibration_frequencies_hz[0] must be < 0.5 Hz (the Nyquist frequency at frame_rate_hz = 1), got 17.0"),
     ("vector", {"num_envs": 2, "frame_rate_hz": -1.0}, ValueError, "frame_rate_hz must be > 0 Hz, got -1.0"),
     # aberrations
     ("make", {"aberration_rms_waves": -0.01}, ValueError,
