@@ -7,10 +7,10 @@ and say so in the commit).
 
 A digest hashes the exact bytes of every observation, reward, termination, truncation, residual and
 photon count. The nominal calibration of the sensor comes from FFTs whose last bits depend on the
-machine's FFT and vector units, so the file also records a fingerprint of that calibration: on a
-machine with the same fingerprint the digests must match exactly; on another, the trajectories'
-sums must agree to ``SUM_RTOL`` (one photoelectron's flip of a floor over the whole run stays far
-inside it, a behaviour change does not).
+machine's FFT and vector units, so the file also records a fingerprint of that calibration and of
+numpy's vectorised functions: on a machine with the same fingerprint the digests must match
+exactly; on another, the trajectories' sums must agree to ``SUM_RTOL`` (one photoelectron's flip
+of a floor over the whole run stays far inside it, a behaviour change does not).
 """
 
 from __future__ import annotations
@@ -105,11 +105,18 @@ def run_case(name: str) -> dict[str, Any]:
 
 
 def calibration_fingerprint() -> str:
-    """Hash of the default sensor's nominal calibration on this machine."""
+    """Hash of what decides the last bits of a trajectory on this machine: the default sensor's
+    nominal calibration (torch FFTs) and numpy's vectorised transcendental functions in float64 and
+    float32 (their SIMD paths differ between CPUs), with the library versions."""
     cal = gym.make("Piston-v0").unwrapped.calibration
-    h = hashlib.sha256()
+    h = hashlib.sha256(f"numpy {np.__version__}".encode())
     for arr in (cal.a, cal.b, cal.c):
         h.update(np.ascontiguousarray(arr, dtype=np.float64).tobytes())
+    x = np.random.default_rng(0).uniform(-20.0, 20.0, 4099)
+    for dtype in (np.float64, np.float32):
+        v = x.astype(dtype)
+        for f in (np.sin, np.cos, np.exp, np.log1p, np.sqrt):
+            h.update(f(np.abs(v) if f in (np.log1p, np.sqrt) else v / 4).tobytes())
     return h.hexdigest()
 
 
