@@ -60,7 +60,8 @@ class EnvConfig:
     Attributes:
         scenario: A preset name (``static``, ``drift``, ``vibration``, ``turbulence``, ``mixed``)
             or a :class:`~phasing_env.disturbances.DisturbanceConfig`; stored resolved.
-        photon_flux: Photons per frame entering the network (>= 0).
+        photon_flux: Photons per frame entering the network (>= 0; default 1e5, or the result of
+            ``photon_rate_per_s``).
         sensor: A sensor file, a shipped sensor's name, a trained network or a
             :class:`~odnn.sensor.PistonSensor`; None: the shipped default.
         actuator: :class:`~phasing_env.actuator.ActuatorConfig` (or a dict of its fields, or None).
@@ -75,10 +76,14 @@ class EnvConfig:
         aberration_pool_seed: Seed of the pool.
         terminate_on_loss_of_lock: End the episode when ``|r| > lambda / 2``.
         telescope: The telescope the sensor must be built for (None: the paper's).
+        photon_rate_per_s: Alternatively, photons per second entering the network, as a star
+            delivers them: the flux per frame is then ``photon_rate_per_s / frame_rate_hz``, so a
+            faster loop gets fewer photons per frame (give one of the two; ``photon_flux`` holds the
+            result).
     """
 
     scenario: str | DisturbanceConfig = DEFAULT_SCENARIO
-    photon_flux: float = DEFAULT_PHOTON_FLUX
+    photon_flux: float | None = None
     sensor: SensorLike = None
     actuator: ActuatorConfig | Mapping | None = None
     photodiodes: PhotodiodeConfig | Mapping | None = None
@@ -90,15 +95,26 @@ class EnvConfig:
     aberration_pool_seed: int = 0
     terminate_on_loss_of_lock: bool = False
     telescope: TelescopeConfig | None = field(default=None)
+    photon_rate_per_s: float | None = None
 
     def __post_init__(self) -> None:
         put = object.__setattr__  # frozen: normalise the fields once, here
         put(self, "scenario", resolve_scenario(self.scenario))
-        put(self, "photon_flux", photon_flux_value(self.photon_flux))
-        put(self, "actuator", _sub_config("actuator", self.actuator, ActuatorConfig))
-        put(self, "photodiodes", _sub_config("photodiodes", self.photodiodes, PhotodiodeConfig))
         put(self, "frame_rate_hz", require_positive("frame_rate_hz", self.frame_rate_hz, "Hz",
                                                     "pass the loop rate in hertz (default 1000)"))
+        if self.photon_rate_per_s is not None:
+            if self.photon_flux is not None:
+                raise ValueError(f"photon_flux and photon_rate_per_s must not both be given, got {self.photon_flux!r} "
+                                 f"and {self.photon_rate_per_s!r}; give the flux per frame or the rate per second")
+            rate = require_non_negative("photon_rate_per_s", self.photon_rate_per_s, "photons per second",
+                                        "pass the photons entering the network per second")
+            put(self, "photon_rate_per_s", rate)
+            put(self, "photon_flux", rate / self.frame_rate_hz)
+        else:
+            put(self, "photon_flux", photon_flux_value(DEFAULT_PHOTON_FLUX if self.photon_flux is None
+                                                       else self.photon_flux))
+        put(self, "actuator", _sub_config("actuator", self.actuator, ActuatorConfig))
+        put(self, "photodiodes", _sub_config("photodiodes", self.photodiodes, PhotodiodeConfig))
         for name in ("brute_force", "observe_command", "terminate_on_loss_of_lock"):
             require_bool(name, getattr(self, name))
         rms = require_in_range("aberration_rms_waves", self.aberration_rms_waves, 0.0, 0.5, "waves",
@@ -131,5 +147,14 @@ class EnvConfig:
         return config.replace(**kwargs) if kwargs else config
 
     def replace(self, **changes: Any) -> EnvConfig:
-        """A copy with ``changes`` applied (validated again)."""
+        """A copy with ``changes`` applied (validated again). A configuration given as a photon rate
+        keeps its rate (the flux per frame follows a new frame rate) unless ``changes`` names
+        ``photon_flux``, which then replaces the rate."""
+        if self.photon_rate_per_s is not None and "photon_rate_per_s" not in changes:
+            if "photon_flux" in changes:
+                changes["photon_rate_per_s"] = None
+            else:
+                changes["photon_flux"] = None
+        elif "photon_rate_per_s" in changes and "photon_flux" not in changes:
+            changes["photon_flux"] = None
         return dataclasses.replace(self, **changes)

@@ -113,18 +113,20 @@ class PistonEnv(PlantAttributes, gym.Env[np.ndarray, np.ndarray]):
     fields, so ``gymnasium.make`` takes the fields by name:
 
     ```python
-    gymnasium.make("Piston-v0", scenario="mixed", photon_flux=1e5, sensor=None,
+    gymnasium.make("Piston-v0", scenario="mixed", photon_flux=None, sensor=None,
                    actuator=None, photodiodes=None, frame_rate_hz=1000.0, brute_force=False,
                    observe_command=True, aberration_rms_waves=0.05, aberration_pool_size=8,
                    aberration_pool_seed=0, terminate_on_loss_of_lock=False, telescope=None,
-                   render_mode=None)
+                   photon_rate_per_s=None, render_mode=None)
     ```
 
     * ``scenario``: a preset name (``static``, ``drift``, ``vibration``, ``turbulence``,
       ``mixed``) or a :class:`~phasing_env.disturbances.DisturbanceConfig`; the presets'
       definitions and open-loop RMS (0.231, 0.161, 0.038, 0.100 and 0.102 waves) are tabled in
       :mod:`phasing_env.disturbances`.
-    * ``photon_flux``: photons per frame entering the network (>= 0).
+    * ``photon_flux``: photons per frame entering the network (>= 0; None: 1e5), or
+      ``photon_rate_per_s``: photons per second (the flux per frame is then the rate over
+      ``frame_rate_hz``, so a faster loop gets fewer photons per frame).
     * ``sensor``: a sensor file, the name of a shipped one (``robust``, ``paper-model``), a trained
       :class:`~odnn.network.DiffractiveNetwork` or a :class:`~odnn.sensor.PistonSensor`; None loads
       the shipped default. It is read in the optical model it was trained in (square pixels for the

@@ -58,3 +58,20 @@ def test_the_plant_record_is_published_frozen_and_mirrored_by_the_env() -> None:
     assert env.calibration is spec.calibration and spec.calibration.a.shape == (spec.n_regions,)
     with pytest.raises(AttributeError, match="no attribute 'nonsense'"):
         env.nonsense  # noqa: B018
+
+
+def test_a_photon_rate_gives_fewer_photons_per_frame_at_a_faster_loop() -> None:
+    slow = EnvConfig(photon_rate_per_s=1e8, sensor=SENSOR)
+    assert slow.photon_flux == 1e5 and slow.photon_rate_per_s == 1e8
+    fast = slow.replace(frame_rate_hz=4000.0)  # the rate is kept, the flux per frame follows
+    assert fast.photon_flux == 2.5e4 and fast.photon_rate_per_s == 1e8
+    per_frame = slow.replace(photon_flux=3e4)  # a flux per frame replaces the rate
+    assert per_frame.photon_flux == 3e4 and per_frame.photon_rate_per_s is None
+    assert EnvConfig(photon_flux=3e4).replace(photon_rate_per_s=2e7).photon_flux == 2e4
+    env = gym.make("Piston-v0", sensor=SENSOR, photon_rate_per_s=1e8, frame_rate_hz=2000.0).unwrapped
+    assert env.photon_flux == env.plant.photon_flux == 5e4
+    both = r"photon_flux and photon_rate_per_s must not both be given, got 1000\.0 and 1000000\.0"
+    with pytest.raises(ValueError, match=both):
+        EnvConfig(photon_flux=1e3, photon_rate_per_s=1e6)
+    with pytest.raises(ValueError, match=r"photon_rate_per_s must be >= 0 photons per second, got -1\.0"):
+        EnvConfig(photon_rate_per_s=-1.0)
