@@ -376,7 +376,7 @@ ENV_CASES: list[tuple[str, dict, type, str]] = [
     ("env", {"photon_flux": math.nan}, ValueError, "photon_flux must be finite, got nan"),
     ("make", {"photon_flux": "1e5"}, TypeError, "photon_flux must be a real number, got '1e5' of type str"),
     ("make", {"photon_flux": True}, TypeError, "photon_flux must be a real number, got True of type bool"),
-    ("env", {"photon_flux": None}, TypeError, "photon_flux must be a real number, got None"),
+    ("env", {"photon_flux": [1e5]}, TypeError, "photon_flux must be a real number, got [100000.0] of type list"),
     ("vector", {"num_envs": 2, "photon_flux": -5.0}, ValueError,
      "photon_flux must be >= 0 photons per frame, got -5.0"),
     ("make_vec", {"num_envs": 2, "photon_flux": math.nan}, ValueError, "photon_flux must be finite, got nan"),
