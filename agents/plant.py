@@ -13,33 +13,25 @@ Units: the controllers work in waves (fractions of the wavelength) because the s
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import functools
+from dataclasses import dataclass, fields
 
 import gymnasium as gym
 import numpy as np
 
-from odnn.sensor import SensorResponse
 from phasing_env import PlantSpec
-from phasing_env.actuator import ActuatorConfig, advance, queued_drives
-from phasing_env.disturbances import DisturbanceConfig
+from phasing_env.actuator import advance, queued_drives
 
 
 @dataclass(frozen=True)
-class PlantModel:
-    """The plant as published by ``Piston-v0`` (``env.unwrapped.plant``), in the units controllers use.
-
-    Attributes:
-        spec: The environment's record (SI units).
-        max_step_waves: Actuator increment of a full action (``|a| = 1``) per frame, waves.
-    """
-
-    spec: PlantSpec
-    max_step_waves: float
+class PlantModel(PlantSpec):
+    """The plant as published by ``Piston-v0`` (``env.unwrapped.plant``, a :class:`~phasing_env.PlantSpec`,
+    whose fields and properties it has), with what controllers add in the units they use."""
 
     @classmethod
     def from_spec(cls, spec: PlantSpec) -> PlantModel:
         """The controllers' view of a plant record."""
-        return cls(spec, spec.max_step_m / spec.wavelength_m)
+        return cls(**{f.name: getattr(spec, f.name) for f in fields(spec)})
 
     @classmethod
     def from_env(cls, env: gym.Env) -> PlantModel:
@@ -52,70 +44,16 @@ class PlantModel:
             )
         return cls.from_spec(spec)
 
-    @property
-    def wavelength_m(self) -> float:
-        """Wavelength, metres."""
-        return self.spec.wavelength_m
-
-    @property
-    def frame_period_s(self) -> float:
-        """Duration of one frame, seconds."""
-        return self.spec.frame_period_s
-
-    @property
-    def frame_rate_hz(self) -> float:
-        """Loop rate, hertz."""
-        return self.spec.frame_rate_hz
-
-    @property
-    def latency_frames(self) -> int:
-        """Frames between a command and the mirror starting to follow it."""
-        return self.spec.latency_frames
-
-    @property
-    def actuator(self) -> ActuatorConfig:
-        """The actuator's config (stroke, DAC, lag)."""
-        return self.spec.actuator
-
-    @property
-    def calibration(self) -> SensorResponse:
-        """Nominal ``a, b, c`` ``(K,)`` of the sensor (fractions of the entering light)."""
-        return self.spec.calibration
-
-    @property
-    def dark_signal(self) -> float:
-        """Dark signal added to every expected reading (observation units)."""
-        return self.spec.dark_signal
-
-    @property
-    def n_regions(self) -> int:
-        """Number of photodiodes ``K``."""
-        return self.spec.n_regions
-
-    @property
-    def command_index(self) -> int | None:
-        """Index of the previous action in the observation, or None."""
-        return self.spec.command_index
-
-    @property
-    def photon_flux(self) -> float:
-        """Photons per frame entering the network (the environment's default)."""
-        return self.spec.photon_flux
-
-    @property
-    def scenario(self) -> DisturbanceConfig:
-        """The environment's default disturbance (a simulator setting: reading it makes an oracle)."""
-        return self.spec.scenario
+    @functools.cached_property  # read every frame
+    def max_step_waves(self) -> float:
+        """Actuator increment of a full action (``|a| = 1``) per frame, waves."""
+        return self.max_step_m / self.wavelength_m
 
     def expected_readings(self, phi_rad: float, contrast: float = 1.0, scale: float = 1.0) -> np.ndarray:
         """Expected observation ``(K,)`` at piston phase ``phi_rad``: ``scale (a + contrast (b cos
         + c sin)) + dark``; ``contrast`` is the fringe loss of motion within the frame."""
         cal = self.calibration
         return scale * (cal.a + contrast * (cal.b * np.cos(phi_rad) + cal.c * np.sin(phi_rad))) + self.dark_signal
-
-    def observation_variance(self, expected: np.ndarray) -> np.ndarray:
-        """Variance ``(K,)`` of the readings whose expectation is ``expected`` (the env's noise model)."""
-        return self.spec.observation_variance(expected)
 
 
 class ActuatorReplica:

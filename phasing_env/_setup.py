@@ -3,6 +3,7 @@ share: the loaded configuration, spaces, reset options and the plant record cont
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -119,7 +120,7 @@ class PlantSpec:
         """Index of the previous action in the observation (None when not observed)."""
         return self.n_regions if self.observe_command else None
 
-    @property
+    @functools.cached_property  # read by the controllers' measurement models every frame
     def dark_signal(self) -> float:
         """Dark electrons per frame in observation units (added to every expected reading), at the
         default ``photon_flux``; an episode whose flux a reset option overrides normalises by that

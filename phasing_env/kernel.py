@@ -71,7 +71,7 @@ class PistonKernel:
     Args:
         n: Number of environments.
         model: The sensor.
-        settings: The environment's configuration.
+        config: The environment's configuration.
         rngs: One generator per environment (replace them with :meth:`set_generators`).
 
     The state of the last frame is read through properties (``(n,)`` arrays, valid until the next
@@ -83,10 +83,10 @@ class PistonKernel:
         photon_flux: ``(n,)`` photons per frame of each episode.
     """
 
-    def __init__(self, n: int, model: SensorModel, settings: EnvConfig, rngs: list[np.random.Generator]) -> None:
+    def __init__(self, n: int, model: SensorModel, config: EnvConfig, rngs: list[np.random.Generator]) -> None:
         self.n = n
         self.model = model
-        self.settings = s = settings
+        self.config = s = config
         self.n_regions = k = model.n_regions
         self.obs_dim = k + (1 if s.observe_command else 0)
         self.wavelength_m = model.wavelength_m
@@ -159,7 +159,7 @@ class PistonKernel:
         self.scalar.publish()
         row = self.next_row() if advance else self.row
         idx = np.arange(self.n) if idx is None else idx
-        fp = frame_parameters(scenario, self.settings.frame_rate_hz, NOISE_BLOCK_FRAMES)
+        fp = frame_parameters(scenario, self.config.frame_rate_hz, NOISE_BLOCK_FRAMES)
         n_lines = len(fp.vib_amp_m)
         m = idx.size
         # Episode draws, environment by environment from its own generator.
@@ -192,7 +192,7 @@ class PistonKernel:
             r, ab = self.pool.response.rows(rows), self.pool.aberrations_m
             self.aberration_index[idx] = rows
         else:
-            fresh = self.model.fresh(self.settings.aberration_rms_waves, fresh_seeds)
+            fresh = self.model.fresh(self.config.aberration_rms_waves, fresh_seeds)
             r, ab, rows = fresh.response, fresh.aberrations_m, np.arange(idx.size)
             self.aberration_index[idx] = -1
         for j, i in enumerate(idx):
@@ -204,11 +204,11 @@ class PistonKernel:
         self.kb[idx] = electrons * r.b
         self.kc[idx] = electrons * r.c
         self._floor_e[idx] = (self.alpha[idx] - np.hypot(self.kb[idx], self.kc[idx])).min(axis=1)
-        self._all_bright = bool(self._floor_e.min() >= EXACT_POISSON_BELOW) and not self.settings.brute_force
+        self._all_bright = bool(self._floor_e.min() >= EXACT_POISSON_BELOW) and not self.config.brute_force
         scale = pd.gain_e_per_dn / max(electrons, 1.0)  # normalise by the expected total (at least 1 e-)
         self.obs_scale[idx] = scale
         self.dn_clip[idx] = min(float(pd.max_dn), SIGNAL_HIGH / scale * (1 - 1e-12))
-        self.scalar.episode_changed(self.n == 1 and not self.settings.brute_force
+        self.scalar.episode_changed(self.n == 1 and not self.config.brute_force
                                     and (self._all_bright or not pd.photon_noise))
 
     # ------------------------------------------------------------------ step
@@ -243,7 +243,7 @@ class PistonKernel:
         lost = np.abs(psi) > HALF_PI
         self._command, self._mirror, self._residual, self.psi, self._lost = command, mirror, residual, psi, lost
         self.frames += 1
-        terminated = lost.copy() if self.settings.terminate_on_loss_of_lock else np.zeros(self.n, bool)
+        terminated = lost.copy() if self.config.terminate_on_loss_of_lock else np.zeros(self.n, bool)
         if reset_idx is not None and reset_idx.size:
             # The first frame of a new episode replaces the step of these environments.
             obs[reset_idx] = self.reset(reset_idx, scenario, photon_flux, advance=False)
@@ -260,7 +260,7 @@ class PistonKernel:
     def _exposure(self, psi0: np.ndarray, psi1: np.ndarray, idx: np.ndarray | None) -> np.ndarray:
         """Expected photoelectrons ``(n, K)`` of a frame whose residual phase ``pi r / lambda``
         goes from ``psi0`` to ``psi1``."""
-        if self.settings.brute_force:
+        if self.config.brute_force:
             return self._exposure_brute_force(psi0 / self.half_k, psi1 / self.half_k, idx)
         fr, fi = fringe_average(psi0, psi1)
         if idx is None:
@@ -291,7 +291,7 @@ class PistonKernel:
         dn_clip, obs_scale = (self.dn_clip, self.obs_scale) if idx is None else (self.dn_clip[idx], self.obs_scale[idx])
         obs = np.empty((counts.shape[0], self.obs_dim), dtype=np.float32)
         saturated = read_out(counts, read, pd, dn_clip, obs_scale, obs[:, :self.n_regions])
-        if self.settings.observe_command:
+        if self.config.observe_command:
             obs[:, self.n_regions] = action
         if idx is None:
             self._counts_e, self._saturated = counts, saturated

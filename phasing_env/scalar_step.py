@@ -175,7 +175,7 @@ class ScalarPath:
                 elif dn < 0:
                     dn = 0
                 obs.append(dn * scale)
-        if kern.settings.observe_command:
+        if kern.config.observe_command:
             obs.append(action)
         # 5. Reward and loss of lock.
         strehl = math.cos(psi)
@@ -183,5 +183,5 @@ class ScalarPath:
         self.pending = (command, mirror, residual, psi, lost, saturated)
         kern.counts_e, self.counts = None, counts
         kern.frames += 1
-        return (np.array(obs, dtype=np.float32), strehl * strehl, lost and kern.settings.terminate_on_loss_of_lock,
+        return (np.array(obs, dtype=np.float32), strehl * strehl, lost and kern.config.terminate_on_loss_of_lock,
                 (residual, disturbance, mirror, command, counts, lost, saturated))
