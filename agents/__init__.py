@@ -14,13 +14,15 @@ and ``reset()``), so one evaluation loop runs them all and any SB3 model drops i
 
 :func:`make` builds a controller by name from the registry (:mod:`agents.registry`, where
 :func:`register` adds one), :func:`evaluate` measures one on an environment,
-:func:`compare` runs the table of ``piston compare``, :class:`RerunLogger` records a loop.
+:func:`compare` runs the table of ``piston compare``, :class:`RerunLogger` records a loop,
+:func:`calibrate` measures the sensor's response on the telescope (an open-loop actuator scan)
+for ``make(name, env, calibration=...)``.
 
 Modules: :mod:`~agents.plant` (what controllers know of the plant), :mod:`~agents.readout`,
 :mod:`~agents.base`, :mod:`~agents.classical`, :mod:`~agents.disturbance_model`,
 :mod:`~agents.kalman`, :mod:`~agents.features`, :mod:`~agents.policy`, :mod:`~agents.rl`,
 :mod:`~agents.evaluation`, :mod:`~agents.comparison`, :mod:`~agents.plotting`,
-:mod:`~agents.rerun_logger`, :mod:`~agents.registry` and :mod:`~agents.cli`.
+:mod:`~agents.rerun_logger`, :mod:`~agents.registry`, :mod:`~agents.calibration` and :mod:`~agents.cli`.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 from .base import Controller, PolicyPredictor
+from .calibration import InSituCalibration, calibrate
 from .classical import BangBang, Integrator
 from .comparison import CompareResult, compare
 from .evaluation import METRIC_KEYS, Episode, evaluate, rollout, rollouts
@@ -58,6 +61,7 @@ __all__ = [
     "EKFController",
     "Entry",
     "Episode",
+    "InSituCalibration",
     "Integrator",
     "KalmanController",
     "PolicyController",
@@ -66,6 +70,7 @@ __all__ = [
     "TrainedPolicy",
     "UKFController",
     "builder",
+    "calibrate",
     "compare",
     "evaluate",
     "load_policy",

@@ -15,12 +15,15 @@ receives) and advances the actuator replica with exactly that value.
 from __future__ import annotations
 
 import math
-from typing import Any, ClassVar, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol, runtime_checkable
 
 import gymnasium as gym
 import numpy as np
 
 from .plant import ActuatorReplica, PlantModel
+
+if TYPE_CHECKING:
+    from .calibration import InSituCalibration
 
 
 @runtime_checkable
@@ -61,6 +64,8 @@ class Controller:
     Args:
         env: The ``Piston-v0`` environment it will control (wrapped or not); only its published
             controller attributes are read.
+        calibration: A response measured on the telescope (:func:`agents.calibrate`) to use
+            instead of the design's (None: the design's, ``env.unwrapped.plant.calibration``).
 
     Attributes:
         plant: What the controller knows of the plant.
@@ -72,8 +77,8 @@ class Controller:
     #: Name under which :func:`agents.make` builds it.
     name: ClassVar[str] = "controller"
 
-    def __init__(self, env: gym.Env) -> None:
-        self.plant = PlantModel.from_env(env)
+    def __init__(self, env: gym.Env, calibration: InSituCalibration | None = None) -> None:
+        self.plant = PlantModel.from_env(env, calibration)
         self.actuator = ActuatorReplica(self.plant)
         self._obs_dim = self.plant.n_regions + (self.plant.command_index is not None)
         self._setup()

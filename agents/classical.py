@@ -17,6 +17,7 @@ from odnn.checks import require_in_range, require_non_negative, require_positive
 from odnn.data import bin_center_waves
 
 from .base import Controller
+from .calibration import InSituCalibration
 from .readout import PhaseReadout, bin_index
 
 
@@ -33,12 +34,13 @@ class BangBang(Controller):
 
     name = "bang-bang"
 
-    def __init__(self, env: gym.Env, step_waves: float = 0.02, dead_band_waves: float = 0.05) -> None:
+    def __init__(self, env: gym.Env, step_waves: float = 0.02, dead_band_waves: float = 0.05,
+                 calibration: InSituCalibration | None = None) -> None:
         require_positive("step_waves", step_waves, "waves")
         require_non_negative("dead_band_waves", dead_band_waves, "waves")
         self.step_waves = float(step_waves)
         self.dead_band_waves = float(dead_band_waves)
-        super().__init__(env)
+        super().__init__(env, calibration)
 
     def _act(self, readings: np.ndarray) -> float:
         est = float(bin_center_waves(bin_index(readings), self.plant.n_regions))
@@ -67,12 +69,13 @@ class Integrator(Controller):
 
     name = "integrator"
 
-    def __init__(self, env: gym.Env, ki: float = 0.2, kp: float = 0.0, readout: str = "bins") -> None:
+    def __init__(self, env: gym.Env, ki: float = 0.2, kp: float = 0.0, readout: str = "bins",
+                 calibration: InSituCalibration | None = None) -> None:
         if readout not in ("bins", "fit"):
             raise ValueError(f"readout = {readout!r} is not supported: allowed 'bins' or 'fit'")
         require_in_range("ki", ki, 0.0, 2.0, "", "the loop is unstable above 2", low_open=True)
         self.ki, self.kp, self.readout = float(ki), float(kp), readout
-        super().__init__(env)
+        super().__init__(env, calibration)
 
     def _setup(self) -> None:
         self._fit = PhaseReadout(self.plant) if self.readout == "fit" else None

@@ -44,6 +44,7 @@ from odnn.data import bin_center_waves
 from phasing_env.exposure import phase_and_contrast
 
 from .base import Controller
+from .calibration import InSituCalibration
 from .disturbance_model import LoopModel, loop_model, piston_rate_model, scenario_model
 from .readout import PhaseReadout, bin_index
 
@@ -125,9 +126,10 @@ class KalmanController(_LoopFilterController):
 
     name = "kalman"
 
-    def __init__(self, env: gym.Env, piston_step_waves: float = 3e-3, rate_step_waves: float = 3e-4) -> None:
+    def __init__(self, env: gym.Env, piston_step_waves: float = 3e-3, rate_step_waves: float = 3e-4,
+                 calibration: InSituCalibration | None = None) -> None:
         self.piston_step_waves, self.rate_step_waves = float(piston_step_waves), float(rate_step_waves)
-        super().__init__(env)
+        super().__init__(env, calibration)
 
     def _build_model(self) -> LoopModel:
         return loop_model(piston_rate_model(self.piston_step_waves, self.rate_step_waves))
@@ -224,11 +226,12 @@ class EKFController(_LoopFilterController):
 
     name = "ekf"
 
-    def __init__(self, env: gym.Env, disturbance: str = "scenario", estimate_scale: bool = True) -> None:
+    def __init__(self, env: gym.Env, disturbance: str = "scenario", estimate_scale: bool = True,
+                 calibration: InSituCalibration | None = None) -> None:
         if disturbance not in ("scenario", "generic"):
             raise ValueError(f"disturbance = {disturbance!r} is not supported: allowed 'scenario' or 'generic'")
         self.disturbance, self.estimate_scale = disturbance, bool(estimate_scale)
-        super().__init__(env)
+        super().__init__(env, calibration)
 
     def _build_model(self) -> LoopModel:
         p = self.plant

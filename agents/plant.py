@@ -13,14 +13,19 @@ Units: the controllers work in waves (fractions of the wavelength) because the s
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from dataclasses import dataclass, fields
+from typing import TYPE_CHECKING
 
 import gymnasium as gym
 import numpy as np
 
 from phasing_env import PlantSpec
 from phasing_env.actuator import advance, queued_drives
+
+if TYPE_CHECKING:
+    from .calibration import InSituCalibration
 
 
 @dataclass(frozen=True)
@@ -34,15 +39,25 @@ class PlantModel(PlantSpec):
         return cls(**{f.name: getattr(spec, f.name) for f in fields(spec)})
 
     @classmethod
-    def from_env(cls, env: gym.Env) -> PlantModel:
-        """Read the plant record of a ``Piston-v0`` environment (wrapped or not)."""
+    def from_env(cls, env: gym.Env, calibration: InSituCalibration | None = None) -> PlantModel:
+        """Read the plant record of a ``Piston-v0`` environment (wrapped or not), with a measured
+        ``calibration`` (:func:`agents.calibrate`) in place of the design's when given."""
         spec = getattr(env.unwrapped, "plant", None)
         if not isinstance(spec, PlantSpec):
             raise TypeError(
                 f"controllers need a Piston-v0 environment; {type(env.unwrapped).__name__} publishes no PlantSpec "
                 "as .plant; build it with gymnasium.make('Piston-v0', ...)"
             )
-        return cls.from_spec(spec)
+        plant = cls.from_spec(spec)
+        if calibration is None:
+            return plant
+        from .calibration import InSituCalibration
+
+        if not isinstance(calibration, InSituCalibration):
+            raise TypeError(f"calibration must be an agents InSituCalibration (from agents.calibrate) or None, got "
+                            f"{type(calibration).__name__}")
+        calibration.check_for(plant)
+        return dataclasses.replace(plant, calibration=calibration.response)
 
     @functools.cached_property  # read every frame
     def max_step_waves(self) -> float:

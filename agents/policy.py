@@ -22,6 +22,7 @@ import gymnasium as gym
 import numpy as np
 
 from .base import Controller
+from .calibration import InSituCalibration
 from .features import FEATURES_VERSION, FeatureConfig, PolicyFeatures
 
 #: The shipped policy's files inside the package.
@@ -78,9 +79,10 @@ class TrainedPolicy:
         """Feature layout the policy was trained with."""
         return FeatureConfig(**self.metadata["features"])
 
-    def controller(self, env: gym.Env) -> PolicyController:
-        """The policy as a controller of ``env``."""
-        return PolicyController(env, self.model, self.features, name=self.algo)
+    def controller(self, env: gym.Env, calibration: InSituCalibration | None = None) -> PolicyController:
+        """The policy as a controller of ``env`` (its features read ``calibration`` when given,
+        :func:`agents.calibrate`)."""
+        return PolicyController(env, self.model, self.features, name=self.algo, calibration=calibration)
 
 
 def policy_path(path: str | os.PathLike[str] | None = None) -> Path:
@@ -175,11 +177,12 @@ class PolicyController(Controller):
 
     name = "policy"
 
-    def __init__(self, env: gym.Env, model: Any, features: FeatureConfig | None = None, name: str = "policy") -> None:
+    def __init__(self, env: gym.Env, model: Any, features: FeatureConfig | None = None, name: str = "policy",
+                 calibration: InSituCalibration | None = None) -> None:
         self.model = model
         self.feature_config = features or FeatureConfig()
         self.name = name
-        super().__init__(env)
+        super().__init__(env, calibration)
 
     def _setup(self) -> None:
         self.features = PolicyFeatures(self.plant, self.actuator, self.feature_config)

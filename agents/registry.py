@@ -58,9 +58,11 @@ def _classical(cls: type) -> Entry:
 def _trained_policy(policy: str | os.PathLike[str] | None, **kwargs: Any) -> Factory:
     from .policy import load_policy
 
+    calibration = kwargs.pop("calibration", None)
     if kwargs:
-        raise ValueError(f"a trained policy takes no controller arguments, got {sorted(kwargs)}")
-    return load_policy(policy).controller
+        raise ValueError(f"a trained policy takes no controller arguments but calibration=, got {sorted(kwargs)}")
+    trained = load_policy(policy)
+    return lambda env: trained.controller(env, calibration)
 
 
 for _cls in (BangBang, Integrator, KalmanController, EKFController, UKFController):
@@ -95,7 +97,9 @@ def builder(name: str, policy: str | os.PathLike[str] | None = None, **kwargs: A
             filter on the bin centre), ``ekf`` / ``ukf`` (non-linear filters on the calibrated
             readings), ``ppo`` (a trained policy, by default the shipped one).
         policy: For a learned controller: a policy file or run directory (default: the shipped policy).
-        **kwargs: Arguments of the controller's class (e.g. ``ki=0.4`` for the integrator).
+        **kwargs: Arguments of the controller's class (e.g. ``ki=0.4`` for the integrator);
+            every controller takes ``calibration=``, a response measured on the telescope
+            (:func:`agents.calibrate`) in place of the design's.
     """
     e = entry(name)
     if policy is not None and not e.learned:

@@ -41,6 +41,7 @@ from odnn.checks import require_in_range, require_int, require_positive
 from odnn.io import atomic_path, atomic_write_text
 from phasing_env import PRESETS
 
+from .calibration import InSituCalibration
 from .evaluation import evaluate
 from .features import FEATURE_LIMIT, FEATURES_VERSION, FeatureConfig, PolicyFeatures
 from .plant import ActuatorReplica, PlantModel
@@ -92,12 +93,13 @@ class FeatureObservation(gym.Wrapper):
         reward: ``"log"`` or ``"strehl"``.
     """
 
-    def __init__(self, env: gym.Env, features: FeatureConfig | None = None, reward: str = "log") -> None:
+    def __init__(self, env: gym.Env, features: FeatureConfig | None = None, reward: str = "log",
+                 calibration: InSituCalibration | None = None) -> None:
         super().__init__(env)
         if reward not in ("log", "strehl"):
             raise ValueError(f"reward = {reward!r} is not supported: allowed 'log' or 'strehl'")
         self.reward_kind = reward
-        self.plant = PlantModel.from_env(env)
+        self.plant = PlantModel.from_env(env, calibration)
         self.actuator = ActuatorReplica(self.plant)
         self.features = PolicyFeatures(self.plant, self.actuator, features)
         n = self.features.config.size

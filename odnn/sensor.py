@@ -216,17 +216,25 @@ class PistonSensor:
         realisation (or none)."""
         return self.response_from_outputs(self.subaperture_outputs(aberrations_m, perturbation))
 
-    def output_field(self, differential_piston_m: torch.Tensor, aberrations_m: torch.Tensor | None = None
-                     ) -> torch.Tensor:
-        """Brute force: propagate the combined focal field, ``(batch, n, n)`` output field."""
+    def output_field(self, differential_piston_m: torch.Tensor, aberrations_m: torch.Tensor | None = None,
+                     perturbation: Perturbation | Sequence[Perturbation] | None = None) -> torch.Tensor:
+        """Brute force: propagate the combined focal field, ``(batch, n, n)`` output field, with the
+        bench state ``perturbation`` (default: the network's; or one per sample)."""
         p = torch.as_tensor(differential_piston_m, dtype=torch.float64).reshape(-1)
         pistons = torch.stack([torch.zeros_like(p), p], dim=1)
-        bench = self.network.perturbation
+        if perturbation is not None and not isinstance(perturbation, Perturbation):
+            draws = list(perturbation)
+            if len(draws) != p.shape[0]:
+                raise ValueError(f"{len(draws)} perturbations for {p.shape[0]} pistons; give one per piston")
+            return torch.cat([self.output_field(p[i:i + 1], None if aberrations_m is None else aberrations_m[i:i + 1],
+                                                bench) for i, bench in enumerate(draws)])
+        bench = self.network.perturbation if perturbation is None else perturbation
         shift = tuple(s * self.network.telescope.focal_pitch_m for s in bench.image_shift_neurons)
         focal = self.telescope_at(self.wavelength_of(bench)).focal_field(pistons, aberrations_m, shift)
-        return self.network(focal)
+        return self.network(focal, bench)
 
-    def region_energies(self, differential_piston_m: torch.Tensor, aberrations_m: torch.Tensor | None = None
-                        ) -> torch.Tensor:
-        """Brute force region energies ``(batch, n_regions)`` (one network pass per sample)."""
-        return self.network.region_energies(self.output_field(differential_piston_m, aberrations_m))
+    def region_energies(self, differential_piston_m: torch.Tensor, aberrations_m: torch.Tensor | None = None,
+                        perturbation: Perturbation | Sequence[Perturbation] | None = None) -> torch.Tensor:
+        """Brute force region energies ``(batch, n_regions)`` (one network pass per sample) with the
+        bench state ``perturbation`` (see :meth:`output_field`)."""
+        return self.network.region_energies(self.output_field(differential_piston_m, aberrations_m, perturbation))

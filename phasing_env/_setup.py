@@ -33,8 +33,10 @@ class Setup:
 
 
 def load(config: EnvConfig) -> Setup:
-    """Load (or take from the cache) the sensor of ``config``."""
-    return Setup(config, get_sensor_model(config.sensor, config.telescope))
+    """Load (or take from the cache) the sensor of ``config`` and check its sensor errors against it."""
+    model = get_sensor_model(config.sensor, config.telescope)
+    model.check_errors(config.sensor_errors)
+    return Setup(config, model)
 
 
 def reset_overrides(setup: Setup, options: Mapping[str, Any] | None) -> tuple[DisturbanceConfig, float]:

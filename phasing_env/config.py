@@ -19,6 +19,7 @@ from odnn.telescope import TelescopeConfig
 from .actuator import ActuatorConfig
 from .disturbances import DisturbanceConfig, frame_parameters, resolve_scenario
 from .photodiodes import PhotodiodeConfig
+from .sensor_errors import SensorErrors
 from .sensor_model import SensorLike
 
 #: Registered episode length: one second of a 1 kHz loop.
@@ -80,6 +81,10 @@ class EnvConfig:
             delivers them: the flux per frame is then ``photon_rate_per_s / frame_rate_hz``, so a
             faster loop gets fewer photons per frame (give one of the two; ``photon_flux`` holds the
             result).
+        sensor_errors: The true sensor's hardware errors
+            (:class:`~phasing_env.sensor_errors.SensorErrors`, a dict of its fields, or None: the
+            design), fixed or drawn per realisation from ranges. The environment steps with the
+            true sensor; controllers still read the design's calibration.
     """
 
     scenario: str | DisturbanceConfig = DEFAULT_SCENARIO
@@ -96,6 +101,7 @@ class EnvConfig:
     terminate_on_loss_of_lock: bool = False
     telescope: TelescopeConfig | None = field(default=None)
     photon_rate_per_s: float | None = None
+    sensor_errors: SensorErrors | Mapping | None = None
 
     def __post_init__(self) -> None:
         put = object.__setattr__  # frozen: normalise the fields once, here
@@ -129,6 +135,7 @@ class EnvConfig:
         if not isinstance(telescope, TelescopeConfig):
             raise TypeError(f"telescope must be an odnn TelescopeConfig or None, got {type(telescope).__name__}")
         put(self, "telescope", telescope)
+        put(self, "sensor_errors", SensorErrors.coerce(self.sensor_errors))
         frame_parameters(self.scenario, self.frame_rate_hz, NOISE_BLOCK_FRAMES)  # scenario against the frame rate
 
     @classmethod

@@ -56,6 +56,8 @@ from .sensor_model import AberrationPool, SensorModel
 if TYPE_CHECKING:  # the kernel itself never touches torch
     import torch
 
+    from odnn.perturbation import Perturbation
+
 #: Batches up to this size prepare a whole block's float64 noise terms at once.
 PRECOMPUTE_MAX_ENVS = 16
 #: Upper bound of a normalised photodiode signal in the observation (reached only when fewer
@@ -84,6 +86,7 @@ class PistonKernel:
     """
 
     def __init__(self, n: int, model: SensorModel, config: EnvConfig, rngs: list[np.random.Generator]) -> None:
+        self._random_errors = config.sensor_errors is not None and config.sensor_errors.is_random
         self.n = n
         self.model = model
         self.config = s = config
@@ -95,9 +98,14 @@ class PistonKernel:
         self.photodiodes = pd = s.photodiodes
         self.dark_e = pd.dark_e_per_frame(s.frame_rate_hz)
         self.pool: AberrationPool | None = None
-        if s.aberration_pool_size > 0 or s.aberration_rms_waves == 0:
-            self.pool = model.pool(s.aberration_rms_waves, max(s.aberration_pool_size, 1), s.aberration_pool_seed)
+        if s.aberration_pool_size > 0 or (s.aberration_rms_waves == 0 and not self._random_errors):
+            # without aberrations, realisations differ only by drawn sensor errors: one is the design's or fixed
+            size = 1 if s.aberration_rms_waves == 0 and not self._random_errors else max(s.aberration_pool_size, 1)
+            self.pool = model.pool(s.aberration_rms_waves, size, s.aberration_pool_seed, s.sensor_errors)
         self._episode_aberrations: list[torch.Tensor | None] = [None] * n  # per env: brute force, rendering
+        self._episode_benches: list[Perturbation | None] = [None] * n  # the true sensor's bench states
+        # design over light wavelength per env (the phase the sensor sees), None while all are the design's
+        self.phase_scale = np.ones(n) if s.sensor_errors is not None and s.sensor_errors.detuned else None
         self.rngs = list(rngs)
         z = np.zeros
         self._command, self._mirror, self._residual = z(n), z(n), z(n)
@@ -189,14 +197,18 @@ class PistonKernel:
         """The episodes' aberrations, expected-count constants and ADC scaling."""
         if self.pool is not None:
             rows = np.minimum((pick_uniform * self.pool.size).astype(np.int64), self.pool.size - 1)
-            r, ab = self.pool.response.rows(rows), self.pool.aberrations_m
+            drawn = self.pool
             self.aberration_index[idx] = rows
         else:
-            fresh = self.model.fresh(self.config.aberration_rms_waves, fresh_seeds)
-            r, ab, rows = fresh.response, fresh.aberrations_m, np.arange(idx.size)
+            drawn = self.model.fresh(self.config.aberration_rms_waves, fresh_seeds, self.config.sensor_errors)
+            rows = np.arange(idx.size)
             self.aberration_index[idx] = -1
+        r, ab, benches = drawn.response.rows(rows), drawn.aberrations_m, drawn.perturbations
         for j, i in enumerate(idx):
             self._episode_aberrations[i] = None if ab is None else ab[rows[j]:rows[j] + 1]
+            self._episode_benches[i] = None if benches is None else benches[rows[j]]
+        if self.phase_scale is not None:
+            self.phase_scale[idx] = 1.0 if drawn.phase_scale is None else drawn.phase_scale[rows]
         pd = self.photodiodes
         electrons = pd.quantum_efficiency * photon_flux  # photoelectrons per frame if all the light were detected
         self.photon_flux[idx] = photon_flux
@@ -208,7 +220,7 @@ class PistonKernel:
         scale = pd.gain_e_per_dn / max(electrons, 1.0)  # normalise by the expected total (at least 1 e-)
         self.obs_scale[idx] = scale
         self.dn_clip[idx] = min(float(pd.max_dn), SIGNAL_HIGH / scale * (1 - 1e-12))
-        self.scalar.episode_changed(self.n == 1 and not self.config.brute_force
+        self.scalar.episode_changed(self.n == 1 and not self.config.brute_force and self.phase_scale is None
                                     and (self._all_bright or not pd.photon_noise))
 
     # ------------------------------------------------------------------ step
@@ -262,6 +274,9 @@ class PistonKernel:
         goes from ``psi0`` to ``psi1``."""
         if self.config.brute_force:
             return self._exposure_brute_force(psi0 / self.half_k, psi1 / self.half_k, idx)
+        if self.phase_scale is not None:  # the sensor's light is detuned: it sees the phase at its wavelength
+            scale = self.phase_scale if idx is None else self.phase_scale[idx]
+            psi0, psi1 = psi0 * scale, psi1 * scale
         fr, fi = fringe_average(psi0, psi1)
         if idx is None:
             alpha, kb, kc = self.alpha, self.kb, self.kc
@@ -275,7 +290,8 @@ class PistonKernel:
     def _exposure_brute_force(self, r0: np.ndarray, r1: np.ndarray, idx: np.ndarray | None) -> np.ndarray:
         """Same as the fast path, by propagating the field through the frame (for checks)."""
         idx = np.arange(self.n) if idx is None else idx
-        energies = self.model.brute_force_frame_energies(r0, r1, [self._episode_aberrations[i] for i in idx])
+        energies = self.model.brute_force_frame_energies(r0, r1, [self._episode_aberrations[i] for i in idx],
+                                                         [self._episode_benches[i] for i in idx])
         return self.photodiodes.quantum_efficiency * self.photon_flux[idx][:, None] * energies + self.dark_e
 
     def _read(self, mean: np.ndarray, row: int, idx: np.ndarray | None, action: np.ndarray) -> np.ndarray:
@@ -360,3 +376,7 @@ class PistonKernel:
     def episode_aberrations(self, i: int) -> torch.Tensor | None:
         """Zernike coefficients ``(1, 2, n_modes)`` (metres, torch) of environment ``i``'s episode, or None."""
         return self._episode_aberrations[i]
+
+    def episode_bench(self, i: int) -> Perturbation | None:
+        """The true sensor's bench state in environment ``i``'s episode (None: the design)."""
+        return self._episode_benches[i]

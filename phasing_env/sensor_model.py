@@ -17,6 +17,11 @@ Caching: a sensor file is loaded once per process per (path, modification time, 
 geometry); a network or :class:`~odnn.sensor.PistonSensor` object once per object. The nominal
 calibration and each pool are computed once per loaded sensor. :func:`clear_cache` empties both.
 
+Sensor errors (:class:`~phasing_env.sensor_errors.SensorErrors`): a pool or a fresh draw may be
+calibrated for the true sensor instead of the design; each realisation then carries its bench
+state (an :class:`odnn.perturbation.Perturbation`), which brute force and rendering propagate too.
+The same pool seed gives the same aberrations with and without errors.
+
 Array layout: calibrations are ``(K,)`` (nominal) or ``(P, K)`` (pool) float64 numpy arrays;
 aberrations are ``(P, 2, n_modes)`` float64 torch tensors in metres.
 """
@@ -31,12 +36,17 @@ import numpy as np
 import torch
 
 from odnn.network import DiffractiveNetwork
+from odnn.perturbation import Perturbation
 from odnn.sensor import PistonSensor, SensorResponse
 from odnn.sensor_io import SensorFileError, load_sensor, resolve_sensor
 from odnn.telescope import TelescopeConfig
 
+from .sensor_errors import SensorErrors
+
 #: Realisations calibrated per network call when building a pool (bounds memory).
 _CALIBRATION_CHUNK = 4
+#: Stream of the generators that draw random sensor errors (beside the seed they share).
+_ERROR_STREAM = 0x5E45
 #: Gauss-Legendre nodes per frame for ``brute_force=True`` (error ~ h^8 / 8! for a half-span h).
 BRUTE_FORCE_NODES = 4
 
@@ -49,11 +59,17 @@ class AberrationPool:
 
     Attributes:
         aberrations_m: ``(P, 2, n_modes)`` Zernike coefficients in metres, or None (no aberration).
-        response: Their responses, numpy ``(P, K)`` rows.
+        response: Their responses, numpy ``(P, K)`` rows, as functions of the phase at the light's
+            wavelength.
+        perturbations: The true sensor's bench state of each realisation, or None (the design).
+        phase_scale: ``(P,)`` design wavelength over the light's (the factor from the loop's
+            phase ``2 pi r / lambda`` to the phase the sensor sees), or None (all 1).
     """
 
     aberrations_m: torch.Tensor | None
     response: SensorResponse
+    perturbations: tuple[Perturbation, ...] | None = None
+    phase_scale: np.ndarray | None = None
 
     @property
     def size(self) -> int:
@@ -89,40 +105,78 @@ class SensorModel:
         """Geometry the sensor was built for."""
         return self.sensor.network.telescope
 
-    def calibrate(self, aberrations_m: torch.Tensor) -> AberrationPool:
-        """Calibrate realisations ``(P, 2, n_modes)`` (in chunks, two network passes each)."""
-        parts = [self.sensor.calibrate(aberrations_m[i:i + _CALIBRATION_CHUNK])
-                 for i in range(0, aberrations_m.shape[0], _CALIBRATION_CHUNK)]
-        response = SensorResponse(*(torch.cat([getattr(p, k) for p in parts]) for k in ("a", "b", "c")))
-        return AberrationPool(aberrations_m, response.numpy())
+    def check_errors(self, errors: SensorErrors | None) -> None:
+        """Raise ``ValueError`` unless this sensor's model represents every bench state of ``errors``
+        (the ends of its ranges): a shift within the grid and the pixel model, gaps and detuning
+        within the propagation window."""
+        if errors is None:
+            return
+        for p in errors.extremes(self.wavelength_m):
+            try:
+                self.sensor.network.check_perturbation(p)
+            except ValueError as exc:
+                raise ValueError(f"sensor_errors: {exc}") from None
 
-    def pool(self, rms_waves: float, size: int, seed: int) -> AberrationPool:
-        """The pool of ``size`` realisations of ``rms_waves`` RMS (cached); rms 0 gives the
-        nominal calibration alone."""
-        key = (float(rms_waves), int(size), int(seed))
+    def calibrate(self, aberrations_m: torch.Tensor | None,
+                  perturbations: list[Perturbation] | None = None) -> AberrationPool:
+        """Calibrate realisations ``(P, 2, n_modes)`` (None: unaberrated, one per perturbation), each
+        with its bench state (None: the design), in chunks of two network passes each."""
+        count = aberrations_m.shape[0] if aberrations_m is not None else len(perturbations or [])
+        parts = []
+        for i in range(0, count, _CALIBRATION_CHUNK):
+            part = slice(i, i + _CALIBRATION_CHUNK)
+            parts.append(self.sensor.calibrate(None if aberrations_m is None else aberrations_m[part],
+                                               None if perturbations is None else perturbations[part]))
+        response = SensorResponse(*(torch.cat([getattr(p, k) for p in parts]) for k in ("a", "b", "c")))
+        scale = None
+        if perturbations is not None and any(p.wavelength_m is not None for p in perturbations):
+            scale = np.array([self.wavelength_m / self.sensor.wavelength_of(p) for p in perturbations])
+        return AberrationPool(aberrations_m, response.numpy(), None if perturbations is None else tuple(perturbations),
+                              scale)
+
+    def _bench_states(self, errors: SensorErrors | None, rngs: list[np.random.Generator]) -> list[Perturbation] | None:
+        if errors is None:
+            return None
+        return [errors.perturbation(self.wavelength_m, rng if errors.is_random else None) for rng in rngs]
+
+    def _nominal_rows(self, k: int) -> AberrationPool:
+        n = self.nominal
+        return AberrationPool(None, SensorResponse(*(np.repeat(x[None], k, 0) for x in (n.a, n.b, n.c))))
+
+    def pool(self, rms_waves: float, size: int, seed: int, errors: SensorErrors | None = None) -> AberrationPool:
+        """The pool of ``size`` realisations of ``rms_waves`` RMS (cached), of the true sensor with
+        ``errors`` (None: the design); rms 0 without errors gives the nominal calibration alone."""
+        key = (float(rms_waves), int(size), int(seed), errors)
         if key not in self._pools:  # (explicit generators only: global random state stays untouched)
-            if rms_waves == 0:
-                n = self.nominal
-                self._pools[key] = AberrationPool(None, SensorResponse(n.a[None], n.b[None], n.c[None]))
+            states = self._bench_states(errors, [np.random.default_rng([int(seed), _ERROR_STREAM, i])
+                                                 for i in range(size)])
+            if rms_waves == 0 and states is None:
+                self._pools[key] = self._nominal_rows(1)
+            elif rms_waves == 0:
+                self._pools[key] = self.calibrate(None, states)
             else:
                 gen = torch.Generator().manual_seed(int(seed))
-                self._pools[key] = self.calibrate(self.sensor.telescope.random_aberrations(size, rms_waves, gen))
+                self._pools[key] = self.calibrate(self.sensor.telescope.random_aberrations(size, rms_waves, gen),
+                                                  states)
         return self._pools[key]
 
-    def fresh(self, rms_waves: float, seeds: list[int]) -> AberrationPool:
-        """One new realisation per seed (each from its own ``torch.Generator``), calibrated."""
+    def fresh(self, rms_waves: float, seeds: list[int], errors: SensorErrors | None = None) -> AberrationPool:
+        """One new realisation per seed (each from its own ``torch.Generator``; the sensor errors,
+        if drawn, from a numpy generator of the same seed), calibrated."""
+        states = self._bench_states(errors, [np.random.default_rng([s, _ERROR_STREAM]) for s in seeds])
         if rms_waves == 0:
-            n, k = self.nominal, len(seeds)
-            return AberrationPool(None, SensorResponse(*(np.repeat(x[None], k, 0) for x in (n.a, n.b, n.c))))
+            return self._nominal_rows(len(seeds)) if states is None else self.calibrate(None, states)
         draws = [self.sensor.telescope.random_aberrations(1, rms_waves, torch.Generator().manual_seed(s))
                  for s in seeds]
-        return self.calibrate(torch.cat(draws))
+        return self.calibrate(torch.cat(draws), states)
 
     @torch.no_grad()
-    def brute_force_energies(self, piston_m: np.ndarray, aberrations_m: list[torch.Tensor | None]) -> np.ndarray:
+    def brute_force_energies(self, piston_m: np.ndarray, aberrations_m: list[torch.Tensor | None],
+                             perturbations: list[Perturbation | None] | None = None) -> np.ndarray:
         """Region energies by full propagation: pistons ``(k, Q)`` metres -> ``(k, Q, K)``.
 
-        ``aberrations_m`` holds one ``(1, 2, n_modes)`` realisation (or None) per row.
+        ``aberrations_m`` holds one ``(1, 2, n_modes)`` realisation (or None) per row, and
+        ``perturbations`` the true sensor's bench state of each row (None: the design).
         """
         k, q = piston_m.shape
         pistons = torch.as_tensor(piston_m.reshape(-1), dtype=torch.float64)  # (k * Q,) row-major
@@ -132,22 +186,29 @@ class SensorModel:
             aberr = None
         else:
             aberr = torch.cat(aberrations_m).repeat_interleave(q, dim=0)  # (k * Q, 2, M)
-        energies = self.sensor.region_energies(pistons, aberr)  # (k * Q, K)
+        bench = None
+        if perturbations is not None and any(p is not None for p in perturbations):
+            states = [p or self.sensor.network.perturbation for p in perturbations]
+            # one bench state for the batch where all rows share it (one batched pass), else one per sample
+            bench = states[0] if all(p == states[0] for p in states) else [p for p in states for _ in range(q)]
+        energies = self.sensor.region_energies(pistons, aberr, bench)  # (k * Q, K)
         return energies.detach().cpu().numpy().astype(np.float64).reshape(k, q, -1)
 
-    def brute_force_frame_energies(self, r0_m: np.ndarray, r1_m: np.ndarray,
-                                   aberrations_m: list[torch.Tensor | None]) -> np.ndarray:
+    def brute_force_frame_energies(self, r0_m: np.ndarray, r1_m: np.ndarray, aberrations_m: list[torch.Tensor | None],
+                                   perturbations: list[Perturbation | None] | None = None) -> np.ndarray:
         """Frame-averaged region energies ``(k, K)`` of residuals moving linearly from ``r0_m`` to
         ``r1_m`` ``(k,)``, by full propagation at ``BRUTE_FORCE_NODES`` Gauss-Legendre nodes."""
         x, w = np.polynomial.legendre.leggauss(BRUTE_FORCE_NODES)
         nodes = 0.5 * (r0_m + r1_m)[:, None] + 0.5 * (r1_m - r0_m)[:, None] * x[None, :]  # (k, Q) metres
-        return np.einsum("q,nqk->nk", 0.5 * w, self.brute_force_energies(nodes, aberrations_m))
+        return np.einsum("q,nqk->nk", 0.5 * w, self.brute_force_energies(nodes, aberrations_m, perturbations))
 
     @torch.no_grad()
-    def output_intensity(self, piston_m: float, aberrations_m: torch.Tensor | None) -> np.ndarray:
+    def output_intensity(self, piston_m: float, aberrations_m: torch.Tensor | None,
+                         perturbation: Perturbation | None = None) -> np.ndarray:
         """Output-plane intensity ``(n, n)`` on the network's output grid (fraction of the entering light
-        per sample: per neuron in the point model, per ``1 / m^2`` of a neuron with physical pixels)."""
-        field = self.sensor.output_field(torch.tensor([piston_m], dtype=torch.float64), aberrations_m)
+        per sample: per neuron in the point model, per ``1 / m^2`` of a neuron with physical pixels), of
+        the sensor with ``perturbation`` (None: the design)."""
+        field = self.sensor.output_field(torch.tensor([piston_m], dtype=torch.float64), aberrations_m, perturbation)
         return (field[0].abs() ** 2).cpu().numpy().astype(np.float64)
 
     def region_boxes(self) -> list[tuple[int, int, int, int]]:

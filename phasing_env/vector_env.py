@@ -192,6 +192,7 @@ class PistonVectorEnv(PlantAttributes, VectorEnv):
         boxes = model.region_boxes()
         frames = []
         for i in range(self.num_envs):
-            intensity = model.output_intensity(float(self.kernel.residual_m[i]), self.kernel.episode_aberrations(i))
+            intensity = model.output_intensity(float(self.kernel.residual_m[i]), self.kernel.episode_aberrations(i),
+                                                 self.kernel.episode_bench(i))
             frames.append(compose_frame(intensity, boxes, self._last_obs[i, :self.n_regions], self._trace[i]))
         return tuple(frames)
