@@ -10,20 +10,28 @@ print one line and exit with status 2.
 from __future__ import annotations
 
 import argparse
+import json
 import shlex
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from odnn import __version__
 from odnn.checks import UserError, check_finite, check_output, check_seed
 from odnn.cli import add_psf_command, add_reproduce_command, add_sensor_commands
 from odnn.sensor_io import resolve_sensor
 
+if TYPE_CHECKING:
+    from phasing_env.sensor_errors import SensorErrors
+
 #: Plot formats ``piston compare --plot`` writes (from the file's suffix).
 PLOT_SUFFIXES = (".png", ".pdf", ".svg")
 #: stable-baselines3 seeds numpy's legacy generator, which takes 32-bit seeds.
 MAX_RL_SEED = 2**32 - 1
+#: An example of ``piston compare --sensor-errors`` (layer 2 one neuron across the baseline, the
+#: gaps between the layers 1.25 mm long).
+SENSOR_ERRORS_EXAMPLE = '{"layer_shifts_neurons": [[0, 0], [0, 1], [0, 0]], "gap_errors_m": [0.00125, 0.00125, 0]}'
 
 
 def _command_line(args: argparse.Namespace) -> str:
@@ -41,11 +49,36 @@ def _no_repeats(flag: str, names: list[str]) -> None:
         raise UserError(f"{flag} names {repeated} more than once; list each name once")
 
 
+def _sensor_errors(text: str | None) -> SensorErrors | None:
+    """``--sensor-errors``: a JSON object of :class:`~phasing_env.sensor_errors.SensorErrors`
+    fields (JSON lists for its pairs and ranges), validated; None when not given or all zero."""
+    if text is None:
+        return None
+    from phasing_env.sensor_errors import SensorErrors
+
+    fix = f"pass a JSON object of SensorErrors fields, e.g. '{SENSOR_ERRORS_EXAMPLE}'"
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise UserError(f"--sensor-errors must be valid JSON, got {text!r} ({exc}); {fix}") from None
+    if not isinstance(value, dict):
+        raise UserError(f"--sensor-errors must be a JSON object, got {text!r}; {fix}")
+    fields = list(SensorErrors.__dataclass_fields__)
+    unknown = sorted(set(value) - set(fields))
+    if unknown:
+        raise UserError(f"--sensor-errors fields must be among {fields}, got {unknown}; check the spelling")
+    try:
+        return SensorErrors.coerce(value)
+    except (TypeError, ValueError) as exc:
+        raise UserError(f"--sensor-errors: {exc}") from None
+
+
 def add_compare_command(sub: argparse._SubParsersAction) -> None:
     """Register ``piston compare``."""
     from phasing_env import PRESETS
+    from phasing_env.config import EnvConfig
 
-    from .comparison import DEFAULT_EPISODES
+    from .comparison import CALIBRATION_SEED_OFFSET, CALIBRATIONS, DEFAULT_EPISODES
     from .registry import controller_names
 
     p = sub.add_parser(
@@ -63,6 +96,19 @@ def add_compare_command(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--sensor", type=Path, default=None,
                    help="sensor file or shipped name (robust, paper-model); default: robust")
     p.add_argument("--policy", type=Path, default=None, help="policy for 'ppo' (default: the shipped policy)")
+    p.add_argument("--sensor-errors", metavar="JSON", default=None,
+                   help="hardware errors of the true sensor of every environment, a JSON object of SensorErrors "
+                        "fields (layer_shifts_neurons, gap_errors_m, phase_error_rms_rad, wavelength_offset_m, "
+                        "phase_error_seed; a [low, high] list for a range), e.g. "
+                        f"'{SENSOR_ERRORS_EXAMPLE}' (default: none)")
+    p.add_argument("--calibration", choices=CALIBRATIONS, default=CALIBRATIONS[0],
+                   help="the response the controllers read: the design's, or measured by an open-loop actuator "
+                        f"scan (agents.calibrate, seeded --seed + {CALIBRATION_SEED_OFFSET}) before the runs "
+                        "(default: design)")
+    p.add_argument("--aberration-pool-size", type=int, default=None, metavar="N",
+                   help="aberration realisations the episodes draw from (1: a bench with fixed aberrations, "
+                        "where an in-situ calibration is exact; 0: a fresh one at every reset; default "
+                        f"{EnvConfig.aberration_pool_size})")
     p.add_argument("--json", type=Path, default=None, help="write the results as JSON")
     p.add_argument("--plot", type=Path, default=None, help="write residual traces and the RMS table (PNG/PDF/SVG)")
     p.add_argument("--rerun", type=Path, default=None, help="write a rerun recording of every run (.rrd)")
@@ -86,6 +132,10 @@ def run_compare(args: argparse.Namespace) -> None:
     if args.episodes < 1:
         raise UserError(f"--episodes must be >= 1, got {args.episodes}")
     check_seed("--seed", args.seed)
+    sensor_errors = _sensor_errors(args.sensor_errors)
+    if args.aberration_pool_size is not None and args.aberration_pool_size < 0:
+        raise UserError(f"--aberration-pool-size must be >= 0, got {args.aberration_pool_size}; pass 1 for fixed "
+                        "aberrations")
     if args.policy is not None and not any(entry(c).learned for c in args.controllers):
         learned = [n for n in controller_names() if entry(n).learned]
         raise UserError(f"--policy {args.policy} is only used by a trained controller ({', '.join(learned)}), which "
@@ -104,7 +154,8 @@ def run_compare(args: argparse.Namespace) -> None:
     result = compare(args.controllers, args.scenarios, episodes=args.episodes, seed=args.seed,
                      photon_flux=args.flux, sensor=args.sensor, policy=args.policy, rerun_path=args.rerun,
                      rerun_image_every=args.rerun_image_every, keep_traces=args.plot is not None,
-                     progress=sys.stderr.isatty())
+                     progress=sys.stderr.isatty(), sensor_errors=sensor_errors, calibration=args.calibration,
+                     aberration_pool_size=args.aberration_pool_size)
     print(format_table(result))
     if args.json is not None:
         write_json(result, args.json, command=_command_line(args))

@@ -4,6 +4,12 @@ Every controller meets the same episodes (seeds ``seed .. seed + episodes - 1`` 
 per scenario), so the table compares controllers on identical disturbances and noise. The JSON
 written by :func:`write_json` is ``{"results": {controller: {scenario: {metric: value}}},
 "settings": {...}}`` with the metrics of :data:`agents.evaluation.METRIC_KEYS`.
+
+The true sensor of every environment may carry hardware errors (``sensor_errors``, a
+:class:`~phasing_env.sensor_errors.SensorErrors`); the controllers then read the design's
+calibration, or, with ``calibration="in-situ"``, a response measured on the bench by
+:func:`agents.calibrate` before the runs (one scan for the whole comparison, seeded
+``seed + CALIBRATION_SEED_OFFSET``, so a rerun measures the same response).
 """
 
 from __future__ import annotations
@@ -12,7 +18,7 @@ import json
 import math
 import os
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,13 +26,21 @@ from typing import Any
 import gymnasium as gym
 
 import phasing_env
+from odnn.checks import MAX_SEED, out_of_range
+from phasing_env.sensor_errors import SensorErrors
 
+from .calibration import SCAN_FRAMES, SCAN_WAVES, InSituCalibration, calibrate
 from .evaluation import METRIC_KEYS, Episode, metrics, rollouts
 from .policy import policy_path
 from .registry import CONTROLLER_NAMES, builder, entry
 
 #: Episodes per controller and scenario of a plain ``piston compare`` (fits its two-minute budget).
 DEFAULT_EPISODES = 8
+#: How the controllers get the sensor's response: the design's, or measured on the bench (:func:`agents.calibrate`).
+CALIBRATIONS = ("design", "in-situ")
+#: The in-situ scan's episode is seeded ``seed + CALIBRATION_SEED_OFFSET`` (modulo 2**63): far from
+#: the episodes' seeds ``seed, seed + 1, ...``, so the scan meets none of their noise draws.
+CALIBRATION_SEED_OFFSET = 1_000_003
 
 
 @dataclass
@@ -36,7 +50,8 @@ class CompareResult:
     Attributes:
         results: ``{controller: {scenario: metrics}}``.
         traces: ``{controller: {scenario: first episode}}`` when traces were kept.
-        settings: Episodes, seed, flux, sensor, policy, wavelength.
+        settings: Episodes, seed, flux, sensor, sensor errors, calibration, aberration pool,
+            policy, wavelength.
         seconds: Wall time of the comparison.
     """
 
@@ -62,6 +77,9 @@ def compare(
     rerun_image_every: int = 250,
     keep_traces: bool = False,
     progress: bool = False,
+    sensor_errors: SensorErrors | Mapping[str, Any] | None = None,
+    calibration: str = "design",
+    aberration_pool_size: int | None = None,
 ) -> CompareResult:
     """Evaluate every controller on every scenario.
 
@@ -77,6 +95,18 @@ def compare(
         rerun_image_every: Output-plane image every K steps in the recording (0: never).
         keep_traces: Keep the first episode of every run (for :func:`write_plot`).
         progress: Print a line per run to stderr.
+        sensor_errors: The true sensor of every environment
+            (:class:`~phasing_env.sensor_errors.SensorErrors` or a dict of its fields; None: the
+            design's sensor).
+        calibration: ``"design"``: the controllers read the design's calibration (a sensor with
+            errors is then miscalibrated); ``"in-situ"``: before the runs, :func:`agents.calibrate`
+            scans an environment of the same configuration (the default scan, on the static
+            scenario, seeded ``seed + CALIBRATION_SEED_OFFSET``) and every controller is built
+            with that ``calibration=``. The scan's response belongs to one aberration realisation
+            (and one draw of ranged sensor errors); ``aberration_pool_size=1`` is a bench with
+            fixed aberrations, where it is exact.
+        aberration_pool_size: Aberration realisations the episodes draw from (None: the
+            environment's default, 8; 1: fixed aberrations; 0: a fresh one at every reset).
     """
     import sys
 
@@ -84,11 +114,29 @@ def compare(
         entry(name)  # unknown names: ValueError listing the registered ones
     for s in scenarios:
         phasing_env.resolve_scenario(s)
+    if calibration not in CALIBRATIONS:
+        raise out_of_range("calibration", calibration, f"one of {list(CALIBRATIONS)}",
+                           "pass 'design' (the design's response) or 'in-situ' (measured by agents.calibrate)")
+    errors = SensorErrors.coerce(sensor_errors)
     start = time.perf_counter()
     env_kwargs: dict[str, Any] = {"sensor": None if sensor is None else str(sensor)}
     if photon_flux is not None:
         env_kwargs["photon_flux"] = float(photon_flux)
-    factories = {name: builder(name, policy if entry(name).learned else None) for name in controllers}
+    if errors is not None:
+        env_kwargs["sensor_errors"] = errors
+    if aberration_pool_size is not None:
+        env_kwargs["aberration_pool_size"] = aberration_pool_size  # checked by the environment's EnvConfig
+    measured: InSituCalibration | None = None
+    calibration_seed = None
+    if calibration == "in-situ":
+        # One bench, one scan: the scenario is a reset option of the scan (static), so the
+        # response is the same for every scenario's environment.
+        calibration_seed = (int(seed) + CALIBRATION_SEED_OFFSET) % (MAX_SEED + 1)
+        scan_env = gym.make(phasing_env.ENV_ID, scenario="static", **env_kwargs)
+        measured = calibrate(scan_env, SCAN_WAVES, SCAN_FRAMES, seed=calibration_seed, scenario="static")
+        scan_env.close()
+    extra = {} if measured is None else {"calibration": measured}
+    factories = {name: builder(name, policy if entry(name).learned else None, **extra) for name in controllers}
     recorder = None
     if rerun_path is not None:
         from .rerun_logger import RerunRecorder
@@ -98,10 +146,12 @@ def compare(
     traces: dict[str, dict[str, Episode]] = {c: {} for c in controllers}
     wavelength = math.nan
     flux = math.nan
+    config = None
     for scenario in scenarios:
         base_env = gym.make(phasing_env.ENV_ID, scenario=scenario, **env_kwargs)
         wavelength = base_env.unwrapped.wavelength_m
         flux = base_env.unwrapped.photon_flux
+        config = base_env.unwrapped.config
         for name in controllers:
             controller = factories[name](base_env)
             eps = rollouts(controller, base_env, episodes, seed)
@@ -120,6 +170,14 @@ def compare(
     settings = {
         "episodes": int(episodes), "seed": int(seed), "photon_flux": flux, "wavelength_m": wavelength,
         "sensor": "shipped" if sensor is None else str(sensor),
+        # what reached the environments (their EnvConfig), not what was asked
+        "sensor_errors": None if config is None or config.sensor_errors is None else config.sensor_errors.as_dict(),
+        "calibration": calibration,
+        "calibration_scan": None if measured is None else {
+            "seed": calibration_seed, "scan_waves": measured.scan_waves, "frames": measured.frames,
+            "scenario": "static", "piston_zero_waves": measured.piston_zero_waves},
+        "aberration_rms_waves": None if config is None else config.aberration_rms_waves,
+        "aberration_pool_size": None if config is None else config.aberration_pool_size,
         "policy": str(policy_path(policy)) if any(entry(c).learned for c in controllers) else None,
         "lock_threshold_waves": 0.05, "loss_of_lock_threshold_waves": 0.5,
     }
@@ -145,8 +203,10 @@ def format_table(result: CompareResult) -> str:
                          f"{m['compute_us_per_step']:>8.1f}")
         lines.append("")
     s = result.settings
+    bench = "" if not s.get("sensor_errors") else ", with sensor errors"
     lines.append(f"{s.get('episodes')} episodes per cell from seed {s.get('seed')}, photon flux "
-                 f"{s.get('photon_flux'):.3g}/frame, sensor {s.get('sensor')}; {result.seconds:.0f} s")
+                 f"{s.get('photon_flux'):.3g}/frame, sensor {s.get('sensor')}{bench}, "
+                 f"{s.get('calibration', 'design')} calibration; {result.seconds:.0f} s")
     return "\n".join(lines)
 
 
@@ -171,5 +231,5 @@ def write_plot(result: CompareResult, path: str | os.PathLike[str]) -> None:
     save_figure(comparison_figure(result.results, result.traces), Path(path))
 
 
-__all__ = ["DEFAULT_EPISODES", "METRIC_KEYS", "CompareResult", "compare", "format_table", "write_json",
-           "write_plot"]
+__all__ = ["CALIBRATIONS", "CALIBRATION_SEED_OFFSET", "DEFAULT_EPISODES", "METRIC_KEYS", "CompareResult", "compare",
+           "format_table", "write_json", "write_plot"]

@@ -27,6 +27,7 @@ import numpy as np
 from odnn.checks import require_non_negative
 from phasing_env.config import NOISE_BLOCK_FRAMES
 from phasing_env.disturbances import DisturbanceConfig, frame_parameters
+from phasing_env.disturbances.config import two_pole_gains
 
 #: Smallest random-walk step kept in every model, waves per frame: lets the filter follow slow
 #: model errors (the sensor's zero moves with the episode's aberrations by about 1e-3 waves).
@@ -105,6 +106,16 @@ def piston_rate_model(piston_step_waves: float = 3e-3, rate_step_waves: float = 
     return _combine([(F, Q, np.array([1.0, 0.0]), P0, ("piston", "rate"))])
 
 
+def _two_pole(rms_waves: float, rho: float, name: str) -> tuple:
+    """The critically damped process (two equal poles ``rho``) of RMS ``rms_waves`` as the environment's
+    turbulence generates it."""
+    drive, couple, corr = two_pole_gains(rho)
+    F = np.array([[rho, 0.0], [couple, rho]])  # u' = rho u + drive n; v' = rho v + couple u
+    Q = np.diag([drive**2, 0.0])
+    P0 = np.array([[1.0, corr], [corr, 1.0]])  # stationary
+    return F, Q, np.array([0.0, rms_waves]), P0, (f"{name}_u", f"{name}_v")
+
+
 def scenario_model(config: DisturbanceConfig, frame_rate_hz: float, wavelength_m: float) -> DisturbanceModel:
     """The disturbance of ``config`` as :mod:`phasing_env.disturbances` generates it, in waves."""
     fp = frame_parameters(config, frame_rate_hz, NOISE_BLOCK_FRAMES)
@@ -114,12 +125,11 @@ def scenario_model(config: DisturbanceConfig, frame_rate_hz: float, wavelength_m
     parts = [(np.ones((1, 1)), np.full((1, 1), walk**2), np.ones(1), np.full((1, 1), start_var + walk**2),
               ("walk",))]
     if fp.turb_rms_m > 0:
-        rho = fp.turb_rho
-        F = np.array([[rho, 0.0], [fp.turb_couple_gain, rho]])  # u' = rho u + drive n; v' = rho v + couple u
-        Q = np.diag([fp.turb_drive_gain**2, 0.0])
-        corr = fp.turb_stage_correlation
-        P0 = np.array([[1.0, corr], [corr, 1.0]])  # stationary
-        parts.append((F, Q, np.array([0.0, fp.turb_rms_m * w]), P0, ("turbulence_u", "turbulence_v")))
+        parts.append(_two_pole(fp.turb_rms_m * w, fp.turb_rho, "turbulence"))
+    if fp.seeing_rms_m > 0:
+        # The seeing as the two-pole process of the same RMS and 1/e time (the filter's approximation
+        # of the von Karman spectrum, which the environment synthesises exactly).
+        parts.append(_two_pole(fp.seeing_rms_m * w, fp.seeing_rho, "seeing"))
     for j, (amp_m, rate) in enumerate(zip(fp.vib_amp_m, fp.vib_rad_per_frame, strict=True)):
         amp = amp_m * w
         cs, sn = math.cos(rate), math.sin(rate)

@@ -53,14 +53,15 @@ CONTEXT_SIZE = 7
 
 def scenario_context(config: DisturbanceConfig, frame_rate_hz: float, wavelength_m: float) -> np.ndarray:
     """The disturbance's statistics per frame, in waves, scaled by the presets' sizes to order one:
-    static range / 0.4, walk start / 0.2, walk step / 5e-3, turbulence RMS / 0.1, and of the
-    vibration lines the RMS position / 0.04, velocity / 7e-3 and acceleration / 2e-3 per frame."""
+    static range / 0.4, walk start / 0.2, walk step / 5e-3, atmospheric RMS (turbulence or seeing) / 0.1,
+    and of the vibration lines the RMS position / 0.04, velocity / 7e-3 and acceleration / 2e-3 per frame."""
     fp = frame_parameters(config, frame_rate_hz, NOISE_BLOCK_FRAMES)
     w = 1.0 / wavelength_m
     amp = np.asarray(fp.vib_amp_m, dtype=np.float64) * w
     rate = np.asarray(fp.vib_rad_per_frame, dtype=np.float64)
     return np.array([
-        fp.static_range_m * w / 0.4, fp.start_range_m * w / 0.2, fp.walk_step_m * w / 5e-3, fp.turb_rms_m * w / 0.1,
+        fp.static_range_m * w / 0.4, fp.start_range_m * w / 0.2, fp.walk_step_m * w / 5e-3,
+        math.hypot(fp.turb_rms_m, fp.seeing_rms_m) * w / 0.1,
         math.sqrt(np.sum(amp**2) / 2) / 0.04, math.sqrt(np.sum((amp * rate) ** 2) / 2) / 7e-3,
         math.sqrt(np.sum((amp * rate**2) ** 2) / 2) / 2e-3,
     ])

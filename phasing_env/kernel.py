@@ -178,7 +178,10 @@ class PistonKernel:
             nrm[j] = rng.standard_normal(2)  # turbulence filter states
             if self.pool is None:
                 fresh_seeds.append(int(rng.integers(2**62)))
-        d0 = self.disturbance.start(idx, fp, uni[:, [0, 1, *range(3, 3 + n_lines)]], nrm, row)
+        # the seeing's history (drawn after the other episode draws, so scenarios without it draw as before)
+        seeing_nrm = (np.stack([self.rngs[i].standard_normal(fp.seeing.order) for i in idx])
+                      if fp.seeing is not None else None)
+        d0 = self.disturbance.start(idx, fp, uni[:, [0, 1, *range(3, 3 + n_lines)]], nrm, row, seeing_nrm)
         self.disturbance.fill(idx, row + 1, self.noise.walk_normals(idx, row + 1),
                               self.noise.turbulence_normals(idx, row + 1))
         self._start_sensor(idx, uni[:, 2], fresh_seeds, photon_flux)

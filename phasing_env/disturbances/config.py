@@ -10,6 +10,9 @@ sampled at the end of every frame of period ``T = 1 / frame_rate_hz``:
   frame is normal with RMS ``drift_rate_m_per_sqrt_s * sqrt(T)`` (a diffusion, so the drift does
   not depend on the frame rate chosen);
 * vibration: ``sum_j A_j sin(2 pi f_j t + phi_j)`` with phases ``phi_j ~ U(0, 2 pi)`` at reset;
+* seeing: the differential piston of a frozen-flow von Karman layer from its physical parameters
+  (:mod:`~phasing_env.disturbances.seeing`: the theory of Conan, Rousset & Madec and an exact
+  synthesis of it);
 * turbulence: stationary Gaussian noise of RMS ``turbulence_rms_m`` through a critically damped
   second-order low-pass filter (two equal real poles). Its power spectrum is
   ``S(f) ∝ 1 / (1 + (f / f_c)^2)^2``, flat below the corner ``f_c = 1 / (2 pi tau_f)`` and falling
@@ -33,6 +36,9 @@ preset         definition                                                      o
 ``turbulence`` 0.1 waves RMS, coherence time 50 ms                              0.1000 waves (60.0 nm)
 ``mixed``      half the drift (rate and start), the vibration, half the         0.1020 waves (61.2 nm)
                turbulence (0.05 waves RMS, 50 ms)
+``seeing``     von Karman layer: r0 = 0.10 m at 500 nm, 10 m/s along the        0.0820 waves (49.2 nm)
+               baseline, L0 = 25 m, the paper's 20 mm baseline and 10 mm
+               sub-apertures; 1/e time 4.29 ms
 =============  ==============================================================  ====================
 
 The open-loop RMS is the root of the expected mean square of ``d`` over an episode of 1000
@@ -45,18 +51,21 @@ How they are sampled lives in :mod:`phasing_env.disturbances.state`, one state o
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
 from odnn.checks import require_bool, require_in_range, require_int, require_positive, require_real_tuple
 from odnn.telescope import TelescopeConfig
 
+from .seeing import SeeingConfig, SeeingModel, seeing_model, seeing_statistics
+
 #: The paper's wavelength; the presets are specified in waves of it and stored in metres.
 PAPER_WAVELENGTH_M: float = TelescopeConfig.wavelength_m
 #: Frame rate at which the presets' per-frame drift is stated (1 kHz).
 PRESET_FRAME_RATE_HZ: float = 1000.0
 #: Autocorrelation ``(1 + s) exp(-s)`` of the critically damped filter equals ``1/e`` at this ``s``.
-_ONE_OVER_E_LAG = 2.146193220620583
+ONE_OVER_E_LAG = 2.146193220620583
 #: Largest exponent ``rows * T / tau_f`` the closed-form block recursion accepts (``exp(600)`` < 1e261).
 _MAX_BLOCK_EXPONENT = 600.0
 #: Largest size of any part of a disturbance (1 mm, about 1700 waves, a hundred times the default
@@ -81,6 +90,10 @@ class DisturbanceConfig:
         allow_aliasing: Accept vibration lines at or above the loop's Nyquist frequency (half the
             frame rate), which the frames sample at an alias (a 1010 Hz line at 1 kHz shows at
             10 Hz); False (default) refuses them when the environment is built.
+        seeing: Atmospheric differential piston from physical parameters
+            (:class:`~phasing_env.disturbances.seeing.SeeingConfig`, a dict of its fields, or None):
+            a frozen-flow von Karman layer, synthesised exactly from its theory. It replaces the
+            generic ``turbulence`` (give one of the two).
 
     Every size, and the drift rate, lies in ``[0, MAX_DISTURBANCE_M]`` (1 mm).
     """
@@ -93,6 +106,7 @@ class DisturbanceConfig:
     turbulence_rms_m: float = 0.0
     turbulence_coherence_time_s: float = 0.05
     allow_aliasing: bool = False
+    seeing: SeeingConfig | Mapping | None = None
 
     def __post_init__(self) -> None:
         big = MAX_DISTURBANCE_M
@@ -119,6 +133,19 @@ class DisturbanceConfig:
         require_positive("turbulence_coherence_time_s", self.turbulence_coherence_time_s, "s",
                          "pass the 1/e decorrelation time in seconds (the presets use 0.05)")
         require_bool("allow_aliasing", self.allow_aliasing)
+        seeing = self.seeing
+        if isinstance(seeing, Mapping):
+            try:
+                seeing = SeeingConfig(**seeing)
+            except TypeError as exc:
+                raise TypeError(f"seeing: {exc}; the fields of SeeingConfig are "
+                                f"{list(SeeingConfig.__dataclass_fields__)}") from None
+        if seeing is not None and not isinstance(seeing, SeeingConfig):
+            raise TypeError(f"seeing must be a SeeingConfig, a dict of its fields or None, got {type(seeing).__name__}")
+        object.__setattr__(self, "seeing", seeing)
+        if seeing is not None and self.turbulence_rms_m > 0:
+            raise ValueError(f"turbulence_rms_m must be 0 when seeing is given, got {self.turbulence_rms_m!r}; "
+                             "both describe the atmosphere's differential piston: keep one")
 
     @property
     def n_lines(self) -> int:
@@ -130,7 +157,8 @@ class DisturbanceConfig:
 
         The parts are independent and zero-mean, so their variances add: ``s^2 / 3`` (static),
         ``w^2 / 3 + sigma^2 (n_frames - 1) / 2`` (walk from ``U(+-w)`` with per-frame step
-        ``sigma``), ``sum A_j^2 / 2`` (vibration), ``turbulence_rms_m^2`` (stationary).
+        ``sigma``), ``sum A_j^2 / 2`` (vibration), ``turbulence_rms_m^2`` and the seeing's
+        variance (:func:`~phasing_env.disturbances.seeing.seeing_statistics`; both stationary).
         """
         n_frames = require_int("n_frames", n_frames, 1, 10**12, "pass the episode length in frames")
         frame_rate_hz = require_positive("frame_rate_hz", frame_rate_hz, "Hz", "pass the loop rate")
@@ -138,7 +166,8 @@ class DisturbanceConfig:
         var = (self.static_offset_range_m**2 / 3 + self.drift_start_range_m**2 / 3
                + step**2 * (n_frames - 1) / 2
                + sum(a * a / 2 for a in self.vibration_amplitudes_m)
-               + self.turbulence_rms_m**2)
+               + self.turbulence_rms_m**2
+               + (seeing_statistics(self.seeing)[0] ** 2 if self.seeing is not None else 0.0))
         return math.sqrt(var)
 
 
@@ -162,6 +191,7 @@ PRESETS: MappingProxyType[str, DisturbanceConfig] = MappingProxyType({
                                vibration_amplitudes_m=(_waves(0.05), _waves(0.02)),
                                vibration_frequencies_hz=(17.0, 53.0),
                                turbulence_rms_m=_waves(0.05), turbulence_coherence_time_s=0.05),
+    "seeing": DisturbanceConfig(seeing=SeeingConfig()),
 })
 
 
@@ -194,6 +224,10 @@ class FrameParameters:
         turb_rho: Pole ``exp(-T / tau_f)`` of each filter stage.
         vib_amp_m: ``(J,)`` peak amplitudes.
         vib_rad_per_frame: ``(J,)`` phase advance ``2 pi f_j T`` per frame.
+        seeing: The seeing's synthesis at this frame rate, or None.
+        seeing_rms_m: Its open-loop RMS (0 without seeing).
+        seeing_time_s: The 1/e time of its autocorrelation (0 without seeing).
+        period_s: The frame period.
     """
 
     static_range_m: float
@@ -203,22 +237,37 @@ class FrameParameters:
     turb_rho: float
     vib_amp_m: tuple[float, ...]
     vib_rad_per_frame: tuple[float, ...]
+    seeing: SeeingModel | None = field(default=None, compare=False)
+    seeing_rms_m: float = 0.0
+    seeing_time_s: float = 0.0
+    period_s: float = 1e-3
 
     @property
     def turb_drive_gain(self) -> float:
         """``sqrt(1 - rho^2)``: keeps the first stage at unit variance."""
-        return math.sqrt(1.0 - self.turb_rho**2)
+        return two_pole_gains(self.turb_rho)[0]
 
     @property
     def turb_couple_gain(self) -> float:
         """``(1 - rho^2) / sqrt(1 + rho^2)``: keeps the second stage at unit variance."""
-        rho2 = self.turb_rho**2
-        return (1.0 - rho2) / math.sqrt(1.0 + rho2)
+        return two_pole_gains(self.turb_rho)[1]
 
     @property
     def turb_stage_correlation(self) -> float:
         """Stationary correlation ``rho / sqrt(1 + rho^2)`` of the two filter stages."""
-        return self.turb_rho / math.sqrt(1.0 + self.turb_rho**2)
+        return two_pole_gains(self.turb_rho)[2]
+
+    @property
+    def seeing_rho(self) -> float:
+        """Pole of the two-pole process with the seeing's 1/e time (a filter's approximation of it)."""
+        return math.exp(-ONE_OVER_E_LAG / (self.seeing_time_s / self.period_s)) if self.seeing_time_s else 0.0
+
+
+def two_pole_gains(rho: float) -> tuple[float, float, float]:
+    """Drive gain ``sqrt(1 - rho^2)``, coupling ``(1 - rho^2) / sqrt(1 + rho^2)`` and stationary stage
+    correlation ``rho / sqrt(1 + rho^2)`` of a unit-variance critically damped process with poles ``rho``."""
+    rho2 = rho * rho
+    return math.sqrt(1.0 - rho2), (1.0 - rho2) / math.sqrt(1.0 + rho2), rho / math.sqrt(1.0 + rho2)
 
 
 def frame_parameters(config: DisturbanceConfig, frame_rate_hz: float, block_rows: int) -> FrameParameters:
@@ -234,9 +283,9 @@ def frame_parameters(config: DisturbanceConfig, frame_rate_hz: float, block_rows
                     f"of {abs(f - frame_rate_hz * round(f / frame_rate_hz)):g} Hz: raise the frame rate, or set "
                     "allow_aliasing=True if that is intended"
                 )
-    tau_f = config.turbulence_coherence_time_s / _ONE_OVER_E_LAG
+    tau_f = config.turbulence_coherence_time_s / ONE_OVER_E_LAG
     if block_rows * period / tau_f > _MAX_BLOCK_EXPONENT:
-        shortest = block_rows * period * _ONE_OVER_E_LAG / _MAX_BLOCK_EXPONENT
+        shortest = block_rows * period * ONE_OVER_E_LAG / _MAX_BLOCK_EXPONENT
         raise ValueError(
             f"turbulence_coherence_time_s must be >= {shortest:.3g} s at frame_rate_hz = {frame_rate_hz}, got "
             f"{config.turbulence_coherence_time_s!r}; the model needs the turbulence to stay correlated over a "
@@ -250,4 +299,8 @@ def frame_parameters(config: DisturbanceConfig, frame_rate_hz: float, block_rows
         turb_rho=math.exp(-period / tau_f),
         vib_amp_m=config.vibration_amplitudes_m,
         vib_rad_per_frame=tuple(2 * math.pi * f * period for f in config.vibration_frequencies_hz),
+        seeing=None if config.seeing is None else seeing_model(config.seeing, float(frame_rate_hz), block_rows),
+        seeing_rms_m=0.0 if config.seeing is None else seeing_statistics(config.seeing)[0],
+        seeing_time_s=0.0 if config.seeing is None else seeing_statistics(config.seeing)[1],
+        period_s=period,
     )

@@ -2,7 +2,8 @@
 
 Each kind keeps its per-environment parameters and its state at the last row computed, and adds
 its contribution to rows of a block: :class:`Walk` (static offset and drift), :class:`Turbulence`
-(two equal real poles), :class:`Vibration` (one rotating phasor per line).
+(two equal real poles), :class:`Seeing` (the unrolled autoregression of
+:mod:`~phasing_env.disturbances.seeing`), :class:`Vibration` (one rotating phasor per line).
 :class:`DisturbanceBlock` sums them into the ``(rows, n)`` samples the kernel reads, one row per
 frame. Every operation runs along one environment's own column, so an environment's samples do
 not depend on how many share the batch.
@@ -15,6 +16,7 @@ import math
 import numpy as np
 
 from .config import FrameParameters
+from .seeing import SeeingModel
 
 Index = slice | np.ndarray
 
@@ -99,6 +101,73 @@ class Turbulence:
         return self.rms[idx] * v
 
 
+class Seeing:
+    """The atmospheric differential piston of a :class:`~phasing_env.disturbances.seeing.SeeingModel`:
+    each environment keeps its last ``M`` samples and the model it follows (environments may follow
+    different models after resets with other scenarios). Sums run term by term over arrays, never
+    through a BLAS product, so an environment's samples do not depend on the batch."""
+
+    def __init__(self, n: int) -> None:
+        self.models: list[SeeingModel] = []
+        self.which = np.full(n, -1)  # index into models, -1: no seeing
+        self.history = np.zeros((n, 0))  # (n, M) last samples, oldest first
+
+    def _model_index(self, model: SeeingModel) -> int:
+        for i, m in enumerate(self.models):
+            if m is model:
+                return i
+        self.models.append(model)
+        return len(self.models) - 1
+
+    def start(self, idx: np.ndarray, fp: FrameParameters, normals: np.ndarray | None) -> np.ndarray:
+        """New episodes: ``M`` samples from the stationary law (``normals``: ``(m, M)``); returns the
+        newest, the episode's first disturbance."""
+        if fp.seeing is None:
+            self.which[idx] = -1
+            return np.zeros(idx.size)
+        model = fp.seeing
+        order = model.order
+        if self.history.shape[1] < order:
+            self.history = np.concatenate([np.zeros((self.history.shape[0], order - self.history.shape[1])),
+                                           self.history], axis=1)
+        self.which[idx] = self._model_index(model)
+        hist = np.zeros((idx.size, order))
+        for j in range(order):  # hist = normals @ start.T, column by column
+            hist += normals[:, j:j + 1] * model.start[:, j][None, :]
+        self.history[idx, -order:] = hist
+        return hist[:, -1]
+
+    def rows(self, idx: Index, normals: np.ndarray) -> np.ndarray | None:
+        """The seeing ``(m, k)`` of the next ``m`` rows from standard normal drives ``(m, k)``, or
+        None when none of the environments has seeing."""
+        which = self.which[idx]
+        if not self.models or np.all(which < 0):
+            return None
+        out = np.zeros(normals.shape)
+        hist = self.history[idx]
+        for i, model in enumerate(self.models):
+            cols = np.flatnonzero(which == i)
+            if cols.size == 0:
+                continue
+            every = cols.size == which.size
+            h = hist[:, -model.order:] if every else hist[cols, -model.order:]
+            w = normals if every else normals[:, cols]
+            m = normals.shape[0]
+            past, innovation = model.past[:m], model.innovation[:m, :m]
+            acc = np.zeros((m, h.shape[0]))
+            for j in range(model.order):
+                acc += past[:, j:j + 1] * h[:, j][None, :]
+            for j in range(m):
+                acc[j:] += innovation[j:, j:j + 1] * w[j][None, :]
+            if every:
+                out = acc
+            else:
+                out[:, cols] = acc
+        keep = self.history.shape[1]
+        self.history[idx] = np.concatenate([hist, out.T], axis=1)[:, -keep:]
+        return out
+
+
 class Vibration:
     """Lines ``A_j sin(theta_j)`` whose phase advances ``2 pi f_j T`` per frame (a phasor rotated
     row by row). ``theta0`` is each line's phase at row 0 of the current block."""
@@ -162,11 +231,12 @@ class DisturbanceBlock:
         self.rows = rows
         self.walk = Walk(n)
         self.turbulence = Turbulence(n, rows)
+        self.seeing = Seeing(n)
         self.vibration = Vibration(n)
         self.values = np.zeros((rows, n))
 
     def start(self, idx: np.ndarray, fp: FrameParameters, uniforms: np.ndarray, normals: np.ndarray,
-              row: int) -> np.ndarray:
+              row: int, seeing_normals: np.ndarray | None = None) -> np.ndarray:
         """Start episodes of environments ``idx`` at block row ``row``.
 
         Args:
@@ -175,12 +245,15 @@ class DisturbanceBlock:
             uniforms: ``(m, 2 + J)`` in [0, 1): static offset, walk start, one phase per line.
             normals: ``(m, 2)`` standard normal: the turbulence stages.
             row: Block row of the episodes' first sample.
+            seeing_normals: ``(m, M)`` standard normal: the seeing's history (with seeing only).
 
         Returns:
             The ``(m,)`` first disturbance (also written to ``values[row, idx]``).
         """
         d0 = self.walk.start(idx, fp, uniforms[:, 0], uniforms[:, 1])
         d0 = d0 + self.turbulence.start(idx, fp, normals)
+        if fp.seeing is not None or self.seeing.models:
+            d0 = d0 + self.seeing.start(idx, fp, seeing_normals)
         d0 = d0 + self.vibration.start(idx, fp, uniforms[:, 2:], row)
         self.values[row, idx] = d0
         return d0
@@ -191,7 +264,11 @@ class DisturbanceBlock:
         if first >= self.rows:
             return
         dist = self.walk.rows(idx, walk_normals.astype(np.float64))
-        dist += self.turbulence.rows(idx, turb_normals.astype(np.float64))
+        turb = turb_normals.astype(np.float64)
+        dist += self.turbulence.rows(idx, turb)
+        seeing = self.seeing.rows(idx, turb)  # the same drives: a scenario has turbulence or seeing
+        if seeing is not None:
+            dist += seeing
         self.vibration.add_rows(dist, idx, first)
         self.values[first:, idx] = dist
 

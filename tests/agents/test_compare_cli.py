@@ -54,3 +54,65 @@ def test_compare_user_errors_exit_2(args: list[str], message: str, capsys: pytes
     assert main(["compare", *args, *SENSOR_ARGS]) == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
+
+
+#: Layer 1 a fifth of a neuron along the baseline: the fringes move as a 0.05-wave piston does.
+BIASED = '{"layer_shifts_neurons": [[0.2, 0], [0, 0], [0, 0]]}'
+#: A bench with fixed aberrations (one realisation: the pool builds in seconds, the scan is exact).
+BENCH_ARGS = ["--controllers", "ekf", "--scenarios", "vibration", "--episodes", "1", "--seed", "5",
+              "--aberration-pool-size", "1", *SENSOR_ARGS]
+
+
+def test_compare_sensor_errors_and_in_situ_calibration_reach_the_environments(tmp_path: Path) -> None:
+    from agents.comparison import CALIBRATION_SEED_OFFSET
+
+    docs = {}
+    for calibration in ("design", "in-situ"):
+        out = tmp_path / f"{calibration}.json"
+        assert main(["compare", *BENCH_ARGS, "--sensor-errors", BIASED, "--calibration", calibration,
+                     "--json", str(out)]) == 0
+        docs[calibration] = json.loads(out.read_text())
+    for calibration, doc in docs.items():
+        s = doc["settings"]
+        assert s["sensor_errors"]["layer_shifts_neurons"] == [[0.2, 0.0], [0.0, 0.0], [0.0, 0.0]]
+        assert s["calibration"] == calibration and s["aberration_pool_size"] == 1
+    assert docs["design"]["settings"]["calibration_scan"] is None
+    scan = docs["in-situ"]["settings"]["calibration_scan"]
+    assert scan["seed"] == 5 + CALIBRATION_SEED_OFFSET and scan["frames"] == 500 and scan["scenario"] == "static"
+    # The design's calibration reads the shifted layer as a 0.05-wave piston; the scan measures it.
+    design, in_situ = (docs[c]["results"]["ekf"]["vibration"]["residual_rms_waves"] for c in ("design", "in-situ"))
+    assert design > 0.03 and in_situ < design / 5, (design, in_situ)
+
+
+def test_compare_without_the_new_flags_records_the_design() -> None:
+    from agents.comparison import compare
+
+    result = compare(["bang-bang"], ["static"], episodes=1, aberration_pool_size=1,
+                     sensor=SENSOR, sensor_errors={"gap_errors_m": [0, 0, 0]})  # all zero: the design
+    s = result.settings
+    assert s["sensor_errors"] is None and s["calibration"] == "design" and s["calibration_scan"] is None
+    with pytest.raises(ValueError, match=r"calibration must be one of \['design', 'in-situ'\], got 'insitu'; pass"):
+        compare(["ekf"], ["static"], calibration="insitu")
+
+
+@pytest.mark.parametrize(("value", "message"), [
+    ('{"layer_shifts_neurons": [[0, 0]', "--sensor-errors must be valid JSON"),
+    ("[[0.2, 0], [0, 0], [0, 0]]", "--sensor-errors must be a JSON object"),
+    ('{"layer_shift": [[0.2, 0]]}', "--sensor-errors fields must be among ['layer_shifts_neurons'"),
+    ('{"layer_shifts_neurons": [[0.2]]}', "layer_shifts_neurons[0] must be a (dx, dy) pair in neurons"),
+    ('{"gap_errors_m": ["1e-3"]}', "gap_errors_m[0] must be a real number"),
+    ('{"phase_error_rms_rad": [0.2, 0.1]}', "must be a (low, high) range with low <= high"),
+    ('{"layer_shifts_neurons": [[500, 0], [0, 0], [0, 0]]}', "sensor_errors: layer 0 shifted by"),  # the sensor's check
+])
+def test_compare_bad_sensor_errors_exit_2(value: str, message: str, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["compare", *BENCH_ARGS, "--sensor-errors", value]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("piston compare: error: ") and message in err and err.count("\n") == 1, err
+
+
+def test_compare_bad_calibration_or_pool_exits_2(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:  # argparse's choices
+        main(["compare", "--calibration", "measured"])
+    assert exc.value.code == 2 and "invalid choice: 'measured'" in capsys.readouterr().err
+    assert main(["compare", "--aberration-pool-size", "-1"]) == 2
+    assert "--aberration-pool-size must be >= 0, got -1" in capsys.readouterr().err

@@ -41,13 +41,14 @@ def open_loop(scenario: str | DisturbanceConfig, n_envs: int = 256, steps: int =
 
 
 def test_documented_open_loop_rms_of_each_preset() -> None:
-    documented = {"static": 0.2309, "drift": 0.1607, "vibration": 0.0381, "turbulence": 0.1000, "mixed": 0.1020}
+    documented = {"static": 0.2309, "drift": 0.1607, "vibration": 0.0381, "turbulence": 0.1000, "mixed": 0.1020,
+                  "seeing": 0.0820}
     for name, waves in documented.items():
         assert phasing_env.PRESETS[name].open_loop_rms_m() / WAVE == pytest.approx(waves, abs=5e-5), name
         assert f"{waves:.4f} waves" in dist_mod.__doc__
 
 
-@pytest.mark.parametrize("name", ["static", "drift", "vibration", "turbulence", "mixed"])
+@pytest.mark.parametrize("name", ["static", "drift", "vibration", "turbulence", "mixed", "seeing"])
 def test_simulated_open_loop_rms_matches_the_documented_value(name: str) -> None:
     d = open_loop(name)
     expected = phasing_env.PRESETS[name].open_loop_rms_m(n_frames=d.shape[0]) / WAVE
