@@ -93,6 +93,11 @@ def add_compare_command(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="episodes per controller and scenario")
     p.add_argument("--seed", type=int, default=0, help="seed of the first episode (episodes use seed, seed+1, ...)")
     p.add_argument("--flux", type=float, default=None, help="photons per frame entering the network (default 1e5)")
+    p.add_argument("--photon-rate", type=float, default=None,
+                   help="photons per second entering the network instead of --flux (a faster loop gets fewer per "
+                        "frame)")
+    p.add_argument("--frame-rate", type=float, default=None, help="loop rate in Hz (default 1000); episodes stay "
+                                                                       "1000 frames")
     p.add_argument("--sensor", type=Path, default=None,
                    help="sensor file or shipped name (robust, paper-model); default: robust")
     p.add_argument("--policy", type=Path, default=None, help="policy for 'ppo' (default: the shipped policy)")
@@ -136,6 +141,9 @@ def run_compare(args: argparse.Namespace) -> None:
     if args.aberration_pool_size is not None and args.aberration_pool_size < 0:
         raise UserError(f"--aberration-pool-size must be >= 0, got {args.aberration_pool_size}; pass 1 for fixed "
                         "aberrations")
+    if args.flux is not None and args.photon_rate is not None:
+        raise UserError(f"--flux and --photon-rate must not both be given, got {args.flux} and {args.photon_rate}; "
+                        "give photons per frame or per second")
     if args.policy is not None and not any(entry(c).learned for c in args.controllers):
         learned = [n for n in controller_names() if entry(n).learned]
         raise UserError(f"--policy {args.policy} is only used by a trained controller ({', '.join(learned)}), which "
@@ -155,7 +163,8 @@ def run_compare(args: argparse.Namespace) -> None:
                      photon_flux=args.flux, sensor=args.sensor, policy=args.policy, rerun_path=args.rerun,
                      rerun_image_every=args.rerun_image_every, keep_traces=args.plot is not None,
                      progress=sys.stderr.isatty(), sensor_errors=sensor_errors, calibration=args.calibration,
-                     aberration_pool_size=args.aberration_pool_size)
+                     aberration_pool_size=args.aberration_pool_size, frame_rate_hz=args.frame_rate,
+                     photon_rate_per_s=args.photon_rate)
     print(format_table(result))
     if args.json is not None:
         write_json(result, args.json, command=_command_line(args))

@@ -80,6 +80,8 @@ def compare(
     sensor_errors: SensorErrors | Mapping[str, Any] | None = None,
     calibration: str = "design",
     aberration_pool_size: int | None = None,
+    frame_rate_hz: float | None = None,
+    photon_rate_per_s: float | None = None,
 ) -> CompareResult:
     """Evaluate every controller on every scenario.
 
@@ -107,6 +109,9 @@ def compare(
             fixed aberrations, where it is exact.
         aberration_pool_size: Aberration realisations the episodes draw from (None: the
             environment's default, 8; 1: fixed aberrations; 0: a fresh one at every reset).
+        frame_rate_hz: Loop rate (None: the environment's 1 kHz); episodes stay 1000 frames.
+        photon_rate_per_s: Photons per second instead of ``photon_flux`` per frame, so that a
+            faster loop gets fewer photons per frame.
     """
     import sys
 
@@ -126,6 +131,10 @@ def compare(
         env_kwargs["sensor_errors"] = errors
     if aberration_pool_size is not None:
         env_kwargs["aberration_pool_size"] = aberration_pool_size  # checked by the environment's EnvConfig
+    if frame_rate_hz is not None:
+        env_kwargs["frame_rate_hz"] = float(frame_rate_hz)
+    if photon_rate_per_s is not None:
+        env_kwargs["photon_rate_per_s"] = float(photon_rate_per_s)
     measured: InSituCalibration | None = None
     calibration_seed = None
     if calibration == "in-situ":
@@ -178,6 +187,8 @@ def compare(
             "scenario": "static", "piston_zero_waves": measured.piston_zero_waves},
         "aberration_rms_waves": None if config is None else config.aberration_rms_waves,
         "aberration_pool_size": None if config is None else config.aberration_pool_size,
+        "frame_rate_hz": None if config is None else config.frame_rate_hz,
+        "photon_rate_per_s": None if config is None else config.photon_rate_per_s,
         "policy": str(policy_path(policy)) if any(entry(c).learned for c in controllers) else None,
         "lock_threshold_waves": 0.05, "loss_of_lock_threshold_waves": 0.5,
     }

@@ -7,6 +7,7 @@ latency 1, observing the previous command):
   goal 1x);
 * vector env: env-steps per second of ``PistonVectorEnv`` against ``CartPoleVectorEnv`` at the same
   number of sub-environments (the target at 1024: at least 2,000,000, goal half of CartPole's rate);
+* the cost of the physical seeing (the ``seeing`` preset against the default, one env and 1024);
 * fast path against ``brute_force=True`` (a full propagation at each of 4 quadrature nodes);
 * the sensor's calibration when the first environment starts, in its own optical model, against the
   same layers in the paper's point model.
@@ -61,6 +62,28 @@ def vector(sensor: Path | None, n: int, repeats: int, calls: int) -> Record:
                   ratio_meaning="rate / CartPoleVectorEnv's rate" + target, params={"envs": n})
 
 
+def seeing_cost(sensor: Path | None, n: int, repeats: int, calls: int) -> Record:
+    """Step time with the ``seeing`` preset against the default scenario, ``n`` environments."""
+    def stepper(scenario: str) -> Callable[[], object]:
+        if n == 1:
+            env = PistonEnv(sensor=sensor, scenario=scenario)
+            env.reset(seed=0)
+            action = np.zeros(1, dtype=np.float32)
+            return lambda: env.step(action)
+        venv = PistonVectorEnv(num_envs=n, sensor=sensor, scenario=scenario)
+        venv.reset(seed=0)
+        actions = np.zeros((n, 1), dtype=np.float32)
+        return lambda: venv.step(actions)
+
+    ts, td, ratios = paired(stepper("seeing"), stepper("mixed"), calls, calls, repeats)
+    med, spread = median_spread([t / n for t in ts], 1e6)
+    rmed, rspread = median_spread(ratios)
+    return Record("env", "seeing preset step" + (" (unwrapped)" if n == 1 else ", vector"), med, "us/env-step",
+                  spread, baseline="default (mixed) step", baseline_value=median_spread([t / n for t in td], 1e6)[0],
+                  ratio=rmed, ratio_spread=rspread, ratio_meaning="time / the default scenario's time",
+                  params={"envs": n})
+
+
 def brute_force(sensor: Path | None, repeats: int) -> Record:
     fast = PistonEnv(sensor=sensor)
     brute = PistonEnv(sensor=sensor, brute_force=True)
@@ -84,6 +107,9 @@ def run(sensor: Path | None, env_counts: tuple[int, ...], repeats: int, quick: b
         # About 0.1-1 s per block whatever n (a step of 8192 envs takes a few ms).
         calls = max(8, min(2_000, (100_000 if quick else 400_000) // n))
         records.append(vector(sensor, n, repeats, calls))
+        log(records[-1])
+    for n in (1, 1024):
+        records.append(seeing_cost(sensor, n, repeats, (5_000 if quick else 20_000) if n == 1 else 100))
         log(records[-1])
     records.append(brute_force(sensor, 2 if quick else 5))
     log(records[-1])

@@ -116,3 +116,16 @@ def test_compare_bad_calibration_or_pool_exits_2(capsys: pytest.CaptureFixture[s
     assert exc.value.code == 2 and "invalid choice: 'measured'" in capsys.readouterr().err
     assert main(["compare", "--aberration-pool-size", "-1"]) == 2
     assert "--aberration-pool-size must be >= 0, got -1" in capsys.readouterr().err
+
+
+def test_compare_frame_rate_and_photon_rate_reach_the_environments(tmp_path: Path,
+                                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "fast.json"
+    assert main(["compare", "--controllers", "integrator", "--scenarios", "seeing", "--episodes", "1",
+                 "--aberration-pool-size", "1", "--frame-rate", "4000", "--photon-rate", "2e8", "--json", str(out),
+                 *SENSOR_ARGS]) == 0
+    s = json.loads(out.read_text())["settings"]
+    assert s["frame_rate_hz"] == 4000.0 and s["photon_rate_per_s"] == 2e8 and s["photon_flux"] == 5e4
+    capsys.readouterr()
+    assert main(["compare", "--flux", "1e4", "--photon-rate", "1e7"]) == 2
+    assert "--flux and --photon-rate must not both be given" in capsys.readouterr().err
