@@ -130,11 +130,13 @@ def scenario_model(config: DisturbanceConfig, frame_rate_hz: float, wavelength_m
         # The seeing as the two-pole process of the same RMS and 1/e time (the filter's approximation
         # of the von Karman spectrum, which the environment synthesises exactly).
         parts.append(_two_pole(fp.seeing_rms_m * w, fp.seeing_rho, "seeing"))
+    wander = fp.vib_wander or (0.0,) * len(fp.vib_amp_m)
     for j, (amp_m, rate) in enumerate(zip(fp.vib_amp_m, fp.vib_rad_per_frame, strict=True)):
         amp = amp_m * w
         cs, sn = math.cos(rate), math.sin(rate)
         F = np.array([[cs, sn], [-sn, cs]])  # (A sin theta, A cos theta) advanced by the line's phase step
-        Q = np.eye(2) * (OSCILLATOR_JITTER * amp) ** 2
+        # a wandering line's phase slips by about rate * fraction per frame against the nominal oscillator
+        Q = np.eye(2) * (math.hypot(OSCILLATOR_JITTER, rate * wander[j]) * amp) ** 2
         P0 = np.eye(2) * (amp**2 / 2 + 1e-12)  # a uniform phase: zero mean, A^2 / 2 per component
         parts.append((F, Q, np.array([1.0, 0.0]), P0, (f"vibration_{j}_sin", f"vibration_{j}_cos")))
     return _combine(parts)

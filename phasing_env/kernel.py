@@ -146,7 +146,7 @@ class PistonKernel:
             self.noise.refill(self.rngs)
             # Continue every disturbance from the end of the previous block.
             self.disturbance.next_block(self.noise.walk_normals(slice(None), 0),
-                                        self.noise.turbulence_normals(slice(None), 0))
+                                        self.noise.turbulence_normals(slice(None), 0), self.rngs)
             self.block_valid = True
             self.scalar.block_changed()
             self.row = 0
@@ -181,7 +181,8 @@ class PistonKernel:
         # the seeing's history (drawn after the other episode draws, so scenarios without it draw as before)
         seeing_nrm = (np.stack([self.rngs[i].standard_normal(fp.seeing.order) for i in idx])
                       if fp.seeing is not None else None)
-        d0 = self.disturbance.start(idx, fp, uni[:, [0, 1, *range(3, 3 + n_lines)]], nrm, row, seeing_nrm)
+        d0 = self.disturbance.start(idx, fp, uni[:, [0, 1, *range(3, 3 + n_lines)]], nrm, row, seeing_nrm,
+                                    self.rngs)
         self.disturbance.fill(idx, row + 1, self.noise.walk_normals(idx, row + 1),
                               self.noise.turbulence_normals(idx, row + 1))
         self._start_sensor(idx, uni[:, 2], fresh_seeds, photon_flux)

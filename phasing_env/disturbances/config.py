@@ -9,7 +9,10 @@ sampled at the end of every frame of period ``T = 1 / frame_rate_hz``:
 * drift: a random walk starting at ``U(-drift_start_range_m, +drift_start_range_m)`` whose step per
   frame is normal with RMS ``drift_rate_m_per_sqrt_s * sqrt(T)`` (a diffusion, so the drift does
   not depend on the frame rate chosen);
-* vibration: ``sum_j A_j sin(2 pi f_j t + phi_j)`` with phases ``phi_j ~ U(0, 2 pi)`` at reset;
+* vibration: ``sum_j A_j sin(2 pi f_j t + phi_j)`` with phases ``phi_j ~ U(0, 2 pi)`` at reset; a
+  line may wander (a reaction wheel's speed is not constant): its frequency is ``f_j (1 + delta(t))``
+  with ``delta`` a stationary Ornstein-Uhlenbeck process of RMS ``vibration_wander_fraction[j]``,
+  shared by the lines of one ``vibration_wander_group`` (a wheel's harmonics);
 * seeing: the differential piston of a frozen-flow von Karman layer from its physical parameters
   (:mod:`~phasing_env.disturbances.seeing`: the theory of Conan, Rousset & Madec and an exact
   synthesis of it);
@@ -39,6 +42,10 @@ preset         definition                                                      o
 ``seeing``     von Karman layer: r0 = 0.10 m at 500 nm, 10 m/s along the        0.0820 waves (49.2 nm)
                baseline, L0 = 25 m, the paper's 20 mm baseline and 10 mm
                sub-apertures; 1/e time 4.29 ms
+``space``      a reaction wheel (0.02, 0.01, 0.005 waves at 37, 74, 111 Hz,         0.0650 waves (39.0 nm)
+               wandering together by 3 % RMS), a cryocooler (0.015, 0.006 waves
+               at 45, 90 Hz, 0.5 %), wander time 0.5 s; thermal drift of
+               0.001 waves RMS per frame from U(+-0.1 waves)
 =============  ==============================================================  ====================
 
 The open-loop RMS is the root of the expected mean square of ``d`` over an episode of 1000
@@ -90,6 +97,13 @@ class DisturbanceConfig:
         allow_aliasing: Accept vibration lines at or above the loop's Nyquist frequency (half the
             frame rate), which the frames sample at an alias (a 1010 Hz line at 1 kHz shows at
             10 Hz); False (default) refuses them when the environment is built.
+        vibration_wander_fraction: Per line, the RMS of its frequency's relative wander (0: a fixed
+            line; empty: all fixed): a reaction wheel's speed drifts, so its line wanders as
+            ``f_j (1 + delta(t))`` with ``delta`` a stationary Ornstein-Uhlenbeck process.
+        vibration_wander_group: Per line, the wander process it follows (lines of one group share
+            ``delta``, so a wheel's harmonics stay harmonics; empty: every line its own). Lines of a
+            group must have the same wander fraction.
+        vibration_wander_time_s: Correlation time of the wander (the OU process's 1/e time).
         seeing: Atmospheric differential piston from physical parameters
             (:class:`~phasing_env.disturbances.seeing.SeeingConfig`, a dict of its fields, or None):
             a frozen-flow von Karman layer, synthesised exactly from its theory. It replaces the
@@ -106,6 +120,9 @@ class DisturbanceConfig:
     turbulence_rms_m: float = 0.0
     turbulence_coherence_time_s: float = 0.05
     allow_aliasing: bool = False
+    vibration_wander_fraction: tuple[float, ...] = field(default=())
+    vibration_wander_group: tuple[int, ...] = field(default=())
+    vibration_wander_time_s: float = 1.0
     seeing: SeeingConfig | Mapping | None = None
 
     def __post_init__(self) -> None:
@@ -133,6 +150,24 @@ class DisturbanceConfig:
         require_positive("turbulence_coherence_time_s", self.turbulence_coherence_time_s, "s",
                          "pass the 1/e decorrelation time in seconds (the presets use 0.05)")
         require_bool("allow_aliasing", self.allow_aliasing)
+        wander = require_real_tuple("vibration_wander_fraction", self.vibration_wander_fraction) or (0.0,) * len(amps)
+        groups = tuple(self.vibration_wander_group) or tuple(range(len(amps)))
+        for name, value in (("vibration_wander_fraction", wander), ("vibration_wander_group", groups)):
+            if len(value) != len(amps):
+                raise ValueError(f"{name} has {len(value)} entries but there are {len(amps)} vibration lines; give "
+                                 "one per line, or () for the default")
+        for i, (frac, g) in enumerate(zip(wander, groups, strict=True)):
+            require_in_range(f"vibration_wander_fraction[{i}]", frac, 0.0, 0.5, "",
+                             "pass the RMS relative frequency wander (0.03: 3 %)")
+            require_int(f"vibration_wander_group[{i}]", g, 0, len(amps) - 1, "name a line index as the group")
+            lead = groups.index(g)
+            if wander[lead] != frac:
+                raise ValueError(f"vibration_wander_fraction[{i}] must equal that of line {lead} of its wander group "
+                                 f"{g} ({wander[lead]!r}), got {frac!r}; the lines of a group share one wander")
+        object.__setattr__(self, "vibration_wander_fraction", wander)
+        object.__setattr__(self, "vibration_wander_group", groups)
+        require_positive("vibration_wander_time_s", self.vibration_wander_time_s, "s",
+                         "pass the wander's correlation time in seconds")
         seeing = self.seeing
         if isinstance(seeing, Mapping):
             try:
@@ -192,6 +227,12 @@ PRESETS: MappingProxyType[str, DisturbanceConfig] = MappingProxyType({
                                vibration_frequencies_hz=(17.0, 53.0),
                                turbulence_rms_m=_waves(0.05), turbulence_coherence_time_s=0.05),
     "seeing": DisturbanceConfig(seeing=SeeingConfig()),
+    "space": DisturbanceConfig(
+        drift_start_range_m=_waves(0.1), drift_rate_m_per_sqrt_s=_drift_rate(0.001),
+        vibration_amplitudes_m=(_waves(0.02), _waves(0.01), _waves(0.005), _waves(0.015), _waves(0.006)),
+        vibration_frequencies_hz=(37.0, 74.0, 111.0, 45.0, 90.0),
+        vibration_wander_fraction=(0.03, 0.03, 0.03, 0.005, 0.005), vibration_wander_group=(0, 0, 0, 3, 3),
+        vibration_wander_time_s=0.5),
 })
 
 
@@ -224,6 +265,9 @@ class FrameParameters:
         turb_rho: Pole ``exp(-T / tau_f)`` of each filter stage.
         vib_amp_m: ``(J,)`` peak amplitudes.
         vib_rad_per_frame: ``(J,)`` phase advance ``2 pi f_j T`` per frame.
+        vib_wander: ``(J,)`` relative RMS frequency wander of each line (0: fixed).
+        vib_group: ``(J,)`` the wander group of each line.
+        wander_rho: Pole ``exp(-T / tau)`` of the wander process per frame.
         seeing: The seeing's synthesis at this frame rate, or None.
         seeing_rms_m: Its open-loop RMS (0 without seeing).
         seeing_time_s: The 1/e time of its autocorrelation (0 without seeing).
@@ -237,6 +281,9 @@ class FrameParameters:
     turb_rho: float
     vib_amp_m: tuple[float, ...]
     vib_rad_per_frame: tuple[float, ...]
+    vib_wander: tuple[float, ...] = ()
+    vib_group: tuple[int, ...] = ()
+    wander_rho: float = 1.0
     seeing: SeeingModel | None = field(default=None, compare=False)
     seeing_rms_m: float = 0.0
     seeing_time_s: float = 0.0
@@ -275,13 +322,20 @@ def frame_parameters(config: DisturbanceConfig, frame_rate_hz: float, block_rows
     period = 1.0 / frame_rate_hz
     nyquist = 0.5 * frame_rate_hz
     if not config.allow_aliasing:
-        for i, f in enumerate(config.vibration_frequencies_hz):
+        for i, (f, frac) in enumerate(zip(config.vibration_frequencies_hz, config.vibration_wander_fraction,
+                                          strict=True)):
             if f >= nyquist:
                 raise ValueError(
                     f"vibration_frequencies_hz[{i}] must be < {nyquist:g} Hz (the Nyquist frequency at "
                     f"frame_rate_hz = {frame_rate_hz:g}), got {f!r}; the frames would sample it at an alias "
                     f"of {abs(f - frame_rate_hz * round(f / frame_rate_hz)):g} Hz: raise the frame rate, or set "
                     "allow_aliasing=True if that is intended"
+                )
+            if f * (1 + 4 * frac) >= nyquist:
+                raise ValueError(
+                    f"vibration_frequencies_hz[{i}] with its wander must stay < {nyquist:g} Hz (the Nyquist frequency "
+                    f"at frame_rate_hz = {frame_rate_hz:g}), got {f!r} Hz wandering by {frac:g} (4 sigma: "
+                    f"{f * (1 + 4 * frac):g} Hz); raise the frame rate, or set allow_aliasing=True if that is intended"
                 )
     tau_f = config.turbulence_coherence_time_s / ONE_OVER_E_LAG
     if block_rows * period / tau_f > _MAX_BLOCK_EXPONENT:
@@ -299,6 +353,9 @@ def frame_parameters(config: DisturbanceConfig, frame_rate_hz: float, block_rows
         turb_rho=math.exp(-period / tau_f),
         vib_amp_m=config.vibration_amplitudes_m,
         vib_rad_per_frame=tuple(2 * math.pi * f * period for f in config.vibration_frequencies_hz),
+        vib_wander=config.vibration_wander_fraction,
+        vib_group=config.vibration_wander_group,
+        wander_rho=math.exp(-period / config.vibration_wander_time_s),
         seeing=None if config.seeing is None else seeing_model(config.seeing, float(frame_rate_hz), block_rows),
         seeing_rms_m=0.0 if config.seeing is None else seeing_statistics(config.seeing)[0],
         seeing_time_s=0.0 if config.seeing is None else seeing_statistics(config.seeing)[1],

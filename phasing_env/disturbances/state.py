@@ -3,7 +3,8 @@
 Each kind keeps its per-environment parameters and its state at the last row computed, and adds
 its contribution to rows of a block: :class:`Walk` (static offset and drift), :class:`Turbulence`
 (two equal real poles), :class:`Seeing` (the unrolled autoregression of
-:mod:`~phasing_env.disturbances.seeing`), :class:`Vibration` (one rotating phasor per line).
+:mod:`~phasing_env.disturbances.seeing`), :class:`Vibration` (one rotating phasor per fixed line),
+:class:`WanderingLines` (lines whose frequency wanders, their phases summed frame by frame).
 :class:`DisturbanceBlock` sums them into the ``(rows, n)`` samples the kernel reads, one row per
 frame. Every operation runs along one environment's own column, so an environment's samples do
 not depend on how many share the batch.
@@ -168,6 +169,91 @@ class Seeing:
         return out
 
 
+def fixed_amplitudes(fp: FrameParameters) -> np.ndarray:
+    """``(J,)`` amplitudes of the lines whose frequency is fixed (0 for the wandering ones)."""
+    amp = np.asarray(fp.vib_amp_m, dtype=np.float64)
+    wander = np.asarray(fp.vib_wander or (0.0,) * amp.size)
+    return np.where(wander > 0, 0.0, amp)
+
+
+class WanderingLines:
+    """Lines ``A_j sin(theta_j)`` whose phase advances ``2 pi f_j T (1 + delta_g)`` per frame, with
+    ``delta_g`` the stationary Ornstein-Uhlenbeck wander of the line's group (RMS the group's
+    fraction, pole ``rho`` per frame). Each environment draws its wander's drives from its own
+    generator: a block of them at every new noise block, and one at every reset (both only while
+    its scenario has wandering lines)."""
+
+    def __init__(self, n: int, rows: int) -> None:
+        self.n, self.rows = n, rows
+        self.amp = np.zeros((n, 0))
+        self.rate = np.zeros((n, 0))
+        self.group = np.zeros((n, 0), dtype=np.int64)  # column of each line's group
+        self.theta = np.zeros((n, 0))  # phase at the last row computed
+        self.scale = np.zeros((n, 0))  # RMS of each group's delta
+        self.delta = np.zeros((n, 0))  # delta of each group at the last row computed
+        self.rho = np.ones(n)
+        self.groups = np.zeros(n, dtype=np.int64)  # groups per environment (0: no wandering line)
+        self.drives = np.zeros((rows, n, 0))
+
+    def _ensure(self, lines: int, groups: int) -> None:
+        def pad(a: np.ndarray, width: int) -> np.ndarray:
+            extra = width - a.shape[-1]
+            return a if extra <= 0 else np.concatenate([a, np.zeros((*a.shape[:-1], extra), dtype=a.dtype)], axis=-1)
+
+        self.amp, self.rate, self.group, self.theta = (pad(a, lines) for a in (self.amp, self.rate, self.group,
+                                                                              self.theta))
+        self.scale, self.delta, self.drives = (pad(a, groups) for a in (self.scale, self.delta, self.drives))
+
+    def draw_block(self, rngs: list[np.random.Generator]) -> None:
+        """The wander drives of a new block for every environment that has wandering lines."""
+        for i in np.flatnonzero(self.groups):
+            self.drives[:, i, :self.groups[i]] = rngs[i].standard_normal((self.rows, self.groups[i]))
+
+    def start(self, idx: np.ndarray, fp: FrameParameters, uniforms: np.ndarray, rngs: list[np.random.Generator]
+              ) -> np.ndarray:
+        """New episodes: phases from uniforms ``(m, J)`` (those of every line), the wander from its
+        stationary law and a block of drives from each generator; returns the lines' first sample."""
+        wander = np.asarray(fp.vib_wander or (0.0,) * len(fp.vib_amp_m))
+        lines = np.flatnonzero(wander > 0)
+        self.groups[idx] = 0
+        self.amp[idx] = 0.0
+        if lines.size == 0:
+            return np.zeros(idx.size)
+        leads = sorted({fp.vib_group[j] for j in lines})
+        self._ensure(lines.size, len(leads))
+        self.amp[idx, :lines.size] = np.asarray(fp.vib_amp_m)[lines]
+        self.rate[idx, :lines.size] = np.asarray(fp.vib_rad_per_frame)[lines]
+        self.group[idx, :lines.size] = [leads.index(fp.vib_group[j]) for j in lines]
+        self.scale[idx, :len(leads)] = wander[leads]
+        self.rho[idx] = fp.wander_rho
+        self.groups[idx] = len(leads)
+        self.theta[idx, :lines.size] = 2 * math.pi * uniforms[:, lines]
+        for i in idx:
+            self.delta[i, :len(leads)] = wander[leads] * rngs[i].standard_normal(len(leads))
+            self.drives[:, i, :len(leads)] = rngs[i].standard_normal((self.rows, len(leads)))
+        return (self.amp[idx] * np.sin(self.theta[idx])).sum(axis=-1)
+
+    def add_rows(self, dist: np.ndarray, idx: Index, first: int) -> None:
+        """Add the lines to ``dist`` ``(m, k)``, rows ``first ..`` of the block."""
+        envs = np.arange(self.n)[idx]
+        cols = np.flatnonzero(self.groups[envs] > 0)  # columns of dist
+        if cols.size == 0:
+            return
+        active = envs[cols]
+        m = dist.shape[0]
+        rho = self.rho[active]
+        powers = pole_powers(rho, m)  # (m, a)
+        drive = np.sqrt(1 - rho * rho)[None, :, None] * self.scale[active][None] * self.drives[first:, active]
+        delta = np.stack([ar1_block(self.delta[active, g], powers, drive[:, :, g])
+                          for g in range(self.delta.shape[1])], axis=-1)  # (m, a, G)
+        step = self.rate[active][None] * (1 + np.take_along_axis(
+            delta, np.broadcast_to(self.group[active][None], (m, *self.group[active].shape)), axis=-1))
+        theta = self.theta[active][None] + np.cumsum(step, axis=0)  # (m, a, J)
+        dist[:, cols] += (self.amp[active][None] * np.sin(theta)).sum(axis=-1)
+        self.theta[active] = np.remainder(theta[-1], 2 * math.pi)
+        self.delta[active] = delta[-1]
+
+
 class Vibration:
     """Lines ``A_j sin(theta_j)`` whose phase advances ``2 pi f_j T`` per frame (a phasor rotated
     row by row). ``theta0`` is each line's phase at row 0 of the current block."""
@@ -195,13 +281,13 @@ class Vibration:
         self._ensure_lines(lines)
         self.amp[idx] = 0.0
         self.rate[idx] = 0.0
-        self.amp[idx, :lines] = fp.vib_amp_m
+        self.amp[idx, :lines] = fixed_amplitudes(fp)  # wandering lines are WanderingLines'
         self.rate[idx, :lines] = fp.vib_rad_per_frame
         self.step[idx] = np.exp(1j * self.rate[idx])
         phases = 2 * math.pi * uniforms
         self.theta0[idx] = 0.0
         self.theta0[idx, :lines] = phases - self.rate[idx, :lines] * row
-        return (np.asarray(fp.vib_amp_m) * np.sin(phases)).sum(axis=-1)
+        return (fixed_amplitudes(fp) * np.sin(phases)).sum(axis=-1)
 
     def next_block(self, rows: int) -> None:
         """Phases at row 0 of the next block."""
@@ -233,10 +319,12 @@ class DisturbanceBlock:
         self.turbulence = Turbulence(n, rows)
         self.seeing = Seeing(n)
         self.vibration = Vibration(n)
+        self.wandering = WanderingLines(n, rows)
         self.values = np.zeros((rows, n))
 
     def start(self, idx: np.ndarray, fp: FrameParameters, uniforms: np.ndarray, normals: np.ndarray,
-              row: int, seeing_normals: np.ndarray | None = None) -> np.ndarray:
+              row: int, seeing_normals: np.ndarray | None = None,
+              rngs: list[np.random.Generator] | None = None) -> np.ndarray:
         """Start episodes of environments ``idx`` at block row ``row``.
 
         Args:
@@ -246,6 +334,7 @@ class DisturbanceBlock:
             normals: ``(m, 2)`` standard normal: the turbulence stages.
             row: Block row of the episodes' first sample.
             seeing_normals: ``(m, M)`` standard normal: the seeing's history (with seeing only).
+            rngs: Every environment's generator (the wandering lines draw from them).
 
         Returns:
             The ``(m,)`` first disturbance (also written to ``values[row, idx]``).
@@ -255,6 +344,8 @@ class DisturbanceBlock:
         if fp.seeing is not None or self.seeing.models:
             d0 = d0 + self.seeing.start(idx, fp, seeing_normals)
         d0 = d0 + self.vibration.start(idx, fp, uniforms[:, 2:], row)
+        if (fp.vib_wander and max(fp.vib_wander) > 0) or self.wandering.groups.any():
+            d0 = d0 + self.wandering.start(idx, fp, uniforms[:, 2:], rngs)
         self.values[row, idx] = d0
         return d0
 
@@ -270,9 +361,14 @@ class DisturbanceBlock:
         if seeing is not None:
             dist += seeing
         self.vibration.add_rows(dist, idx, first)
+        self.wandering.add_rows(dist, idx, first)
         self.values[first:, idx] = dist
 
-    def next_block(self, walk_normals: np.ndarray, turb_normals: np.ndarray) -> None:
-        """The whole next block of every environment (normals ``(rows, n)``)."""
+    def next_block(self, walk_normals: np.ndarray, turb_normals: np.ndarray,
+                   rngs: list[np.random.Generator] | None = None) -> None:
+        """The whole next block of every environment (normals ``(rows, n)``; the wandering lines draw
+        their drives from ``rngs``)."""
         self.vibration.next_block(self.rows)
+        if rngs is not None:
+            self.wandering.draw_block(rngs)
         self.fill(slice(None), 0, walk_normals, turb_normals)

@@ -120,11 +120,13 @@ def test_single_and_vector_agree_with_exact_poisson_draws_and_options() -> None:
                           terminate_on_loss_of_lock=True)
 
 
-def test_single_and_vector_agree_with_seeing_and_a_switch_of_scenario() -> None:
+@pytest.mark.parametrize("scenario", ["seeing", "space"])
+def test_single_and_vector_agree_with_seeing_or_space_and_a_switch_of_scenario(scenario: str) -> None:
     n, steps = 4, 160
     actions = np.random.default_rng(6).uniform(-1, 1, (steps, n, 1)).astype(np.float32)
-    # The first episodes have seeing, later ones the default mix: the vector env steps both models at once.
-    run_single_and_vector(n, steps, 50, 17, actions, reset_options={"scenario": "seeing"})
+    # The first episodes have seeing (or wandering lines), later ones the default mix: the vector env steps
+    # both at once.
+    run_single_and_vector(n, steps, 50, 17, actions, reset_options={"scenario": scenario})
 
 
 def test_gymnasium_sync_vector_env_of_piston_v0_equals_the_native_vector_env() -> None:

@@ -42,13 +42,13 @@ def open_loop(scenario: str | DisturbanceConfig, n_envs: int = 256, steps: int =
 
 def test_documented_open_loop_rms_of_each_preset() -> None:
     documented = {"static": 0.2309, "drift": 0.1607, "vibration": 0.0381, "turbulence": 0.1000, "mixed": 0.1020,
-                  "seeing": 0.0820}
+                  "seeing": 0.0820, "space": 0.0650}
     for name, waves in documented.items():
         assert phasing_env.PRESETS[name].open_loop_rms_m() / WAVE == pytest.approx(waves, abs=5e-5), name
         assert f"{waves:.4f} waves" in dist_mod.__doc__
 
 
-@pytest.mark.parametrize("name", ["static", "drift", "vibration", "turbulence", "mixed", "seeing"])
+@pytest.mark.parametrize("name", ["static", "drift", "vibration", "turbulence", "mixed", "seeing", "space"])
 def test_simulated_open_loop_rms_matches_the_documented_value(name: str) -> None:
     d = open_loop(name)
     expected = phasing_env.PRESETS[name].open_loop_rms_m(n_frames=d.shape[0]) / WAVE
@@ -212,3 +212,33 @@ def test_observation_variance_matches_the_readings() -> None:
     obs = np.array([venv.step(zeros)[0][:, :10] for _ in range(200)])  # (T, n, K)
     predicted = venv.observation_variance(obs.mean(axis=0))
     assert np.mean(obs.var(axis=0, ddof=1) / predicted) == pytest.approx(1.0, abs=0.03)
+
+
+def test_space_lines_wander_as_their_group_and_keep_their_power() -> None:
+    cfg = phasing_env.PRESETS["space"]
+    lines_only = DisturbanceConfig(**{**{f: getattr(cfg, f) for f in DisturbanceConfig.__dataclass_fields__},
+                                      "drift_start_range_m": 0.0, "drift_rate_m_per_sqrt_s": 0.0})
+    n, blocks = 96, 40
+    venv = PistonVectorEnv(num_envs=n, max_episode_steps=blocks * 64 + 1, scenario=lines_only, sensor=SENSOR,
+                           aberration_rms_waves=0.0)
+    _, info = venv.reset(seed=4)
+    wandering = venv.kernel.disturbance.wandering
+    rows, deltas, thetas = [info["disturbance_m"]], [], []
+    zeros = np.zeros((n, 1), dtype=np.float32)
+    for _ in range(blocks * 64):
+        rows.append(venv.step(zeros)[4]["disturbance_m"])
+        if venv.kernel.row == 63:  # the state at the end of a block
+            deltas.append(wandering.delta[:, :2].copy())
+            thetas.append(wandering.theta[:, :5].copy())
+    d, delta, theta = np.array(rows), np.array(deltas), np.array(thetas)
+    power = sum(a * a / 2 for a in cfg.vibration_amplitudes_m)
+    assert np.mean(d**2) == pytest.approx(power, rel=0.03)  # a wandering line keeps its power
+    # Each group's relative wander: stationary RMS 3 % and 0.5 %, 1/e time 0.5 s (64 frames: rho^64).
+    assert np.sqrt(np.mean(delta[:, :, 0] ** 2)) == pytest.approx(0.03, rel=0.1)
+    assert np.sqrt(np.mean(delta[:, :, 1] ** 2)) == pytest.approx(0.005, rel=0.1)
+    lag = np.mean(delta[1:, :, 0] * delta[:-1, :, 0]) / np.mean(delta[:, :, 0] ** 2)
+    assert lag == pytest.approx(math.exp(-0.064 / 0.5), abs=0.03)
+    # Harmonics stay harmonics: the 74 Hz and 111 Hz lines advance at 2x and 3x the wheel's 37 Hz phase.
+    for j, h in ((1, 2), (2, 3)):
+        drift = np.angle(np.exp(1j * (theta[:, :, j] - h * theta[:, :, 0])))
+        assert np.max(np.abs(np.angle(np.exp(1j * (drift - drift[0]))))) < 1e-6
