@@ -53,6 +53,8 @@ from .photodiodes import EXACT_POISSON_BELOW, NoiseBlock, poisson_counts, poisso
 from .scalar_step import ScalarPath
 from .sensor_model import AberrationPool, SensorModel
 
+Index = slice | np.ndarray
+
 if TYPE_CHECKING:  # the kernel itself never touches torch
     import torch
 
@@ -121,6 +123,7 @@ class PistonKernel:
         # Per-episode sensor constants: mean_e = alpha + kb <cos phi> + kc <sin phi>, (kb, kc) = QE F (b, c).
         self.photon_flux = z(n)
         self.alpha, self.kb, self.kc = z((n, k)), z((n, k)), z((n, k))
+        self.second_e = z((n, k))  # the second sub-aperture's part of alpha (without dark): what blocking it removes
         self._floor_e = np.zeros(n)  # lowest expected count of any photodiode over the episode
         self._all_bright = False  # every expected count >= EXACT_POISSON_BELOW: no exact draws
         self.obs_scale = np.ones((n, 1))  # DN -> normalised signal
@@ -185,19 +188,23 @@ class PistonKernel:
                                     self.rngs)
         self.disturbance.fill(idx, row + 1, self.noise.walk_normals(idx, row + 1),
                               self.noise.turbulence_normals(idx, row + 1))
-        self._start_sensor(idx, uni[:, 2], fresh_seeds, photon_flux)
+        blocks_one = fp.events is not None and fp.events.dropout_one_aperture and fp.events.dropout_probability > 0
+        if blocks_one and self.config.brute_force:
+            raise ValueError("brute_force=True does not model a blocked sub-aperture (dropout_aperture='one'); use "
+                             "dropout_aperture='both' or the fast path")
+        self._start_sensor(idx, uni[:, 2], fresh_seeds, photon_flux, blocks_one)
         # Plant at rest, residual = disturbance.
         self._command[idx] = self._mirror[idx] = self.queue[idx] = 0.0
         self._episode_start[idx] = self.frames
         self._residual[idx] = d0
         self.psi[idx] = psi0 = d0 * self.half_k
         # First exposure: the piston held at r0 for the frame.
-        obs = self._read(self._exposure(psi0, psi0, idx), row, idx, np.zeros(m))
+        obs = self._read(self._exposure(psi0, psi0, idx, row), row, idx, np.zeros(m))
         self._lost[idx] = np.abs(psi0) > HALF_PI
         return obs
 
     def _start_sensor(self, idx: np.ndarray, pick_uniform: np.ndarray, fresh_seeds: list[int],
-                      photon_flux: float) -> None:
+                      photon_flux: float, blocks_one: bool = False) -> None:
         """The episodes' aberrations, expected-count constants and ADC scaling."""
         if self.pool is not None:
             rows = np.minimum((pick_uniform * self.pool.size).astype(np.int64), self.pool.size - 1)
@@ -219,12 +226,19 @@ class PistonKernel:
         self.alpha[idx] = electrons * r.a + self.dark_e
         self.kb[idx] = electrons * r.b
         self.kc[idx] = electrons * r.c
+        if drawn.a_second is not None:
+            self.second_e[idx] = electrons * drawn.a_second[rows]
+        elif blocks_one:
+            self.second_e[idx] = electrons * self.model.nominal_second
         self._floor_e[idx] = (self.alpha[idx] - np.hypot(self.kb[idx], self.kc[idx])).min(axis=1)
-        self._all_bright = bool(self._floor_e.min() >= EXACT_POISSON_BELOW) and not self.config.brute_force
+        # (a drop-out dims the light below the floor: such episodes draw their counts exactly where dim)
+        self._all_bright = (bool(self._floor_e.min() >= EXACT_POISSON_BELOW) and not self.config.brute_force
+                            and not self.disturbance.events.dims_light)
         scale = pd.gain_e_per_dn / max(electrons, 1.0)  # normalise by the expected total (at least 1 e-)
         self.obs_scale[idx] = scale
         self.dn_clip[idx] = min(float(pd.max_dn), SIGNAL_HIGH / scale * (1 - 1e-12))
         self.scalar.episode_changed(self.n == 1 and not self.config.brute_force and self.phase_scale is None
+                                    and not self.disturbance.events.dims_light
                                     and (self._all_bright or not pd.photon_noise))
 
     # ------------------------------------------------------------------ step
@@ -252,7 +266,7 @@ class PistonKernel:
         residual = self.disturbance.values[row] - mirror
         psi = residual * self.half_k
         # 3-4. Exposure and photodiodes.
-        obs = self._read(self._exposure(psi0, psi, None), row, None, action)
+        obs = self._read(self._exposure(psi0, psi, None, row), row, None, action)
         # 5. Reward and loss of lock.
         strehl = np.cos(psi)
         reward = strehl * strehl
@@ -273,9 +287,28 @@ class PistonKernel:
         self._command[0], self._mirror[0], self._residual[0], self.psi[0] = command, mirror, residual, psi
         self._lost[0], self._saturated[0] = lost, saturated
 
-    def _exposure(self, psi0: np.ndarray, psi1: np.ndarray, idx: np.ndarray | None) -> np.ndarray:
-        """Expected photoelectrons ``(n, K)`` of a frame whose residual phase ``pi r / lambda``
-        goes from ``psi0`` to ``psi1``."""
+    def _exposure(self, psi0: np.ndarray, psi1: np.ndarray, idx: np.ndarray | None, row: int) -> np.ndarray:
+        """Expected photoelectrons ``(n, K)`` of a frame (block row ``row``) whose residual phase
+        ``pi r / lambda`` goes from ``psi0`` to ``psi1``."""
+        events = self.disturbance.events
+        if events.dims_light:
+            sel = slice(None) if idx is None else idx
+            return self._dimmed(self._exposure_bright(psi0, psi1, idx), events.transmission[row, sel],
+                                events.second[row, sel], sel)
+        return self._exposure_bright(psi0, psi1, idx)
+
+    def _dimmed(self, mean: np.ndarray, transmission: np.ndarray, second: np.ndarray, sel: Index) -> np.ndarray:
+        """The expected counts of a frame whose light is dimmed by ``transmission`` (all of it) and
+        ``second`` (the second sub-aperture's intensity): ``T (a - (1 - S) a_2 + sqrt(S) fringe) + dark``."""
+        light = mean - self.dark_e  # a + fringe, in photoelectrons
+        if np.any(second < 1):
+            fringe = light - (self.alpha[sel] - self.dark_e)
+            light = ((self.alpha[sel] - self.dark_e) - (1 - second)[:, None] * self.second_e[sel]
+                     + np.sqrt(second)[:, None] * fringe)
+        return transmission[:, None] * light + self.dark_e
+
+    def _exposure_bright(self, psi0: np.ndarray, psi1: np.ndarray, idx: np.ndarray | None) -> np.ndarray:
+        """The expected counts with all the light."""
         if self.config.brute_force:
             return self._exposure_brute_force(psi0 / self.half_k, psi1 / self.half_k, idx)
         if self.phase_scale is not None:  # the sensor's light is detuned: it sees the phase at its wavelength

@@ -28,6 +28,7 @@ aberrations are ``(P, 2, n_modes)`` float64 torch tensors in metres.
 
 from __future__ import annotations
 
+import functools
 import os
 import weakref
 from dataclasses import dataclass
@@ -64,12 +65,16 @@ class AberrationPool:
         perturbations: The true sensor's bench state of each realisation, or None (the design).
         phase_scale: ``(P,)`` design wavelength over the light's (the factor from the loop's
             phase ``2 pi r / lambda`` to the phase the sensor sees), or None (all 1).
+        a_second: ``(P, K)`` the part of ``a`` that the second sub-aperture's light gives (what a
+            blocked sub-aperture removes), or None where not computed (the nominal rows:
+            :attr:`SensorModel.nominal_second`).
     """
 
     aberrations_m: torch.Tensor | None
     response: SensorResponse
     perturbations: tuple[Perturbation, ...] | None = None
     phase_scale: np.ndarray | None = None
+    a_second: np.ndarray | None = None
 
     @property
     def size(self) -> int:
@@ -122,17 +127,32 @@ class SensorModel:
         """Calibrate realisations ``(P, 2, n_modes)`` (None: unaberrated, one per perturbation), each
         with its bench state (None: the design), in chunks of two network passes each."""
         count = aberrations_m.shape[0] if aberrations_m is not None else len(perturbations or [])
-        parts = []
+        parts, seconds = [], []
         for i in range(0, count, _CALIBRATION_CHUNK):
             part = slice(i, i + _CALIBRATION_CHUNK)
-            parts.append(self.sensor.calibrate(None if aberrations_m is None else aberrations_m[part],
-                                               None if perturbations is None else perturbations[part]))
+            with torch.no_grad():
+                outputs = self.sensor.subaperture_outputs(None if aberrations_m is None else aberrations_m[part],
+                                                          None if perturbations is None else perturbations[part])
+            parts.append(self.sensor.response_from_outputs(outputs))
+            seconds.append(self._second_share(outputs))
         response = SensorResponse(*(torch.cat([getattr(p, k) for p in parts]) for k in ("a", "b", "c")))
         scale = None
         if perturbations is not None and any(p.wavelength_m is not None for p in perturbations):
             scale = np.array([self.wavelength_m / self.sensor.wavelength_of(p) for p in perturbations])
         return AberrationPool(aberrations_m, response.numpy(), None if perturbations is None else tuple(perturbations),
-                              scale)
+                              scale, np.concatenate(seconds))
+
+    def _second_share(self, outputs: torch.Tensor) -> np.ndarray:
+        """``(batch, K)`` region energies of the second sub-aperture's light alone."""
+        masks = self.sensor.network.region_masks.to(torch.float64)
+        energy = outputs[:, 1].to(torch.complex128).abs() ** 2
+        return torch.einsum("byx,kyx->bk", energy, masks).cpu().numpy()
+
+    @functools.cached_property
+    def nominal_second(self) -> np.ndarray:
+        """``(K,)`` the second sub-aperture's part of the nominal ``a`` (two network passes, once)."""
+        with torch.no_grad():
+            return self._second_share(self.sensor.subaperture_outputs())[0]
 
     def _bench_states(self, errors: SensorErrors | None, rngs: list[np.random.Generator]) -> list[Perturbation] | None:
         if errors is None:

@@ -13,6 +13,10 @@ sampled at the end of every frame of period ``T = 1 / frame_rate_hz``:
   line may wander (a reaction wheel's speed is not constant): its frequency is ``f_j (1 + delta(t))``
   with ``delta`` a stationary Ornstein-Uhlenbeck process of RMS ``vibration_wander_fraction[j]``,
   shared by the lines of one ``vibration_wander_group`` (a wheel's harmonics);
+* events: piston steps (a normal jump that stays), gusts (a raised-cosine excursion of random sign)
+  and flux drop-outs (the light of both sub-apertures, a cloud, or of the second, a blocked
+  sub-aperture, dimmed to ``dropout_transmission`` for ``dropout_duration_s``), each started in a
+  frame with probability ``rate / frame_rate_hz``;
 * seeing: the differential piston of a frozen-flow von Karman layer from its physical parameters
   (:mod:`~phasing_env.disturbances.seeing`: the theory of Conan, Rousset & Madec and an exact
   synthesis of it);
@@ -62,6 +66,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
+import numpy as np
+
 from odnn.checks import require_bool, require_in_range, require_int, require_positive, require_real_tuple
 from odnn.telescope import TelescopeConfig
 
@@ -104,6 +110,17 @@ class DisturbanceConfig:
             ``delta``, so a wheel's harmonics stay harmonics; empty: every line its own). Lines of a
             group must have the same wander fraction.
         vibration_wander_time_s: Correlation time of the wander (the OU process's 1/e time).
+        step_rate_hz: Mean rate of sudden piston steps (a segment or a delay line slipping), per
+            second; each frame has the probability ``step_rate_hz / frame_rate_hz`` of one.
+        step_rms_m: RMS of a step's size (normal; a step stays until the loop corrects it).
+        gust_rate_hz: Mean rate of wind gusts, per second (each frame's probability as above).
+        gust_amplitude_m: Peak of a gust's piston excursion (a raised cosine, random sign).
+        gust_duration_s: Duration of a gust.
+        dropout_rate_hz: Mean rate of flux drop-outs, per second (each frame's probability as above).
+        dropout_duration_s: Duration of a drop-out.
+        dropout_transmission: Fraction of the light left during a drop-out (0: total, 0.5: half).
+        dropout_aperture: ``"both"`` (a cloud: all the light dims, the fringe keeps its contrast)
+            or ``"one"`` (the second sub-aperture blocked: its light and the fringe fade).
         seeing: Atmospheric differential piston from physical parameters
             (:class:`~phasing_env.disturbances.seeing.SeeingConfig`, a dict of its fields, or None):
             a frozen-flow von Karman layer, synthesised exactly from its theory. It replaces the
@@ -123,6 +140,15 @@ class DisturbanceConfig:
     vibration_wander_fraction: tuple[float, ...] = field(default=())
     vibration_wander_group: tuple[int, ...] = field(default=())
     vibration_wander_time_s: float = 1.0
+    step_rate_hz: float = 0.0
+    step_rms_m: float = 0.0
+    gust_rate_hz: float = 0.0
+    gust_amplitude_m: float = 0.0
+    gust_duration_s: float = 0.05
+    dropout_rate_hz: float = 0.0
+    dropout_duration_s: float = 0.02
+    dropout_transmission: float = 0.0
+    dropout_aperture: str = "both"
     seeing: SeeingConfig | Mapping | None = None
 
     def __post_init__(self) -> None:
@@ -168,6 +194,17 @@ class DisturbanceConfig:
         object.__setattr__(self, "vibration_wander_group", groups)
         require_positive("vibration_wander_time_s", self.vibration_wander_time_s, "s",
                          "pass the wander's correlation time in seconds")
+        for name in ("step_rate_hz", "gust_rate_hz", "dropout_rate_hz"):
+            require_in_range(name, getattr(self, name), 0.0, 1e6, "per second", "pass a mean rate (0 for none)")
+        require_in_range("step_rms_m", self.step_rms_m, 0.0, big, "m", "pass the RMS step size in metres")
+        require_in_range("gust_amplitude_m", self.gust_amplitude_m, 0.0, big, "m", "pass the gust's peak in metres")
+        for name in ("gust_duration_s", "dropout_duration_s"):
+            require_positive(name, getattr(self, name), "s", "pass a duration in seconds")
+        require_in_range("dropout_transmission", self.dropout_transmission, 0.0, 1.0, "",
+                         "pass the fraction of light left (0: total drop-out)")
+        if self.dropout_aperture not in ("both", "one"):
+            raise ValueError(f"dropout_aperture must be 'both' (a cloud) or 'one' (a blocked sub-aperture), got "
+                             f"{self.dropout_aperture!r}")
         seeing = self.seeing
         if isinstance(seeing, Mapping):
             try:
@@ -181,6 +218,12 @@ class DisturbanceConfig:
         if seeing is not None and self.turbulence_rms_m > 0:
             raise ValueError(f"turbulence_rms_m must be 0 when seeing is given, got {self.turbulence_rms_m!r}; "
                              "both describe the atmosphere's differential piston: keep one")
+
+    @property
+    def has_events(self) -> bool:
+        """Whether steps, gusts or drop-outs can happen."""
+        return ((self.step_rate_hz > 0 and self.step_rms_m > 0) or (self.gust_rate_hz > 0 and self.gust_amplitude_m > 0)
+                or (self.dropout_rate_hz > 0 and self.dropout_transmission < 1))
 
     @property
     def n_lines(self) -> int:
@@ -254,6 +297,49 @@ def resolve_scenario(scenario: str | DisturbanceConfig) -> DisturbanceConfig:
 
 
 @dataclass(frozen=True)
+class EventParameters:
+    """Events per frame: each frame starts a step, a gust or a drop-out with its probability.
+
+    Attributes:
+        step_probability: Of a step per frame.
+        step_rms_m: RMS step size.
+        gust_probability: Of a gust per frame.
+        gust_profile_m: ``(L,)`` the excursion of a gust over its frames (before its sign).
+        dropout_probability: Of a drop-out per frame.
+        dropout_frames: Frames a drop-out lasts.
+        dropout_transmission: Light left during it.
+        dropout_one_aperture: Whether it blocks the second sub-aperture (else both).
+    """
+
+    step_probability: float
+    step_rms_m: float
+    gust_probability: float
+    gust_profile_m: tuple[float, ...]
+    dropout_probability: float
+    dropout_frames: int
+    dropout_transmission: float
+    dropout_one_aperture: bool
+
+
+def _event_parameters(config: DisturbanceConfig, frame_rate_hz: float) -> EventParameters:
+    probabilities = []
+    for name in ("step_rate_hz", "gust_rate_hz", "dropout_rate_hz"):
+        p = getattr(config, name) / frame_rate_hz
+        if p > 0.1:
+            raise ValueError(f"{name} must be <= {0.1 * frame_rate_hz:g} per second at frame_rate_hz = "
+                             f"{frame_rate_hz:g} (at most one event in ten frames), got {getattr(config, name)!r}")
+        probabilities.append(p)
+    frames = max(2, round(config.gust_duration_s * frame_rate_hz))
+    k = np.arange(1, frames)
+    profile = config.gust_amplitude_m * 0.5 * (1 - np.cos(2 * math.pi * k / frames)) if config.gust_rate_hz else []
+    return EventParameters(probabilities[0] if config.step_rms_m else 0.0, config.step_rms_m,
+                           probabilities[1] if config.gust_amplitude_m else 0.0, tuple(float(x) for x in profile),
+                           probabilities[2] if config.dropout_transmission < 1 else 0.0,
+                           max(1, round(config.dropout_duration_s * frame_rate_hz)), config.dropout_transmission,
+                           config.dropout_aperture == "one")
+
+
+@dataclass(frozen=True)
 class FrameParameters:
     """A :class:`DisturbanceConfig` discretised at one frame rate (all per frame, SI units).
 
@@ -268,6 +354,7 @@ class FrameParameters:
         vib_wander: ``(J,)`` relative RMS frequency wander of each line (0: fixed).
         vib_group: ``(J,)`` the wander group of each line.
         wander_rho: Pole ``exp(-T / tau)`` of the wander process per frame.
+        events: The steps, gusts and drop-outs per frame (:class:`EventParameters`), or None.
         seeing: The seeing's synthesis at this frame rate, or None.
         seeing_rms_m: Its open-loop RMS (0 without seeing).
         seeing_time_s: The 1/e time of its autocorrelation (0 without seeing).
@@ -284,6 +371,7 @@ class FrameParameters:
     vib_wander: tuple[float, ...] = ()
     vib_group: tuple[int, ...] = ()
     wander_rho: float = 1.0
+    events: EventParameters | None = None
     seeing: SeeingModel | None = field(default=None, compare=False)
     seeing_rms_m: float = 0.0
     seeing_time_s: float = 0.0
@@ -356,6 +444,7 @@ def frame_parameters(config: DisturbanceConfig, frame_rate_hz: float, block_rows
         vib_wander=config.vibration_wander_fraction,
         vib_group=config.vibration_wander_group,
         wander_rho=math.exp(-period / config.vibration_wander_time_s),
+        events=_event_parameters(config, frame_rate_hz) if config.has_events else None,
         seeing=None if config.seeing is None else seeing_model(config.seeing, float(frame_rate_hz), block_rows),
         seeing_rms_m=0.0 if config.seeing is None else seeing_statistics(config.seeing)[0],
         seeing_time_s=0.0 if config.seeing is None else seeing_statistics(config.seeing)[1],

@@ -4,7 +4,8 @@ Each kind keeps its per-environment parameters and its state at the last row com
 its contribution to rows of a block: :class:`Walk` (static offset and drift), :class:`Turbulence`
 (two equal real poles), :class:`Seeing` (the unrolled autoregression of
 :mod:`~phasing_env.disturbances.seeing`), :class:`Vibration` (one rotating phasor per fixed line),
-:class:`WanderingLines` (lines whose frequency wanders, their phases summed frame by frame).
+:class:`WanderingLines` (lines whose frequency wanders, their phases summed frame by frame),
+:class:`Events` (piston steps, gusts and flux drop-outs, frame by frame).
 :class:`DisturbanceBlock` sums them into the ``(rows, n)`` samples the kernel reads, one row per
 frame. Every operation runs along one environment's own column, so an environment's samples do
 not depend on how many share the batch.
@@ -254,6 +255,106 @@ class WanderingLines:
         self.delta[active] = delta[-1]
 
 
+class Events:
+    """Piston steps, gusts and flux drop-outs, each started in a frame with its probability
+    (:class:`~phasing_env.disturbances.config.EventParameters`). A step adds to a running offset;
+    a gust adds its profile over the next frames (one at a time: a new gust replaces the one in
+    progress); a drop-out sets the light's transmission for its frames (one at a time, a new one
+    restarts it). Each environment draws, from its own generator, ``(rows, 5)`` values per block
+    (and one block at a reset) while its scenario has events."""
+
+    def __init__(self, n: int, rows: int) -> None:
+        self.n, self.rows = n, rows
+        self.active = np.zeros(n, dtype=bool)
+        self.p = np.zeros((n, 3))  # step, gust, drop-out probability per frame
+        self.step_rms = np.zeros(n)
+        self.profile = np.zeros((n, 1))  # gust excursion per frame of its life (padded with zeros)
+        self.gust_frames = np.zeros(n, dtype=np.int64)
+        self.drop_frames = np.zeros(n, dtype=np.int64)
+        self.drop_level = np.ones(n)
+        self.drop_one = np.zeros(n, dtype=bool)
+        self.offset = np.zeros(n)  # sum of the steps so far
+        self.gust_age = np.full(n, -1)  # frames since the gust in progress started (-1: none)
+        self.gust_sign = np.zeros(n)
+        self.drop_left = np.zeros(n, dtype=np.int64)
+        self.draws = np.zeros((rows, n, 5))  # uniforms (step, gust, drop-out, gust sign) and a normal (step size)
+        #: ``(rows, n)`` transmission of all the light and of the second sub-aperture's, per frame of the block.
+        self.transmission = np.ones((rows, n))
+        self.second = np.ones((rows, n))
+
+    @property
+    def dims_light(self) -> bool:
+        """Whether any environment can have a drop-out."""
+        return bool(np.any(self.active & (self.p[:, 2] > 0)))
+
+    def draw_block(self, rngs: list[np.random.Generator]) -> None:
+        """The draws of a new block for every environment with events."""
+        for i in np.flatnonzero(self.active):
+            self._draw(i, rngs[i])
+
+    def _draw(self, i: int, rng: np.random.Generator) -> None:
+        self.draws[:, i, :4] = rng.random((self.rows, 4))
+        self.draws[:, i, 4] = rng.standard_normal(self.rows)
+
+    def start(self, idx: np.ndarray, fp: FrameParameters, row: int, rngs: list[np.random.Generator]) -> None:
+        """New episodes (no event in progress); environments with events draw their block."""
+        ev = fp.events
+        self.offset[idx] = 0.0
+        self.gust_age[idx] = -1
+        self.drop_left[idx] = 0
+        self.transmission[row:, idx] = 1.0
+        self.second[row:, idx] = 1.0
+        self.active[idx] = ev is not None
+        if ev is None:
+            return
+        self.p[idx] = (ev.step_probability, ev.gust_probability, ev.dropout_probability)
+        self.step_rms[idx] = ev.step_rms_m
+        length = len(ev.gust_profile_m)
+        if self.profile.shape[1] < length:
+            self.profile = np.concatenate([self.profile, np.zeros((self.n, length - self.profile.shape[1]))], axis=1)
+        self.profile[idx] = 0.0
+        self.profile[idx, :length] = ev.gust_profile_m
+        self.gust_frames[idx] = length
+        self.drop_frames[idx] = ev.dropout_frames
+        self.drop_level[idx] = ev.dropout_transmission
+        self.drop_one[idx] = ev.dropout_one_aperture
+        for i in idx:
+            self._draw(i, rngs[i])
+
+    def add_rows(self, dist: np.ndarray, idx: Index, first: int) -> None:
+        """Add the steps and gusts to ``dist`` ``(m, k)`` and set the transmissions, rows ``first ..``."""
+        envs = np.arange(self.n)[idx]
+        cols = np.flatnonzero(self.active[envs])
+        if cols.size == 0:
+            return
+        e = envs[cols]
+        draws = self.draws[first:, e]  # (m, a, 5)
+        p = self.p[e]
+        steps = np.where(draws[..., 0] < p[:, 0], draws[..., 4] * self.step_rms[e], 0.0)
+        offset = self.offset[e] + np.cumsum(steps, axis=0)
+        self.offset[e] = offset[-1]
+        gust = np.zeros_like(offset)
+        trans, second = np.ones_like(offset), np.ones_like(offset)
+        age, sign, left = self.gust_age[e], self.gust_sign[e], self.drop_left[e]
+        profile, frames, level, one = self.profile[e], self.gust_frames[e], self.drop_level[e], self.drop_one[e]
+        for r in range(offset.shape[0]):
+            begin = draws[r, :, 1] < p[:, 1]
+            age = np.where(begin, 0, age)
+            sign = np.where(begin, np.where(draws[r, :, 3] < 0.5, -1.0, 1.0), sign)
+            live = age >= 0
+            gust[r] = np.where(live, sign * np.take_along_axis(profile, np.maximum(age, 0)[:, None], 1)[:, 0], 0.0)
+            age = np.where(live & (age + 1 < frames), age + 1, -1)
+            left = np.where(draws[r, :, 2] < p[:, 2], self.drop_frames[e], left)
+            dim = np.where(left > 0, level, 1.0)
+            trans[r] = np.where(one, 1.0, dim)
+            second[r] = np.where(one, dim, 1.0)
+            left = np.maximum(left - 1, 0)
+        self.gust_age[e], self.gust_sign[e], self.drop_left[e] = age, sign, left
+        dist[:, cols] += offset + gust
+        self.transmission[first:, e] = trans
+        self.second[first:, e] = second
+
+
 class Vibration:
     """Lines ``A_j sin(theta_j)`` whose phase advances ``2 pi f_j T`` per frame (a phasor rotated
     row by row). ``theta0`` is each line's phase at row 0 of the current block."""
@@ -320,6 +421,7 @@ class DisturbanceBlock:
         self.seeing = Seeing(n)
         self.vibration = Vibration(n)
         self.wandering = WanderingLines(n, rows)
+        self.events = Events(n, rows)
         self.values = np.zeros((rows, n))
 
     def start(self, idx: np.ndarray, fp: FrameParameters, uniforms: np.ndarray, normals: np.ndarray,
@@ -346,6 +448,8 @@ class DisturbanceBlock:
         d0 = d0 + self.vibration.start(idx, fp, uniforms[:, 2:], row)
         if (fp.vib_wander and max(fp.vib_wander) > 0) or self.wandering.groups.any():
             d0 = d0 + self.wandering.start(idx, fp, uniforms[:, 2:], rngs)
+        if fp.events is not None or self.events.active.any():
+            self.events.start(idx, fp, row, rngs)
         self.values[row, idx] = d0
         return d0
 
@@ -362,6 +466,7 @@ class DisturbanceBlock:
             dist += seeing
         self.vibration.add_rows(dist, idx, first)
         self.wandering.add_rows(dist, idx, first)
+        self.events.add_rows(dist, idx, first)
         self.values[first:, idx] = dist
 
     def next_block(self, walk_normals: np.ndarray, turb_normals: np.ndarray,
@@ -371,4 +476,5 @@ class DisturbanceBlock:
         self.vibration.next_block(self.rows)
         if rngs is not None:
             self.wandering.draw_block(rngs)
+            self.events.draw_block(rngs)
         self.fill(slice(None), 0, walk_normals, turb_normals)
