@@ -48,7 +48,7 @@ import numpy as np
 from . import actuator
 from .config import NOISE_BLOCK_FRAMES, EnvConfig
 from .disturbances import DisturbanceBlock, DisturbanceConfig, frame_parameters
-from .exposure import fringe_average
+from .exposure import SUBFRAME_TIMES, SUBFRAME_WEIGHTS, fringe_average, fringe_average_nodes
 from .photodiodes import EXACT_POISSON_BELOW, NoiseBlock, poisson_counts, poisson_from_normal, read_out
 from .scalar_step import ScalarPath
 from .sensor_model import AberrationPool, SensorModel
@@ -199,7 +199,7 @@ class PistonKernel:
         self._residual[idx] = d0
         self.psi[idx] = psi0 = d0 * self.half_k
         # First exposure: the piston held at r0 for the frame.
-        obs = self._read(self._exposure(psi0, psi0, idx, row), row, idx, np.zeros(m))
+        obs = self._read(self._exposure(psi0, psi0, idx, row, held=True), row, idx, np.zeros(m))
         self._lost[idx] = np.abs(psi0) > HALF_PI
         return obs
 
@@ -239,6 +239,7 @@ class PistonKernel:
         self.dn_clip[idx] = min(float(pd.max_dn), SIGNAL_HIGH / scale * (1 - 1e-12))
         self.scalar.episode_changed(self.n == 1 and not self.config.brute_force and self.phase_scale is None
                                     and not self.disturbance.events.dims_light
+                                    and not self.disturbance.vibration.has_fast(slice(None))
                                     and (self._all_bright or not pd.photon_noise))
 
     # ------------------------------------------------------------------ step
@@ -287,15 +288,41 @@ class PistonKernel:
         self._command[0], self._mirror[0], self._residual[0], self.psi[0] = command, mirror, residual, psi
         self._lost[0], self._saturated[0] = lost, saturated
 
-    def _exposure(self, psi0: np.ndarray, psi1: np.ndarray, idx: np.ndarray | None, row: int) -> np.ndarray:
+    def _exposure(self, psi0: np.ndarray, psi1: np.ndarray, idx: np.ndarray | None, row: int,
+                  held: bool = False) -> np.ndarray:
         """Expected photoelectrons ``(n, K)`` of a frame (block row ``row``) whose residual phase
-        ``pi r / lambda`` goes from ``psi0`` to ``psi1``."""
+        ``pi r / lambda`` goes from ``psi0`` to ``psi1`` (``held``: the first frame of an episode,
+        the piston held at ``psi0``)."""
+        sel = slice(None) if idx is None else idx
+        vib = self.disturbance.vibration
+        if not held and vib.has_fast(sel):
+            mean = self._exposure_nodes(psi0, psi1, idx, row)
+        else:
+            mean = self._exposure_bright(psi0, psi1, idx)
         events = self.disturbance.events
         if events.dims_light:
-            sel = slice(None) if idx is None else idx
-            return self._dimmed(self._exposure_bright(psi0, psi1, idx), events.transmission[row, sel],
-                                events.second[row, sel], sel)
-        return self._exposure_bright(psi0, psi1, idx)
+            return self._dimmed(mean, events.transmission[row, sel], events.second[row, sel], sel)
+        return mean
+
+    def _exposure_nodes(self, psi0: np.ndarray, psi1: np.ndarray, idx: np.ndarray | None, row: int) -> np.ndarray:
+        """The exposure of a frame with fast vibration lines: the rest of the residual moves
+        linearly, the fast lines follow their sinusoids, integrated at the sub-frame nodes."""
+        sel = slice(None) if idx is None else idx
+        vib = self.disturbance.vibration
+        ends = vib.fast_values(sel, np.array([row - 1.0, row])) * self.half_k  # (m, 2) the lines at the frame's ends
+        slow0, slow1 = psi0 - ends[:, 0], psi1 - ends[:, 1]
+        psi = (slow0[:, None] + SUBFRAME_TIMES[None, :] * (slow1 - slow0)[:, None]
+               + vib.fast_values(sel, row - 1.0 + SUBFRAME_TIMES) * self.half_k)  # (m, Q)
+        if self.config.brute_force:
+            ids = np.arange(self.n)[sel]
+            energies = self.model.brute_force_energies(psi / self.half_k, [self._episode_aberrations[i] for i in ids],
+                                                       [self._episode_benches[i] for i in ids])  # (m, Q, K)
+            light = np.einsum("q,mqk->mk", SUBFRAME_WEIGHTS, energies)
+            return self.photodiodes.quantum_efficiency * self.photon_flux[sel][:, None] * light + self.dark_e
+        if self.phase_scale is not None:
+            psi = psi * self.phase_scale[sel][:, None]
+        fr, fi = fringe_average_nodes(psi)
+        return self.kb[sel] * fr[:, None] + self.alpha[sel] + self.kc[sel] * fi[:, None]
 
     def _dimmed(self, mean: np.ndarray, transmission: np.ndarray, second: np.ndarray, sel: Index) -> np.ndarray:
         """The expected counts of a frame whose light is dimmed by ``transmission`` (all of it) and

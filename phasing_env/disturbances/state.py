@@ -21,6 +21,10 @@ from .config import FrameParameters
 from .seeing import SeeingModel
 
 Index = slice | np.ndarray
+#: Lines advancing more than this phase per frame (an eighth of a cycle: above 125 Hz at 1 kHz) are
+#: integrated within the frame (``phasing_env.exposure``); slower ones move almost linearly over a
+#: frame (the linear path misses a line by at most ``A (2 pi f T)^2 / 8``: 8 % of its amplitude here).
+FAST_LINE_RAD_PER_FRAME = math.pi / 4
 
 
 def ar1_block(start: np.ndarray, powers: np.ndarray, inputs: np.ndarray) -> np.ndarray:
@@ -393,6 +397,20 @@ class Vibration:
     def next_block(self, rows: int) -> None:
         """Phases at row 0 of the next block."""
         self.theta0 = np.remainder(self.theta0 + self.rate * rows, 2 * math.pi)
+
+    def has_fast(self, idx: Index) -> bool:
+        """Whether any of environments ``idx`` has a line faster than :data:`FAST_LINE_RAD_PER_FRAME`."""
+        return bool(np.any((self.rate[idx] > FAST_LINE_RAD_PER_FRAME) & (self.amp[idx] > 0)))
+
+    def fast_values(self, idx: Index, times: np.ndarray) -> np.ndarray:
+        """``(m, Q)`` sum of the fast lines of environments ``idx`` at block times ``times`` ``(Q,)``
+        (in frames from the end of row 0; the end of row ``r`` is time ``r``)."""
+        amp, theta0, rate = self.amp[idx], self.theta0[idx], self.rate[idx]
+        amp = np.where(rate > FAST_LINE_RAD_PER_FRAME, amp, 0.0)
+        out = np.zeros((amp.shape[0], times.size))
+        for j in np.flatnonzero(np.any(amp > 0, axis=0)):
+            out += amp[:, j, None] * np.sin(theta0[:, j, None] + rate[:, j, None] * times[None, :])
+        return out
 
     def add_rows(self, dist: np.ndarray, idx: Index, first: int) -> None:
         """Add the lines to ``dist`` ``(m, k)``, rows ``first ..`` of the block."""

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 import phasing_env  # noqa: F401  (registers Piston-v0)
-from phasing_env import PistonVectorEnv
+from phasing_env import DisturbanceConfig, PistonVectorEnv
 from phasing_env.kernel import PRECOMPUTE_MAX_ENVS
 
 from . import SENSOR
@@ -120,8 +120,9 @@ def test_single_and_vector_agree_with_exact_poisson_draws_and_options() -> None:
                           terminate_on_loss_of_lock=True)
 
 
-@pytest.mark.parametrize("scenario", ["seeing", "space"])
-def test_single_and_vector_agree_with_seeing_or_space_and_a_switch_of_scenario(scenario: str) -> None:
+@pytest.mark.parametrize("scenario", ["seeing", "space", pytest.param(
+    DisturbanceConfig(vibration_amplitudes_m=(6e-9, 3e-9), vibration_frequencies_hz=(450.0, 30.0)), id="fast-line")])
+def test_single_and_vector_agree_with_seeing_or_space_and_a_switch_of_scenario(scenario: object) -> None:
     n, steps = 4, 160
     actions = np.random.default_rng(6).uniform(-1, 1, (steps, n, 1)).astype(np.float32)
     # The first episodes have seeing (or wandering lines), later ones the default mix: the vector env steps

@@ -242,3 +242,45 @@ def test_space_lines_wander_as_their_group_and_keep_their_power() -> None:
     for j, h in ((1, 2), (2, 3)):
         drift = np.angle(np.exp(1j * (theta[:, :, j] - h * theta[:, :, 0])))
         assert np.max(np.abs(np.angle(np.exp(1j * (drift - drift[0]))))) < 1e-6
+
+
+FAST_LINE = DisturbanceConfig(vibration_amplitudes_m=(0.01 * WAVE,), vibration_frequencies_hz=(450.0,))
+NOISE_FREE = PhotodiodeConfig(photon_noise=False, read_noise_e=0.0, adc_bits=32, gain_e_per_dn=1e-6)
+
+
+def test_a_fast_line_is_integrated_within_the_frame() -> None:
+    env = gym.make("Piston-v0", scenario=FAST_LINE, photodiodes=NOISE_FREE, aberration_rms_waves=0.0,
+                   observe_command=False, sensor=SENSOR)
+    env.reset(seed=0)
+    u = env.unwrapped
+    cal, dark, vib = u.plant.calibration, u.plant.dark_signal, u.kernel.disturbance.vibration
+    s = (np.arange(4000) + 0.5) / 4000  # brute force in time: 4000 sub-frame samples of the line
+    worst, sensed, times = 0.0, [], []
+    for t in range(200):
+        obs = env.step(np.zeros(1, dtype=np.float32))[0]
+        row = u.kernel.row
+        phi = 2 * np.pi / WAVE * vib.amp[0, 0] * np.sin(vib.theta0[0, 0] + vib.rate[0, 0] * (row - 1 + s))
+        expected = cal.a + cal.b * np.mean(np.cos(phi)) + cal.c * np.mean(np.sin(phi)) + dark
+        worst = max(worst, float(np.max(np.abs(obs - expected)) / obs.max()))
+        (cos, sin), *_ = np.linalg.lstsq(np.stack([cal.b, cal.c], 1), obs - cal.a - dark, rcond=None)
+        sensed.append(math.atan2(sin, cos) / (2 * np.pi))
+        times.append(t)
+    assert worst < 1e-6
+    # What the sensor reads is the frame average: the line at A sinc(pi f T) (0.70 A at 450 Hz and 1 kHz),
+    # not the 0.16 A that a linear path between the frame ends would give.
+    w = 2 * np.pi * 0.45 * np.array(times)
+    (p, q), *_ = np.linalg.lstsq(np.stack([np.sin(w), np.cos(w)], 1), np.array(sensed), rcond=None)
+    x = np.pi * 0.45
+    assert math.hypot(p, q) == pytest.approx(0.01 * math.sin(x) / x, rel=0.01)
+
+
+@pytest.mark.slow
+def test_a_fast_line_under_brute_force_propagation() -> None:
+    kwargs = {"scenario": FAST_LINE, "photodiodes": NOISE_FREE, "aberration_rms_waves": 0.0, "sensor": SENSOR,
+              "observe_command": False}
+    fast, brute = gym.make("Piston-v0", **kwargs), gym.make("Piston-v0", brute_force=True, **kwargs)
+    fast.reset(seed=3)
+    brute.reset(seed=3)
+    a = np.full(1, 0.4, dtype=np.float32)
+    obs_f, obs_b = fast.step(a)[0], brute.step(a)[0]
+    assert np.max(np.abs(obs_f - obs_b)) / obs_b.max() < 1e-5
