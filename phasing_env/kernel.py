@@ -106,6 +106,7 @@ class PistonKernel:
             self.pool = model.pool(s.aberration_rms_waves, size, s.aberration_pool_seed, s.sensor_errors)
         self._episode_aberrations: list[torch.Tensor | None] = [None] * n  # per env: brute force, rendering
         self._episode_benches: list[Perturbation | None] = [None] * n  # the true sensor's bench states
+        self._episode_scenarios: list[DisturbanceConfig | None] = [None] * n  # with ranges: the drawn ones
         # design over light wavelength per env (the phase the sensor sees), None while all are the design's
         self.phase_scale = np.ones(n) if s.sensor_errors is not None and s.sensor_errors.detuned else None
         self.rngs = list(rngs)
@@ -175,8 +176,11 @@ class PistonKernel:
         m = idx.size
         # Episode draws, environment by environment from its own generator.
         uni, nrm, fresh_seeds = np.empty((m, 3 + n_lines)), np.empty((m, 2)), []
+        drawn = np.empty((m, len(scenario.ranges)))
         for j, i in enumerate(idx):
             rng = self.rngs[i]
+            if scenario.ranges:  # the episode's parameters first (scenarios without ranges draw as before)
+                drawn[j] = rng.random(len(scenario.ranges))
             uni[j] = rng.random(3 + n_lines)  # static, walk start, aberration pick, line phases
             nrm[j] = rng.standard_normal(2)  # turbulence filter states
             if self.pool is None:
@@ -184,11 +188,23 @@ class PistonKernel:
         # the seeing's history (drawn after the other episode draws, so scenarios without it draw as before)
         seeing_nrm = (np.stack([self.rngs[i].standard_normal(fp.seeing.order) for i in idx])
                       if fp.seeing is not None else None)
-        d0 = self.disturbance.start(idx, fp, uni[:, [0, 1, *range(3, 3 + n_lines)]], nrm, row, seeing_nrm,
-                                    self.rngs)
+        cols = [0, 1, *range(3, 3 + n_lines)]
+        if scenario.ranges:
+            episodes = [scenario.drawn(u) for u in drawn]
+            fps = [frame_parameters(c, self.config.frame_rate_hz, NOISE_BLOCK_FRAMES) for c in episodes]
+            d0 = np.concatenate([
+                self.disturbance.start(idx[j:j + 1], fps[j], uni[j:j + 1, cols], nrm[j:j + 1], row,
+                                       None if seeing_nrm is None else seeing_nrm[j:j + 1], self.rngs)
+                for j in range(m)])
+        else:
+            episodes, fps = [scenario] * m, [fp]
+            d0 = self.disturbance.start(idx, fp, uni[:, cols], nrm, row, seeing_nrm, self.rngs)
+        for j, i in enumerate(idx):
+            self._episode_scenarios[i] = episodes[j]
         self.disturbance.fill(idx, row + 1, self.noise.walk_normals(idx, row + 1),
                               self.noise.turbulence_normals(idx, row + 1))
-        blocks_one = fp.events is not None and fp.events.dropout_one_aperture and fp.events.dropout_probability > 0
+        blocks_one = any(f.events is not None and f.events.dropout_one_aperture and f.events.dropout_probability > 0
+                         for f in fps)
         if blocks_one and self.config.brute_force:
             raise ValueError("brute_force=True does not model a blocked sub-aperture (dropout_aperture='one'); use "
                              "dropout_aperture='both' or the fast path")
@@ -440,6 +456,10 @@ class PistonKernel:
     def episode_aberrations(self, i: int) -> torch.Tensor | None:
         """Zernike coefficients ``(1, 2, n_modes)`` (metres, torch) of environment ``i``'s episode, or None."""
         return self._episode_aberrations[i]
+
+    def episode_scenario(self, i: int) -> DisturbanceConfig | None:
+        """The disturbance of environment ``i``'s episode, its ranges drawn (None before a reset)."""
+        return self._episode_scenarios[i]
 
     def episode_bench(self, i: int) -> Perturbation | None:
         """The true sensor's bench state in environment ``i``'s episode (None: the design)."""

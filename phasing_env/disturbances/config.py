@@ -61,6 +61,7 @@ How they are sampled lives in :mod:`phasing_env.disturbances.state`, one state o
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -71,7 +72,7 @@ import numpy as np
 from odnn.checks import require_bool, require_in_range, require_int, require_positive, require_real_tuple
 from odnn.telescope import TelescopeConfig
 
-from .seeing import SeeingConfig, SeeingModel, seeing_model, seeing_statistics
+from .seeing import SeeingConfig, SeeingModel, r0_scale, seeing_model, seeing_statistics
 
 #: The paper's wavelength; the presets are specified in waves of it and stored in metres.
 PAPER_WAVELENGTH_M: float = TelescopeConfig.wavelength_m
@@ -85,6 +86,13 @@ _MAX_BLOCK_EXPONENT = 600.0
 #: actuator stroke): a sanity bound that catches unit mistakes (a size given in nm or um as metres
 #: is far beyond it), not a limit of the arithmetic.
 MAX_DISTURBANCE_M: float = 1e-3
+
+
+#: Parameters that ``DisturbanceConfig.ranges`` may draw per episode.
+RANGE_FIELDS = ("drift_rate_m_per_sqrt_s", "drift_start_range_m", "dropout_rate_hz", "dropout_transmission",
+                "gust_amplitude_m", "gust_rate_hz", "seeing_r0_m", "static_offset_range_m", "step_rate_hz",
+                "step_rms_m", "turbulence_coherence_time_s", "turbulence_rms_m", "vibration_amplitude_scale",
+                "vibration_frequency_scale")
 
 
 @dataclass(frozen=True)
@@ -121,6 +129,12 @@ class DisturbanceConfig:
         dropout_transmission: Fraction of the light left during a drop-out (0: total, 0.5: half).
         dropout_aperture: ``"both"`` (a cloud: all the light dims, the fringe keeps its contrast)
             or ``"one"`` (the second sub-aperture blocked: its light and the fringe fade).
+        ranges: Parameters drawn anew for every episode (domain randomisation): a mapping (or
+            pairs) from a name of :data:`RANGE_FIELDS` to ``(low, high)``, drawn uniformly from the
+            episode's generator; the field itself keeps the nominal value (what
+            :meth:`open_loop_rms_m` and the oracle controllers read). ``vibration_amplitude_scale``
+            and ``vibration_frequency_scale`` multiply every line; ``seeing_r0_m`` replaces the
+            seeing's Fried parameter.
         seeing: Atmospheric differential piston from physical parameters
             (:class:`~phasing_env.disturbances.seeing.SeeingConfig`, a dict of its fields, or None):
             a frozen-flow von Karman layer, synthesised exactly from its theory. It replaces the
@@ -149,6 +163,7 @@ class DisturbanceConfig:
     dropout_duration_s: float = 0.02
     dropout_transmission: float = 0.0
     dropout_aperture: str = "both"
+    ranges: Mapping[str, tuple[float, float]] | tuple = ()
     seeing: SeeingConfig | Mapping | None = None
 
     def __post_init__(self) -> None:
@@ -218,6 +233,53 @@ class DisturbanceConfig:
         if seeing is not None and self.turbulence_rms_m > 0:
             raise ValueError(f"turbulence_rms_m must be 0 when seeing is given, got {self.turbulence_rms_m!r}; "
                              "both describe the atmosphere's differential piston: keep one")
+        self._set_ranges()
+
+    def _set_ranges(self) -> None:
+        items = self.ranges.items() if isinstance(self.ranges, Mapping) else self.ranges
+        ranges = []
+        for item in items:
+            if not isinstance(item, (tuple, list)) or len(item) != 2:
+                raise ValueError(f"ranges must map names to (low, high) pairs, got the entry {item!r}")
+            name, bounds = item
+            if name not in RANGE_FIELDS:
+                raise ValueError(f"ranges: {name!r} cannot be drawn per episode; allowed {list(RANGE_FIELDS)}")
+            if not isinstance(bounds, (tuple, list)) or len(bounds) != 2:
+                raise ValueError(f"ranges[{name!r}] must be a (low, high) pair, got {bounds!r}")
+            low, high = require_real_tuple(f"ranges[{name!r}]", bounds)
+            if low > high:
+                raise ValueError(f"ranges[{name!r}] must have low <= high, got {bounds!r}; write ({high}, {low})")
+            ranges.append((name, (low, high)))
+        ranges.sort()
+        names = [n for n, _ in ranges]
+        if len(set(names)) != len(names):
+            raise ValueError(f"ranges names a parameter twice: {names}")
+        if "seeing_r0_m" in names and self.seeing is None:
+            raise ValueError("ranges['seeing_r0_m'] needs seeing=; give the seeing to draw its r0")
+        object.__setattr__(self, "ranges", tuple(ranges))
+        for end in (0, 1):  # both ends must be valid configurations
+            self.drawn([end] * len(ranges))
+
+    def drawn(self, uniforms: list[float] | np.ndarray) -> DisturbanceConfig:
+        """The episode's configuration for ``uniforms`` in [0, 1), one per entry of :attr:`ranges`
+        (sorted by name); without ranges, the configuration itself."""
+        if not self.ranges:
+            return self
+        changes: dict[str, object] = {"ranges": ()}
+        for (name, (low, high)), u in zip(self.ranges, uniforms, strict=True):
+            value = low + (high - low) * float(u)
+            if name == "vibration_amplitude_scale":
+                changes["vibration_amplitudes_m"] = tuple(a * value for a in self.vibration_amplitudes_m)
+            elif name == "vibration_frequency_scale":
+                changes["vibration_frequencies_hz"] = tuple(f * value for f in self.vibration_frequencies_hz)
+            elif name == "seeing_r0_m":
+                changes["seeing"] = dataclasses.replace(self.seeing, r0_m=value)
+            else:
+                changes[name] = value
+        try:
+            return dataclasses.replace(self, **changes)
+        except ValueError as exc:
+            raise ValueError(f"ranges: a draw is invalid: {exc}") from None
 
     @property
     def has_events(self) -> bool:
@@ -355,7 +417,8 @@ class FrameParameters:
         vib_group: ``(J,)`` the wander group of each line.
         wander_rho: Pole ``exp(-T / tau)`` of the wander process per frame.
         events: The steps, gusts and drop-outs per frame (:class:`EventParameters`), or None.
-        seeing: The seeing's synthesis at this frame rate, or None.
+        seeing: The seeing's synthesis at this frame rate (at the reference r0), or None.
+        seeing_scale: The factor from that synthesis to this r0.
         seeing_rms_m: Its open-loop RMS (0 without seeing).
         seeing_time_s: The 1/e time of its autocorrelation (0 without seeing).
         period_s: The frame period.
@@ -373,6 +436,7 @@ class FrameParameters:
     wander_rho: float = 1.0
     events: EventParameters | None = None
     seeing: SeeingModel | None = field(default=None, compare=False)
+    seeing_scale: float = 1.0
     seeing_rms_m: float = 0.0
     seeing_time_s: float = 0.0
     period_s: float = 1e-3
@@ -407,6 +471,13 @@ def two_pole_gains(rho: float) -> tuple[float, float, float]:
 
 def frame_parameters(config: DisturbanceConfig, frame_rate_hz: float, block_rows: int) -> FrameParameters:
     """Discretise ``config`` at ``frame_rate_hz`` for blocks of ``block_rows`` frames."""
+    if config.ranges:  # both ends of every range must be valid at this frame rate
+        for end in (0.0, 1.0):
+            try:
+                frame_parameters(config.drawn([end] * len(config.ranges)), frame_rate_hz, block_rows)
+            except ValueError as exc:
+                raise ValueError(f"ranges: at the {'low' if end == 0 else 'high'} end of {dict(config.ranges)}: "
+                                 f"{exc}") from None
     period = 1.0 / frame_rate_hz
     nyquist = 0.5 * frame_rate_hz
     if not config.allow_aliasing:
@@ -445,7 +516,9 @@ def frame_parameters(config: DisturbanceConfig, frame_rate_hz: float, block_rows
         vib_group=config.vibration_wander_group,
         wander_rho=math.exp(-period / config.vibration_wander_time_s),
         events=_event_parameters(config, frame_rate_hz) if config.has_events else None,
-        seeing=None if config.seeing is None else seeing_model(config.seeing, float(frame_rate_hz), block_rows),
+        seeing=None if config.seeing is None else seeing_model(r0_scale(config.seeing)[0], float(frame_rate_hz),
+                                                               block_rows),
+        seeing_scale=1.0 if config.seeing is None else r0_scale(config.seeing)[1],
         seeing_rms_m=0.0 if config.seeing is None else seeing_statistics(config.seeing)[0],
         seeing_time_s=0.0 if config.seeing is None else seeing_statistics(config.seeing)[1],
         period_s=period,

@@ -26,6 +26,7 @@ product, so a batch's samples do not depend on its size).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from dataclasses import dataclass
@@ -39,6 +40,8 @@ from odnn.checks import out_of_range, require_positive, require_real
 R0_WAVELENGTH_M = 500e-9
 #: ``c`` of the von Karman phase spectrum ``Phi(f) = c r0^(-5/3) (f^2 + L0^-2)^(-11/6)``.
 VON_KARMAN_CONSTANT = (math.gamma(11 / 6) ** 2 / (2 * math.pi ** (11 / 3))) * (24 / 5 * math.gamma(6 / 5)) ** (5 / 6)
+#: The ``r0`` at which syntheses are computed (others scale its amplitude).
+REFERENCE_R0_M = 0.10
 #: Order of the synthesis (lags reproduced exactly, in frames).
 AR_ORDER = 96
 #: Spatial frequencies of the quadrature: log-spaced, per decade, from ``1e-4 / L0`` to ``100 / D``.
@@ -109,10 +112,23 @@ def seeing_autocovariance(lags_s: np.ndarray | float, config: SeeingConfig) -> n
     return 2 * cov(shift) - cov(plus) - cov(minus)
 
 
-@functools.lru_cache(maxsize=64)
+def r0_scale(config: SeeingConfig) -> tuple[SeeingConfig, float]:
+    """The configuration at the reference ``r0`` (:data:`REFERENCE_R0_M`) and the factor
+    ``(r0 / reference)^(-5/6)`` that scales its differential piston to ``config``'s: ``r0`` sets the
+    amplitude only, so every ``r0`` shares one synthesis."""
+    return dataclasses.replace(config, r0_m=REFERENCE_R0_M), (config.r0_m / REFERENCE_R0_M) ** (-5 / 6)
+
+
 def seeing_statistics(config: SeeingConfig) -> tuple[float, float]:
     """``(rms_m, one_over_e_time_s)``: the open-loop RMS of the differential piston and the lag
     at which its autocorrelation first falls to ``1/e``."""
+    reference, scale = r0_scale(config)
+    rms, tau = _statistics(reference)
+    return rms * scale, tau
+
+
+@functools.lru_cache(maxsize=64)
+def _statistics(config: SeeingConfig) -> tuple[float, float]:
     var = float(seeing_autocovariance(0.0, config)[0])
     scale = config.baseline_m / config.wind_speed_m_per_s
     lags = np.linspace(0.0, 4 * scale, 41)

@@ -117,6 +117,7 @@ class Seeing:
         self.models: list[SeeingModel] = []
         self.which = np.full(n, -1)  # index into models, -1: no seeing
         self.history = np.zeros((n, 0))  # (n, M) last samples, oldest first
+        self.scale = np.ones(n)  # amplitude of each environment's seeing against its model's (the r0)
 
     def _model_index(self, model: SeeingModel) -> int:
         for i, m in enumerate(self.models):
@@ -137,9 +138,11 @@ class Seeing:
             self.history = np.concatenate([np.zeros((self.history.shape[0], order - self.history.shape[1])),
                                            self.history], axis=1)
         self.which[idx] = self._model_index(model)
+        self.scale[idx] = fp.seeing_scale
         hist = np.zeros((idx.size, order))
         for j in range(order):  # hist = normals @ start.T, column by column
             hist += normals[:, j:j + 1] * model.start[:, j][None, :]
+        hist *= fp.seeing_scale
         self.history[idx, -order:] = hist
         return hist[:, -1]
 
@@ -157,7 +160,7 @@ class Seeing:
                 continue
             every = cols.size == which.size
             h = hist[:, -model.order:] if every else hist[cols, -model.order:]
-            w = normals if every else normals[:, cols]
+            w = (normals if every else normals[:, cols]) * self.scale[np.arange(self.scale.size)[idx][cols]]
             m = normals.shape[0]
             past, innovation = model.past[:m], model.innovation[:m, :m]
             acc = np.zeros((m, h.shape[0]))

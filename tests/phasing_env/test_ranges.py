@@ -1,0 +1,83 @@
+"""Parameters drawn per episode (``DisturbanceConfig.ranges``, domain randomisation)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import phasing_env
+from phasing_env import DisturbanceConfig, PistonVectorEnv
+from phasing_env.disturbances.seeing import seeing_statistics
+
+from . import SENSOR
+
+MIXED = dataclasses.replace(phasing_env.PRESETS["mixed"], ranges={
+    "turbulence_rms_m": (1e-8, 6e-8), "vibration_frequency_scale": (0.8, 1.2), "step_rate_hz": (0.0, 5.0)})
+
+
+def test_each_episode_draws_its_parameters_from_its_generator() -> None:
+    venv = PistonVectorEnv(num_envs=6, max_episode_steps=30, scenario=MIXED, sensor=SENSOR, aberration_rms_waves=0.0)
+    venv.reset(seed=0)
+    first = [venv.kernel.episode_scenario(i) for i in range(6)]
+    for c in first:
+        assert 1e-8 <= c.turbulence_rms_m <= 6e-8 and c.ranges == ()
+        assert 0.8 * 17 <= c.vibration_frequencies_hz[0] <= 1.2 * 17
+        assert c.vibration_frequencies_hz[1] / c.vibration_frequencies_hz[0] == pytest.approx(53 / 17)
+    assert len({c.turbulence_rms_m for c in first}) == 6
+    zeros = np.zeros((6, 1), dtype=np.float32)
+    for _ in range(31):  # every env truncates at step 30 and resets at the next: new draws
+        venv.step(zeros)
+    assert all(venv.kernel.episode_scenario(i) != first[i] for i in range(6))
+    again = PistonVectorEnv(num_envs=6, scenario=MIXED, sensor=SENSOR, aberration_rms_waves=0.0)
+    again.reset(seed=0)
+    assert [again.kernel.episode_scenario(i) for i in range(6)] == first
+
+
+def test_single_and_vector_agree_with_ranges() -> None:
+    from .test_determinism import run_single_and_vector
+
+    actions = np.random.default_rng(8).uniform(-1, 1, (120, 3, 1)).astype(np.float32)
+    run_single_and_vector(3, 120, 40, 31, actions, reset_options={"scenario": MIXED})
+
+
+def test_a_drawn_r0_scales_the_seeing() -> None:
+    cfg = dataclasses.replace(phasing_env.PRESETS["seeing"], ranges={"seeing_r0_m": (0.05, 0.2)})
+    n, steps = 128, 600
+    venv = PistonVectorEnv(num_envs=n, max_episode_steps=steps + 1, scenario=cfg, sensor=SENSOR,
+                           aberration_rms_waves=0.0)
+    _, info = venv.reset(seed=2)
+    expected = np.array([seeing_statistics(venv.kernel.episode_scenario(i).seeing)[0] for i in range(n)])
+    rows = [info["disturbance_m"]]
+    zeros = np.zeros((n, 1), dtype=np.float32)
+    for _ in range(steps):
+        rows.append(venv.step(zeros)[4]["disturbance_m"])
+    d = np.array(rows)
+    assert np.mean(d**2) == pytest.approx(np.mean(expected**2), rel=0.05)
+    # each env at its own r0: the envs with the smallest r0 (strongest seeing) move the most
+    order = np.argsort(expected)
+    assert np.mean(d[:, order[-32:]] ** 2) > 4 * np.mean(d[:, order[:32]] ** 2)
+    r0 = 0.05
+    assert seeing_statistics(dataclasses.replace(cfg.seeing, r0_m=r0))[0] == pytest.approx(
+        seeing_statistics(cfg.seeing)[0] * (r0 / 0.1) ** (-5 / 6), rel=1e-12)
+
+
+@pytest.mark.parametrize(("ranges", "message"), [
+    ({"turbulence": (0, 1)}, "ranges: 'turbulence' cannot be drawn per episode"),
+    ({"turbulence_rms_m": (6e-8, 1e-8)}, r"must have low <= high"),
+    ({"turbulence_rms_m": (-1e-8, 1e-8)}, "ranges: a draw is invalid: turbulence_rms_m must lie in"),
+    ({"seeing_r0_m": (0.05, 0.2)}, "needs seeing="),
+    ({"turbulence_rms_m": 1e-8}, "must be a \\(low, high\\) pair"),
+])
+def test_bad_ranges(ranges: dict, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        DisturbanceConfig(ranges=ranges)
+
+
+def test_a_range_beyond_nyquist_is_refused_at_construction() -> None:
+    cfg = DisturbanceConfig(vibration_amplitudes_m=(1e-8,), vibration_frequencies_hz=(100.0,),
+                            ranges={"vibration_frequency_scale": (0.5, 6.0)})
+    with pytest.raises(ValueError, match=r"ranges: at the high end .* must be < 500 Hz"):
+        gym.make("Piston-v0", sensor=SENSOR, scenario=cfg)
