@@ -125,6 +125,9 @@ class PistonKernel:
         self.photon_flux = z(n)
         self.alpha, self.kb, self.kc = z((n, k)), z((n, k)), z((n, k))
         self.second_e = z((n, k))  # the second sub-aperture's part of alpha (without dark): what blocking it removes
+        # per env: fast vibration lines (exposure at sub-frame nodes), drop-outs possible (dimmed light)
+        self._fast, self._dim = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+        self._any_fast = self._any_dim = False
         self._floor_e = np.zeros(n)  # lowest expected count of any photodiode over the episode
         self._all_bright = False  # every expected count >= EXACT_POISSON_BELOW: no exact draws
         self.obs_scale = np.ones((n, 1))  # DN -> normalised signal
@@ -247,15 +250,18 @@ class PistonKernel:
         elif blocks_one:
             self.second_e[idx] = electrons * self.model.nominal_second
         self._floor_e[idx] = (self.alpha[idx] - np.hypot(self.kb[idx], self.kc[idx])).min(axis=1)
+        events, vib = self.disturbance.events, self.disturbance.vibration
+        self._fast[idx] = vib.fast_mask(idx)
+        self._dim[idx] = events.active[idx] & (events.p[idx, 2] > 0)
+        self._any_fast, self._any_dim = bool(self._fast.any()), bool(self._dim.any())
         # (a drop-out dims the light below the floor: such episodes draw their counts exactly where dim)
         self._all_bright = (bool(self._floor_e.min() >= EXACT_POISSON_BELOW) and not self.config.brute_force
-                            and not self.disturbance.events.dims_light)
+                            and not self._any_dim)
         scale = pd.gain_e_per_dn / max(electrons, 1.0)  # normalise by the expected total (at least 1 e-)
         self.obs_scale[idx] = scale
         self.dn_clip[idx] = min(float(pd.max_dn), SIGNAL_HIGH / scale * (1 - 1e-12))
         self.scalar.episode_changed(self.n == 1 and not self.config.brute_force and self.phase_scale is None
-                                    and not self.disturbance.events.dims_light
-                                    and not self.disturbance.vibration.has_fast(slice(None))
+                                    and not self._any_dim and not self._any_fast
                                     and (self._all_bright or not pd.photon_noise))
 
     # ------------------------------------------------------------------ step
@@ -308,46 +314,54 @@ class PistonKernel:
                   held: bool = False) -> np.ndarray:
         """Expected photoelectrons ``(n, K)`` of a frame (block row ``row``) whose residual phase
         ``pi r / lambda`` goes from ``psi0`` to ``psi1`` (``held``: the first frame of an episode,
-        the piston held at ``psi0``)."""
-        sel = slice(None) if idx is None else idx
-        vib = self.disturbance.vibration
-        if not held and vib.has_fast(sel):
-            mean = self._exposure_nodes(psi0, psi1, idx, row)
-        else:
-            mean = self._exposure_bright(psi0, psi1, idx)
-        events = self.disturbance.events
-        if events.dims_light:
-            return self._dimmed(mean, events.transmission[row, sel], events.second[row, sel], sel)
+        the piston held at ``psi0``). Environments with fast lines, and those whose light a drop-out
+        dims in this frame, take their own branch, so an environment's counts do not depend on the
+        others of the batch."""
+        mean = self._exposure_bright(psi0, psi1, idx)
+        if not (self._any_fast or self._any_dim):
+            return mean
+        ids = np.arange(self.n) if idx is None else idx
+        if self._any_fast and not held:
+            rows = np.flatnonzero(self._fast[ids])
+            if rows.size:
+                mean[rows] = self._exposure_nodes(psi0[rows], psi1[rows], ids[rows], row)
+        if self._any_dim:
+            events = self.disturbance.events
+            t, s2 = events.transmission[row, ids], events.second[row, ids]
+            rows = np.flatnonzero((t < 1) | (s2 < 1))
+            if rows.size:
+                mean[rows] = self._dimmed(mean[rows], t[rows], s2[rows], ids[rows])
         return mean
 
-    def _exposure_nodes(self, psi0: np.ndarray, psi1: np.ndarray, idx: np.ndarray | None, row: int) -> np.ndarray:
-        """The exposure of a frame with fast vibration lines: the rest of the residual moves
-        linearly, the fast lines follow their sinusoids, integrated at the sub-frame nodes."""
-        sel = slice(None) if idx is None else idx
+    def _exposure_nodes(self, psi0: np.ndarray, psi1: np.ndarray, ids: np.ndarray, row: int) -> np.ndarray:
+        """The exposure of environments ``ids`` with fast vibration lines: the rest of the residual
+        moves linearly, the fast lines follow their sinusoids, integrated at the sub-frame nodes."""
         vib = self.disturbance.vibration
-        ends = vib.fast_values(sel, np.array([row - 1.0, row])) * self.half_k  # (m, 2) the lines at the frame's ends
+        ends = vib.fast_values(ids, np.array([row - 1.0, row])) * self.half_k  # (m, 2) the lines at the frame's ends
         slow0, slow1 = psi0 - ends[:, 0], psi1 - ends[:, 1]
         psi = (slow0[:, None] + SUBFRAME_TIMES[None, :] * (slow1 - slow0)[:, None]
-               + vib.fast_values(sel, row - 1.0 + SUBFRAME_TIMES) * self.half_k)  # (m, Q)
+               + vib.fast_values(ids, row - 1.0 + SUBFRAME_TIMES) * self.half_k)  # (m, Q)
         if self.config.brute_force:
-            ids = np.arange(self.n)[sel]
             energies = self.model.brute_force_energies(psi / self.half_k, [self._episode_aberrations[i] for i in ids],
                                                        [self._episode_benches[i] for i in ids])  # (m, Q, K)
             light = np.einsum("q,mqk->mk", SUBFRAME_WEIGHTS, energies)
-            return self.photodiodes.quantum_efficiency * self.photon_flux[sel][:, None] * light + self.dark_e
+            return self.photodiodes.quantum_efficiency * self.photon_flux[ids][:, None] * light + self.dark_e
         if self.phase_scale is not None:
-            psi = psi * self.phase_scale[sel][:, None]
+            psi = psi * self.phase_scale[ids][:, None]
         fr, fi = fringe_average_nodes(psi)
-        return self.kb[sel] * fr[:, None] + self.alpha[sel] + self.kc[sel] * fi[:, None]
+        return self.kb[ids] * fr[:, None] + self.alpha[ids] + self.kc[ids] * fi[:, None]
 
-    def _dimmed(self, mean: np.ndarray, transmission: np.ndarray, second: np.ndarray, sel: Index) -> np.ndarray:
-        """The expected counts of a frame whose light is dimmed by ``transmission`` (all of it) and
-        ``second`` (the second sub-aperture's intensity): ``T (a - (1 - S) a_2 + sqrt(S) fringe) + dark``."""
+    def _dimmed(self, mean: np.ndarray, transmission: np.ndarray, second: np.ndarray, ids: np.ndarray) -> np.ndarray:
+        """The expected counts of environments ``ids`` whose light is dimmed by ``transmission`` (all
+        of it) and ``second`` (the second sub-aperture's intensity):
+        ``T (a - (1 - S) a_2 + sqrt(S) fringe) + dark``."""
         light = mean - self.dark_e  # a + fringe, in photoelectrons
-        if np.any(second < 1):
-            fringe = light - (self.alpha[sel] - self.dark_e)
-            light = ((self.alpha[sel] - self.dark_e) - (1 - second)[:, None] * self.second_e[sel]
-                     + np.sqrt(second)[:, None] * fringe)
+        blocked = second < 1
+        if np.any(blocked):
+            a = self.alpha[ids] - self.dark_e
+            fringe = light - a
+            light = np.where(blocked[:, None], a - (1 - second)[:, None] * self.second_e[ids]
+                             + np.sqrt(second)[:, None] * fringe, light)
         return transmission[:, None] * light + self.dark_e
 
     def _exposure_bright(self, psi0: np.ndarray, psi1: np.ndarray, idx: np.ndarray | None) -> np.ndarray:

@@ -289,11 +289,6 @@ class Events:
         self.transmission = np.ones((rows, n))
         self.second = np.ones((rows, n))
 
-    @property
-    def dims_light(self) -> bool:
-        """Whether any environment can have a drop-out."""
-        return bool(np.any(self.active & (self.p[:, 2] > 0)))
-
     def draw_block(self, rngs: list[np.random.Generator]) -> None:
         """The draws of a new block for every environment with events."""
         for i in np.flatnonzero(self.active):
@@ -401,9 +396,9 @@ class Vibration:
         """Phases at row 0 of the next block."""
         self.theta0 = np.remainder(self.theta0 + self.rate * rows, 2 * math.pi)
 
-    def has_fast(self, idx: Index) -> bool:
-        """Whether any of environments ``idx`` has a line faster than :data:`FAST_LINE_RAD_PER_FRAME`."""
-        return bool(np.any((self.rate[idx] > FAST_LINE_RAD_PER_FRAME) & (self.amp[idx] > 0)))
+    def fast_mask(self, idx: Index) -> np.ndarray:
+        """Which of environments ``idx`` have a line faster than :data:`FAST_LINE_RAD_PER_FRAME`."""
+        return np.any((self.rate[idx] > FAST_LINE_RAD_PER_FRAME) & (self.amp[idx] > 0), axis=1)
 
     def fast_values(self, idx: Index, times: np.ndarray) -> np.ndarray:
         """``(m, Q)`` sum of the fast lines of environments ``idx`` at block times ``times`` ``(Q,)``

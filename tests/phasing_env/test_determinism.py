@@ -127,7 +127,10 @@ def test_single_and_vector_agree_with_seeing_or_space_and_a_switch_of_scenario(s
     actions = np.random.default_rng(6).uniform(-1, 1, (steps, n, 1)).astype(np.float32)
     # The first episodes have seeing (or wandering lines), later ones the default mix: the vector env steps
     # both at once.
-    run_single_and_vector(n, steps, 50, 17, actions, reset_options={"scenario": scenario})
+    # Actions large enough to lose lock: terminations at different steps leave the vector env stepping envs of
+    # both scenarios at once (their counts must not depend on each other).
+    run_single_and_vector(n, steps, 50, 17, actions * 3, reset_options={"scenario": scenario},
+                          terminate_on_loss_of_lock=True)
 
 
 def test_gymnasium_sync_vector_env_of_piston_v0_equals_the_native_vector_env() -> None:

@@ -74,7 +74,7 @@ def test_single_and_vector_agree_with_events() -> None:
                             dropout_rate_hz=20.0, dropout_duration_s=0.01, dropout_transmission=0.3,
                             dropout_aperture="one")
     actions = np.random.default_rng(7).uniform(-1, 1, (150, 3, 1)).astype(np.float32)
-    run_single_and_vector(3, 150, 50, 23, actions, reset_options={"scenario": cfg})
+    run_single_and_vector(3, 150, 50, 23, actions * 3, reset_options={"scenario": cfg}, terminate_on_loss_of_lock=True)
 
 
 @pytest.mark.parametrize(("fields", "message"), [
