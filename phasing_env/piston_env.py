@@ -117,13 +117,14 @@ class PistonEnv(PlantAttributes, gym.Env[np.ndarray, np.ndarray]):
                    actuator=None, photodiodes=None, frame_rate_hz=1000.0, brute_force=False,
                    observe_command=True, aberration_rms_waves=0.05, aberration_pool_size=8,
                    aberration_pool_seed=0, terminate_on_loss_of_lock=False, telescope=None,
-                   photon_rate_per_s=None, render_mode=None)
+                   photon_rate_per_s=None, sensor_errors=None, render_mode=None)
     ```
 
     * ``scenario``: a preset name (``static``, ``drift``, ``vibration``, ``turbulence``,
-      ``mixed``) or a :class:`~phasing_env.disturbances.DisturbanceConfig`; the presets'
-      definitions and open-loop RMS (0.231, 0.161, 0.038, 0.100 and 0.102 waves) are tabled in
-      :mod:`phasing_env.disturbances`.
+      ``mixed``, ``seeing``, ``space``) or a :class:`~phasing_env.disturbances.DisturbanceConfig`
+      (which adds events: piston steps, gusts, flux drop-outs, and parameters drawn per episode:
+      ``ranges``); the presets' definitions and open-loop RMS (0.231, 0.161, 0.038, 0.100, 0.102,
+      0.082 and 0.065 waves) are tabled in :mod:`phasing_env.disturbances`.
     * ``photon_flux``: photons per frame entering the network (>= 0; None: 1e5), or
       ``photon_rate_per_s``: photons per second (the flux per frame is then the rate over
       ``frame_rate_hz``, so a faster loop gets fewer photons per frame).
@@ -142,6 +143,10 @@ class PistonEnv(PlantAttributes, gym.Env[np.ndarray, np.ndarray]):
       aberrations (pool size 0 calibrates a fresh realisation at every reset: two network passes
       each, slower with physical pixels; docs/PERFORMANCE.md times the calibration).
     * ``terminate_on_loss_of_lock``: end the episode when ``|r| > lambda / 2``.
+    * ``sensor_errors``: the true sensor's hardware errors
+      (:class:`~phasing_env.sensor_errors.SensorErrors`: layer shifts, gap errors, etch roughness,
+      detuned light; fixed or drawn from ranges); the environment steps with the sensor as built
+      while ``plant.calibration`` stays the design's (``agents.calibrate`` measures the true one).
     * ``render_mode``: None or ``"rgb_array"`` (:mod:`phasing_env.rendering`).
 
     ``reset(seed=..., options={"scenario": ..., "photon_flux": ...})`` overrides the scenario and
