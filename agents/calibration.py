@@ -23,9 +23,12 @@ by the photon-noise variance of each reading; then ``b + i c = (B + i C) exp(i 2
 The constant term holds the dark signal too; the calibration keeps ``a = const - dark_signal``
 (the data sheet's), so the controllers' expected readings equal the fitted ones.
 
-Scope: the response belongs to one realisation of the telescope's aberrations and the sensor's
-errors. An environment drawing a new realisation at every episode (``aberration_pool_size`` > 1)
-gives the scan's realisation only; a bench with fixed aberrations is ``aberration_pool_size=1``.
+Scope: the model is the fringe at the design wavelength; light detuned from it (``sensor_errors``
+with a ``wavelength_offset_m``) makes the fringe ``lambda_design / lambda`` faster, which the fit
+does not model (0.04 rad over a two-wave scan at 2 nm). The response belongs to one realisation of
+the telescope's aberrations and the sensor's errors. An environment drawing a new realisation at
+every episode (``aberration_pool_size`` > 1) gives the scan's realisation only; a bench with fixed
+aberrations is ``aberration_pool_size=1``.
 """
 
 from __future__ import annotations

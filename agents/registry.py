@@ -60,7 +60,8 @@ def _trained_policy(policy: str | os.PathLike[str] | None, **kwargs: Any) -> Fac
 
     calibration = kwargs.pop("calibration", None)
     if kwargs:
-        raise ValueError(f"a trained policy takes no controller arguments but calibration=, got {sorted(kwargs)}")
+        raise ValueError(f"a trained policy's arguments must be calibration= only, got {sorted(kwargs)}; remove the "
+                         "others")
     trained = load_policy(policy)
     return lambda env: trained.controller(env, calibration)
 

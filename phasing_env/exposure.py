@@ -19,8 +19,9 @@ import numpy as np
 
 #: Smallest half-span used in ``sin(h) / h`` (its value there is 1 to double precision).
 TINY_HALF_SPAN = 1e-12
-#: Gauss-Legendre nodes of a frame whose piston follows a fast vibration line (exact for a phase
-#: path that is a polynomial of degree 15 in time; a line's excursion within a frame is far smoother).
+#: Gauss-Legendre nodes of a frame whose piston follows a fast vibration line (exact where the
+#: fringe ``exp(i phi(t))`` is a polynomial of degree 15 in time over the frame; a line's excursion
+#: of a fraction of a radian within a frame is far smoother).
 SUBFRAME_NODES = 8
 _X, _W = np.polynomial.legendre.leggauss(SUBFRAME_NODES)
 #: Node times as fractions of the frame, in (0, 1), and their weights (summing to 1).
@@ -46,4 +47,10 @@ def fringe_average_nodes(psi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(<cos phi>, <sin phi>)`` over a frame from the half phase ``psi = pi r / lambda`` at the
     :data:`SUBFRAME_TIMES` of the frame, ``(..., SUBFRAME_NODES)``."""
     phase = 2 * psi
-    return np.cos(phase) @ SUBFRAME_WEIGHTS, np.sin(phase) @ SUBFRAME_WEIGHTS
+    cos, sin = np.cos(phase), np.sin(phase)
+    # node by node, elementwise (a matrix product's rounding would depend on the batch size)
+    fr, fi = cos[..., 0] * SUBFRAME_WEIGHTS[0], sin[..., 0] * SUBFRAME_WEIGHTS[0]
+    for q in range(1, SUBFRAME_NODES):
+        fr = fr + cos[..., q] * SUBFRAME_WEIGHTS[q]
+        fi = fi + sin[..., q] * SUBFRAME_WEIGHTS[q]
+    return fr, fi

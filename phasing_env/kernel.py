@@ -11,7 +11,8 @@ One frame, in order (``T = 1 / frame_rate_hz``):
    the end of the frame; residual ``r = disturbance - mirror``;
 3. exposure (:mod:`phasing_env.exposure`): the residual moves linearly from ``r0`` to ``r1`` over
    the frame, and the expected count is ``a_k + sinc(h) (b_k cos phi_m + c_k sin phi_m)`` in closed
-   form (times the photoelectrons, plus dark current);
+   form (times the photoelectrons, plus dark current); an environment with a fast vibration line
+   integrates it at sub-frame nodes instead, and one in a flux drop-out dims its light;
 4. photodiodes (:mod:`phasing_env.photodiodes`): Poisson counts, read noise, ADC
    (:func:`~phasing_env.photodiodes.read_out`);
 5. reward ``cos^2(pi r1 / lambda)``; loss of lock when ``|r1| > lambda / 2``.

@@ -51,6 +51,12 @@ def _ends(value: Value) -> tuple[float, float]:
     return value if isinstance(value, tuple) else (value, value)
 
 
+def _rounded(shifts: list[tuple[float, float]], step: float | None) -> list[tuple[float, float]]:
+    if not step:
+        return shifts
+    return [(round(x / step) * step, round(y / step) * step) for x, y in shifts]
+
+
 def _draw(value: Value, rng: np.random.Generator) -> float:
     if isinstance(value, tuple):
         return float(rng.uniform(*value))
@@ -132,28 +138,45 @@ class SensorErrors:
         """Whether the light's wavelength can differ from the design's."""
         return _ends(self.wavelength_offset_m) != (0.0, 0.0)
 
-    def perturbation(self, design_wavelength_m: float, rng: np.random.Generator | None = None) -> Perturbation:
-        """One bench state: the fixed errors, or a draw from ``rng`` (needed when :attr:`is_random`)."""
+    def perturbation(self, design_wavelength_m: float, rng: np.random.Generator | None = None,
+                     shift_step: float | None = None) -> Perturbation:
+        """One bench state: the fixed errors, or a draw from ``rng`` (needed when :attr:`is_random`);
+        drawn shifts are rounded to multiples of ``shift_step`` neurons (the sensor's pixel model:
+        1 for point neurons, ``1 / m`` for blocks; None for square pixels, exact at any shift)."""
         if self.is_random and rng is None:
-            raise ValueError("these sensor errors are ranges; pass a generator to draw a bench state")
+            raise ValueError("sensor errors with ranges need a generator to draw from, got rng=None; pass a "
+                             "numpy Generator")
         pick = (lambda v: _draw(v, rng)) if rng is not None else (lambda v: float(_ends(v)[0]))
-        return self._build(design_wavelength_m, [(pick(x), pick(y)) for x, y in self.layer_shifts_neurons],
-                           [pick(g) for g in self.gap_errors_m], pick(self.phase_error_rms_rad),
-                           pick(self.wavelength_offset_m),
-                           int(rng.integers(2**62)) if rng is not None and self.is_random else self.phase_error_seed)
+        shifts = [(pick(x), pick(y)) for x, y in self.layer_shifts_neurons]
+        gaps = [pick(g) for g in self.gap_errors_m]
+        rms, offset = pick(self.phase_error_rms_rad), pick(self.wavelength_offset_m)
+        seed = self.phase_error_seed
+        if rng is not None and self.is_random:
+            drawn_seed = int(rng.integers(2**62))  # drawn whatever is random, so the stream's order is fixed
+            if isinstance(self.phase_error_rms_rad, tuple):  # a fixed etch error keeps its plate
+                seed = drawn_seed
+        return self._build(design_wavelength_m, _rounded(shifts, shift_step), gaps, rms, offset, seed)
 
-    def extremes(self, design_wavelength_m: float) -> list[Perturbation]:
-        """The bench states at the ends of every range (all low, all high, each entry at its
-        largest magnitude): the largest shifts, gaps and detunings the sensor must represent."""
+    def extremes(self, design_wavelength_m: float, shift_step: float | None = None) -> list[Perturbation]:
+        """The bench states at the ends of every range: all low, all high, each entry at its largest
+        magnitude, and the layers alternately at opposite ends (the largest shift of a plate against
+        the next); the sensor must represent all of them."""
         def big(v: Value) -> float:
             lo, hi = _ends(v)
             return hi if abs(hi) >= abs(lo) else lo
 
+        def build(shifts: list[tuple[float, float]], pick: object) -> Perturbation:
+            return self._build(design_wavelength_m, _rounded(shifts, shift_step),
+                               [pick(g) for g in self.gap_errors_m], pick(self.phase_error_rms_rad),
+                               pick(self.wavelength_offset_m), self.phase_error_seed)
+
         out = []
         for pick in (lambda v: _ends(v)[0], lambda v: _ends(v)[1], big):
-            out.append(self._build(design_wavelength_m, [(pick(x), pick(y)) for x, y in self.layer_shifts_neurons],
-                                   [pick(g) for g in self.gap_errors_m], pick(self.phase_error_rms_rad),
-                                   pick(self.wavelength_offset_m), self.phase_error_seed))
+            out.append(build([(pick(x), pick(y)) for x, y in self.layer_shifts_neurons], pick))
+        for first in (0, 1):  # alternate ends from layer to layer
+            shifts = [(_ends(x)[(i + first) % 2], _ends(y)[(i + first) % 2])
+                      for i, (x, y) in enumerate(self.layer_shifts_neurons)]
+            out.append(build(shifts, big))
         return out
 
     @staticmethod

@@ -116,7 +116,7 @@ class SensorModel:
         within the propagation window."""
         if errors is None:
             return
-        for p in errors.extremes(self.wavelength_m):
+        for p in errors.extremes(self.wavelength_m, self.shift_step):
             try:
                 self.sensor.network.check_perturbation(p)
             except ValueError as exc:
@@ -154,10 +154,20 @@ class SensorModel:
         with torch.no_grad():
             return self._second_share(self.sensor.subaperture_outputs())[0]
 
+    @property
+    def shift_step(self) -> float | None:
+        """Layer shifts this sensor's pixel model represents: multiples of 1 neuron (point), ``1 / m``
+        (blocks), any (square pixels: None)."""
+        pixels = self.sensor.network.config.pixels
+        if pixels == "square":
+            return None
+        return 1.0 if pixels == "point" else 1.0 / self.sensor.network.subpixels
+
     def _bench_states(self, errors: SensorErrors | None, rngs: list[np.random.Generator]) -> list[Perturbation] | None:
         if errors is None:
             return None
-        return [errors.perturbation(self.wavelength_m, rng if errors.is_random else None) for rng in rngs]
+        return [errors.perturbation(self.wavelength_m, rng if errors.is_random else None, self.shift_step)
+                for rng in rngs]
 
     def _nominal_rows(self, k: int) -> AberrationPool:
         n = self.nominal

@@ -74,6 +74,11 @@ from odnn.telescope import TelescopeConfig
 
 from .seeing import SeeingConfig, SeeingModel, r0_scale, seeing_model, seeing_statistics
 
+#: Lines advancing more than this phase per frame (an eighth of a cycle: above 125 Hz at 1 kHz) are
+#: integrated within the frame (``phasing_env.exposure``); slower ones move almost linearly over a
+#: frame (the linear path misses a line by at most ``A (2 pi f T)^2 / 8``: 8 % of its amplitude here).
+FAST_LINE_RAD_PER_FRAME = math.pi / 4
+
 #: The paper's wavelength; the presets are specified in waves of it and stored in metres.
 PAPER_WAVELENGTH_M: float = TelescopeConfig.wavelength_m
 #: Frame rate at which the presets' per-frame drift is stated (1 kHz).
@@ -219,7 +224,7 @@ class DisturbanceConfig:
                          "pass the fraction of light left (0: total drop-out)")
         if self.dropout_aperture not in ("both", "one"):
             raise ValueError(f"dropout_aperture must be 'both' (a cloud) or 'one' (a blocked sub-aperture), got "
-                             f"{self.dropout_aperture!r}")
+                             f"{self.dropout_aperture!r}; pick one of the two")
         seeing = self.seeing
         if isinstance(seeing, Mapping):
             try:
@@ -240,10 +245,11 @@ class DisturbanceConfig:
         ranges = []
         for item in items:
             if not isinstance(item, (tuple, list)) or len(item) != 2:
-                raise ValueError(f"ranges must map names to (low, high) pairs, got the entry {item!r}")
+                raise ValueError(f"ranges must map names to (low, high) pairs, got the entry {item!r}; pass e.g. "
+                                 "{'turbulence_rms_m': (1e-8, 6e-8)}")
             name, bounds = item
             if name not in RANGE_FIELDS:
-                raise ValueError(f"ranges: {name!r} cannot be drawn per episode; allowed {list(RANGE_FIELDS)}")
+                raise ValueError(f"ranges names must be in {list(RANGE_FIELDS)}, got {name!r}; check the spelling")
             if not isinstance(bounds, (tuple, list)) or len(bounds) != 2:
                 raise ValueError(f"ranges[{name!r}] must be a (low, high) pair, got {bounds!r}")
             low, high = require_real_tuple(f"ranges[{name!r}]", bounds)
@@ -253,9 +259,10 @@ class DisturbanceConfig:
         ranges.sort()
         names = [n for n, _ in ranges]
         if len(set(names)) != len(names):
-            raise ValueError(f"ranges names a parameter twice: {names}")
+            raise ValueError(f"ranges must name each parameter once, got {names}; merge the repeated ones")
         if "seeing_r0_m" in names and self.seeing is None:
-            raise ValueError("ranges['seeing_r0_m'] needs seeing=; give the seeing to draw its r0")
+            raise ValueError("ranges['seeing_r0_m'] must come with seeing=, got seeing=None; give the seeing whose "
+                             "r0 is drawn")
         object.__setattr__(self, "ranges", tuple(ranges))
         for end in (0, 1):  # both ends must be valid configurations
             self.drawn([end] * len(ranges))
@@ -496,6 +503,21 @@ def frame_parameters(config: DisturbanceConfig, frame_rate_hz: float, block_rows
                     f"at frame_rate_hz = {frame_rate_hz:g}), got {f!r} Hz wandering by {frac:g} (4 sigma: "
                     f"{f * (1 + 4 * frac):g} Hz); raise the frame rate, or set allow_aliasing=True if that is intended"
                 )
+    if config.vibration_wander_fraction and max(config.vibration_wander_fraction) > 0:
+        if block_rows * period / config.vibration_wander_time_s > _MAX_BLOCK_EXPONENT:
+            raise ValueError(
+                f"vibration_wander_time_s must be >= {block_rows * period / _MAX_BLOCK_EXPONENT:.3g} s at "
+                f"frame_rate_hz = {frame_rate_hz:g}, got {config.vibration_wander_time_s!r}; a wheel's speed "
+                "wanders over many frames: raise it")
+        for i, (f, frac) in enumerate(zip(config.vibration_frequencies_hz, config.vibration_wander_fraction,
+                                          strict=True)):
+            fastest = FAST_LINE_RAD_PER_FRAME * frame_rate_hz / (2 * math.pi)
+            if frac > 0 and f > fastest:
+                raise ValueError(
+                    f"vibration_frequencies_hz[{i}] must be <= {fastest:g} Hz for a wandering line at "
+                    f"frame_rate_hz = {frame_rate_hz:g} (an eighth of a cycle per frame: faster lines are "
+                    f"integrated within the frame, which only fixed lines are), got {f!r}; raise the frame rate "
+                    "or set its vibration_wander_fraction to 0")
     tau_f = config.turbulence_coherence_time_s / ONE_OVER_E_LAG
     if block_rows * period / tau_f > _MAX_BLOCK_EXPONENT:
         shortest = block_rows * period * ONE_OVER_E_LAG / _MAX_BLOCK_EXPONENT

@@ -17,9 +17,10 @@ spectrum (Conan, Rousset & Madec, JOSA A 12, 1559 (1995)):
 
 :func:`seeing_autocovariance` evaluates it; :func:`seeing_statistics` gives the RMS and the 1/e
 time. :class:`SeeingModel` synthesises the frame-end samples: the autoregressive model of order
-:data:`AR_ORDER` whose Yule-Walker equations take the exact autocovariance at lags ``0 .. M``, so
+:func:`synthesis_order` whose Yule-Walker equations take the exact autocovariance at lags ``0 .. M``, so
 that the synthesised process reproduces the theory's autocovariance exactly at every lag up to
-``M`` frames (and extends it with maximum entropy beyond; Burg 1967). A block of frames is the
+``M`` frames (and extends it with maximum entropy beyond; Burg 1967); ``M`` spans
+:data:`SEEING_MEMORY_S` whatever the frame rate (96 frames at 1 kHz, 960 at 10 kHz). A block of frames is the
 AR recursion unrolled into two matrices, stepped with elementwise operations only (no BLAS
 product, so a batch's samples do not depend on its size).
 """
@@ -42,8 +43,13 @@ R0_WAVELENGTH_M = 500e-9
 VON_KARMAN_CONSTANT = (math.gamma(11 / 6) ** 2 / (2 * math.pi ** (11 / 3))) * (24 / 5 * math.gamma(6 / 5)) ** (5 / 6)
 #: The ``r0`` at which syntheses are computed (others scale its amplitude).
 REFERENCE_R0_M = 0.10
-#: Order of the synthesis (lags reproduced exactly, in frames).
+#: Least order of the synthesis (lags reproduced exactly, in frames).
 AR_ORDER = 96
+#: The synthesis reproduces at least this span of lags exactly (96 frames at 1 kHz); a faster loop
+#: gets a higher order, up to :data:`MAX_AR_ORDER` (the correlation's tail beyond the span follows
+#: the maximum-entropy extension, which falls off faster than the theory).
+SEEING_MEMORY_S = 0.096
+MAX_AR_ORDER = 2048
 #: Spatial frequencies of the quadrature: log-spaced, per decade, from ``1e-4 / L0`` to ``100 / D``.
 _NODES_PER_DECADE = 1500
 
@@ -94,7 +100,9 @@ def piston_covariance_m2(separation_m: np.ndarray | float, r0_m: float, outer_sc
     weight = VON_KARMAN_CONSTANT * r0_m ** (-5 / 3) * (f * f + l0**-2) ** (-11 / 6) * (2 * special.j1(x) / x) ** 2
     weight *= 2 * math.pi * f * f  # 2 pi f df, and df = f du on the log grid
     weight *= np.gradient(np.log(f))  # trapezoid-like weights in u = ln f
-    out = np.array([np.dot(weight, special.j0(2 * math.pi * f * r)) for r in rho.ravel()])
+    flat = rho.ravel()
+    out = np.concatenate([special.j0(2 * math.pi * flat[i:i + 64, None] * f[None, :]) @ weight
+                          for i in range(0, flat.size, 64)]) if flat.size else flat
     return (R0_WAVELENGTH_M / (2 * math.pi)) ** 2 * out.reshape(rho.shape)
 
 
@@ -135,8 +143,8 @@ def _statistics(config: SeeingConfig) -> tuple[float, float]:
     rho = seeing_autocovariance(lags, config) / var
     below = int(np.argmax(rho < math.exp(-1)))
     if below == 0:
-        raise ValueError("the seeing's autocorrelation stays above 1/e over four baseline crossings; "
-                         "check the wind speed and the baseline")
+        raise ValueError("the seeing's autocorrelation must fall to 1/e within four baseline crossings, got "
+                         f"{rho[-1]:.3f} at {lags[-1]:.3g} s; check the wind speed and the baseline")
     tau = optimize.brentq(lambda t: seeing_autocovariance(t, config)[0] / var - math.exp(-1),
                           lags[below - 1], lags[below], xtol=1e-4 * scale)
     return math.sqrt(var), float(tau)
@@ -155,8 +163,8 @@ def levinson(autocovariance: np.ndarray) -> tuple[np.ndarray, float]:
         phi[m] = k
         err *= 1 - k * k
         if err <= 0:
-            raise ValueError(f"the seeing's autocovariance is not positive definite at order {m + 1}; "
-                             "lower the frame rate or raise the wind speed")
+            raise ValueError(f"the seeing's autocovariance must be positive definite, got a singular one at order "
+                             f"{m + 1}; lower the frame rate or raise the wind speed")
     return phi, float(err)
 
 
@@ -187,9 +195,17 @@ class SeeingModel:
         return self.autocovariance.size - 1
 
 
+def synthesis_order(frame_rate_hz: float) -> int:
+    """Order of the synthesis at ``frame_rate_hz``: :data:`SEEING_MEMORY_S` of lags, at least
+    :data:`AR_ORDER` and at most :data:`MAX_AR_ORDER` frames."""
+    return min(max(AR_ORDER, math.ceil(SEEING_MEMORY_S * frame_rate_hz - 1e-9)), MAX_AR_ORDER)
+
+
 @functools.lru_cache(maxsize=16)
-def seeing_model(config: SeeingConfig, frame_rate_hz: float, rows: int, order: int = AR_ORDER) -> SeeingModel:
-    """The synthesis of ``config`` at ``frame_rate_hz`` (cached)."""
+def seeing_model(config: SeeingConfig, frame_rate_hz: float, rows: int, order: int | None = None) -> SeeingModel:
+    """The synthesis of ``config`` at ``frame_rate_hz`` (cached; ``order`` defaults to
+    :func:`synthesis_order`)."""
+    order = synthesis_order(frame_rate_hz) if order is None else order
     gamma = seeing_autocovariance(np.arange(order + 1) / frame_rate_hz, config)
     phi, innovation_var = levinson(gamma)
     # Unroll: state = the last M samples; each new sample is phi . (newest first) + sigma w.

@@ -17,14 +17,10 @@ import math
 
 import numpy as np
 
-from .config import FrameParameters
+from .config import FAST_LINE_RAD_PER_FRAME, FrameParameters
 from .seeing import SeeingModel
 
 Index = slice | np.ndarray
-#: Lines advancing more than this phase per frame (an eighth of a cycle: above 125 Hz at 1 kHz) are
-#: integrated within the frame (``phasing_env.exposure``); slower ones move almost linearly over a
-#: frame (the linear path misses a line by at most ``A (2 pi f T)^2 / 8``: 8 % of its amplitude here).
-FAST_LINE_RAD_PER_FRAME = math.pi / 4
 
 
 def ar1_block(start: np.ndarray, powers: np.ndarray, inputs: np.ndarray) -> np.ndarray:

@@ -67,6 +67,33 @@ def test_a_drop_out_dims_the_light_as_a_cloud_or_a_blocked_sub_aperture(aperture
     assert dim / (dim + bright) == pytest.approx(1 - np.exp(-20 * 0.01), abs=0.06)
 
 
+def test_a_half_blocked_sub_aperture_against_its_fields() -> None:
+    # The second sub-aperture at 30 % intensity: |o0 + sqrt(0.3) exp(i phi) o1|^2 over each region,
+    # from the sub-aperture output fields themselves.
+    cfg = DisturbanceConfig(static_offset_range_m=1e-7, dropout_rate_hz=50.0, dropout_duration_s=0.01,
+                            dropout_transmission=0.3, dropout_aperture="one")
+    env = gym.make("Piston-v0", scenario=cfg, photodiodes=QUIET, aberration_rms_waves=0.0, sensor=SENSOR,
+                   observe_command=False)
+    env.reset(seed=2)
+    u = env.unwrapped
+    sensor = u.sensor_model.sensor
+    import torch
+
+    with torch.no_grad():
+        o0, o1 = (x.to(torch.complex128) for x in sensor.subaperture_outputs()[0])
+    masks = sensor.network.region_masks.to(torch.float64)
+    seen = 0
+    for _ in range(400):
+        obs, _, _, _, info = env.step(np.zeros(1, dtype=np.float32))
+        if u.kernel.disturbance.events.second[u.kernel.row, 0] < 1:
+            phi = 2 * np.pi * info["residual_m"] / u.wavelength_m  # static: the piston holds within the frame
+            field = o0 + np.sqrt(0.3) * np.exp(1j * phi) * o1
+            expected = torch.einsum("yx,kyx->k", field.abs() ** 2, masks).numpy() + u.plant.dark_signal
+            assert np.allclose(obs, expected, rtol=1e-5), (obs, expected)
+            seen += 1
+    assert seen > 50
+
+
 def test_single_and_vector_agree_with_events() -> None:
     from .test_determinism import run_single_and_vector
 

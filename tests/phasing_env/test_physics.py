@@ -284,3 +284,24 @@ def test_a_fast_line_under_brute_force_propagation() -> None:
     a = np.full(1, 0.4, dtype=np.float32)
     obs_f, obs_b = fast.step(a)[0], brute.step(a)[0]
     assert np.max(np.abs(obs_f - obs_b)) / obs_b.max() < 1e-5
+
+
+def test_noise_free_single_and_vector_agree_bit_for_bit_with_a_fast_line() -> None:
+    # Noise-free light shows every bit of the expected counts (photon noise would hide an ulp).
+    from .test_determinism import run_single_and_vector
+
+    cfg = DisturbanceConfig(vibration_amplitudes_m=(6e-9,), vibration_frequencies_hz=(200.0,))
+    actions = np.random.default_rng(9).uniform(-1, 1, (120, 4, 1)).astype(np.float32)
+    run_single_and_vector(4, 120, 60, 41, actions, reset_options={"scenario": cfg}, photodiodes=NOISE_FREE,
+                          aberration_rms_waves=0.0)
+
+
+@pytest.mark.parametrize(("fields", "message"), [
+    ({"vibration_wander_time_s": 1e-5}, "vibration_wander_time_s must be >= 0.000107 s"),
+    ({"vibration_frequencies_hz": (200.0,)}, r"must be <= 125 Hz for a wandering line"),
+])
+def test_wandering_lines_refuse_what_they_cannot_model(fields: dict, message: str) -> None:
+    base = {"vibration_amplitudes_m": (1e-8,), "vibration_frequencies_hz": (50.0,),
+            "vibration_wander_fraction": (0.03,)}
+    with pytest.raises(ValueError, match=message):
+        gym.make("Piston-v0", sensor=SENSOR, scenario=DisturbanceConfig(**{**base, **fields}))

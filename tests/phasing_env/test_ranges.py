@@ -65,10 +65,10 @@ def test_a_drawn_r0_scales_the_seeing() -> None:
 
 
 @pytest.mark.parametrize(("ranges", "message"), [
-    ({"turbulence": (0, 1)}, "ranges: 'turbulence' cannot be drawn per episode"),
+    ({"turbulence": (0, 1)}, "ranges names must be in"),
     ({"turbulence_rms_m": (6e-8, 1e-8)}, r"must have low <= high"),
     ({"turbulence_rms_m": (-1e-8, 1e-8)}, "ranges: a draw is invalid: turbulence_rms_m must lie in"),
-    ({"seeing_r0_m": (0.05, 0.2)}, "needs seeing="),
+    ({"seeing_r0_m": (0.05, 0.2)}, "must come with seeing="),
     ({"turbulence_rms_m": 1e-8}, "must be a \\(low, high\\) pair"),
 ])
 def test_bad_ranges(ranges: dict, message: str) -> None:

@@ -84,3 +84,17 @@ def test_bad_sensor_errors_fail_at_construction(errors: dict, message: str) -> N
 def test_unknown_sensor_error_field_names_the_fields() -> None:
     with pytest.raises(TypeError, match="the fields are"):
         EnvConfig(sensor_errors={"layer_shift": 1})
+
+
+def test_ranges_are_checked_at_their_worst_slip_and_a_fixed_etch_keeps_its_plate() -> None:
+    # Each plate within +-6 neurons is fine alone, but two neighbours at opposite ends slip by 12.
+    with pytest.raises(ValueError, match=r"sensor_errors: .*would wrap"):
+        gym.make("Piston-v0", sensor=SENSOR, aberration_rms_waves=0.0,
+                 sensor_errors={"layer_shifts_neurons": (((-6, 6), 0), ((-6, 6), 0), (0, 0))})
+    errors = SensorErrors(layer_shifts_neurons=((0, 0), ((-0.5, 0.5), 0), (0, 0)), phase_error_rms_rad=0.05,
+                          phase_error_seed=7)
+    rng = np.random.default_rng(0)
+    draws = [errors.perturbation(600e-9, rng) for _ in range(3)]
+    assert {p.phase_noise_seed for p in draws} == {7} and len({p.layer_shifts_neurons for p in draws}) == 3
+    assert errors.perturbation(600e-9, np.random.default_rng(0), shift_step=0.5).layer_shifts_neurons[1][1] in (
+        -0.5, 0.0, 0.5)  # rounded to what a block model represents
