@@ -85,7 +85,8 @@ def test_a_controller_that_does_nothing_fails_the_tolerances(envs: dict[str, gym
 
 def test_calibrated_filters_meet_their_targets_and_beat_the_bin_controllers() -> None:
     """The controllers' targets on the presets at the default flux (seeded, the episodes of a plain
-    ``piston compare``): the EKF beats bang-bang and the integrator on every preset and reaches a
+    ``piston compare``): the EKF beats bang-bang and the integrator on every preset (by 25 %, by a
+    few per cent on ``seeing``) and reaches a
     third of the bin floor (0.0289 / 3 waves) on vibration. On drift the target sits at the physical
     limit of a loop with one frame of latency (a 0.005-wave walk unpredictable over the 2.5 frames
     from mid-exposure to the mirror's arrival: 0.0079 waves, plus photon noise, plus the first frame
@@ -96,8 +97,11 @@ def test_calibrated_filters_meet_their_targets_and_beat_the_bin_controllers() ->
         rms = {name: agents.evaluate(agents.make(name, env), env, episodes=4, seed=0)["residual_rms_waves"]
                for name in ("bang-bang", "integrator", "ekf")}
         # "Beats", with a margin: on static the shared first frames of a 0.4-wave offset (the
-        # actuator slews 0.1 wave per frame) dominate both, and the EKF's RMS is 0.56x here.
-        assert rms["ekf"] < 0.75 * min(rms["bang-bang"], rms["integrator"]), (scenario, rms)
+        # actuator slews 0.1 wave per frame) dominate both, and the EKF's RMS is 0.56x here. The
+        # seeing's 4 ms time scale is beyond a 1 kHz loop with a frame of latency: every controller
+        # stays near the open loop's 0.082 waves, and the EKF leads by a few per cent (0.94x).
+        margin = 0.97 if scenario == "seeing" else 0.75
+        assert rms["ekf"] < margin * min(rms["bang-bang"], rms["integrator"]), (scenario, rms)
         if scenario == "vibration":
             assert rms["ekf"] <= floor_third, (scenario, rms)
         if scenario == "drift":
