@@ -145,8 +145,10 @@ class Seeing:
     def rows(self, idx: Index, normals: np.ndarray) -> np.ndarray | None:
         """The seeing ``(m, k)`` of the next ``m`` rows from standard normal drives ``(m, k)``, or
         None when none of the environments has seeing."""
+        if not self.models:
+            return None
         which = self.which[idx]
-        if not self.models or np.all(which < 0):
+        if np.all(which < 0):
             return None
         out = np.zeros(normals.shape)
         hist = self.history[idx]
@@ -197,6 +199,7 @@ class WanderingLines:
         self.delta = np.zeros((n, 0))  # delta of each group at the last row computed
         self.rho = np.ones(n)
         self.groups = np.zeros(n, dtype=np.int64)  # groups per environment (0: no wandering line)
+        self.any = False  # whether any environment has wandering lines
         self.drives = np.zeros((rows, n, 0))
 
     def _ensure(self, lines: int, groups: int) -> None:
@@ -210,6 +213,8 @@ class WanderingLines:
 
     def draw_block(self, rngs: list[np.random.Generator]) -> None:
         """The wander drives of a new block for every environment that has wandering lines."""
+        if not self.any:
+            return
         for i in np.flatnonzero(self.groups):
             self.drives[:, i, :self.groups[i]] = rngs[i].standard_normal((self.rows, self.groups[i]))
 
@@ -222,6 +227,7 @@ class WanderingLines:
         self.groups[idx] = 0
         self.amp[idx] = 0.0
         if lines.size == 0:
+            self.any = bool(self.groups.any())
             return np.zeros(idx.size)
         leads = sorted({fp.vib_group[j] for j in lines})
         self._ensure(lines.size, len(leads))
@@ -231,6 +237,7 @@ class WanderingLines:
         self.scale[idx, :len(leads)] = wander[leads]
         self.rho[idx] = fp.wander_rho
         self.groups[idx] = len(leads)
+        self.any = True
         self.theta[idx, :lines.size] = 2 * math.pi * uniforms[:, lines]
         for i in idx:
             self.delta[i, :len(leads)] = wander[leads] * rngs[i].standard_normal(len(leads))
@@ -239,6 +246,8 @@ class WanderingLines:
 
     def add_rows(self, dist: np.ndarray, idx: Index, first: int) -> None:
         """Add the lines to ``dist`` ``(m, k)``, rows ``first ..`` of the block."""
+        if not self.any:
+            return
         envs = np.arange(self.n)[idx]
         cols = np.flatnonzero(self.groups[envs] > 0)  # columns of dist
         if cols.size == 0:
@@ -269,6 +278,7 @@ class Events:
     def __init__(self, n: int, rows: int) -> None:
         self.n, self.rows = n, rows
         self.active = np.zeros(n, dtype=bool)
+        self.any = False  # whether any environment has events
         self.p = np.zeros((n, 3))  # step, gust, drop-out probability per frame
         self.step_rms = np.zeros(n)
         self.profile = np.zeros((n, 1))  # gust excursion per frame of its life (padded with zeros)
@@ -287,6 +297,8 @@ class Events:
 
     def draw_block(self, rngs: list[np.random.Generator]) -> None:
         """The draws of a new block for every environment with events."""
+        if not self.any:
+            return
         for i in np.flatnonzero(self.active):
             self._draw(i, rngs[i])
 
@@ -303,6 +315,7 @@ class Events:
         self.transmission[row:, idx] = 1.0
         self.second[row:, idx] = 1.0
         self.active[idx] = ev is not None
+        self.any = bool(self.active.any())
         if ev is None:
             return
         self.p[idx] = (ev.step_probability, ev.gust_probability, ev.dropout_probability)
@@ -321,6 +334,8 @@ class Events:
 
     def add_rows(self, dist: np.ndarray, idx: Index, first: int) -> None:
         """Add the steps and gusts to ``dist`` ``(m, k)`` and set the transmissions, rows ``first ..``."""
+        if not self.any:
+            return
         envs = np.arange(self.n)[idx]
         cols = np.flatnonzero(self.active[envs])
         if cols.size == 0:
@@ -458,9 +473,9 @@ class DisturbanceBlock:
         if fp.seeing is not None or self.seeing.models:
             d0 = d0 + self.seeing.start(idx, fp, seeing_normals)
         d0 = d0 + self.vibration.start(idx, fp, uniforms[:, 2:], row)
-        if (fp.vib_wander and max(fp.vib_wander) > 0) or self.wandering.groups.any():
+        if (fp.vib_wander and max(fp.vib_wander) > 0) or self.wandering.any:
             d0 = d0 + self.wandering.start(idx, fp, uniforms[:, 2:], rngs)
-        if fp.events is not None or self.events.active.any():
+        if fp.events is not None or self.events.any:
             self.events.start(idx, fp, row, rngs)
         self.values[row, idx] = d0
         return d0
