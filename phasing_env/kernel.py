@@ -111,6 +111,7 @@ class PistonKernel:
         # design over light wavelength per env (the phase the sensor sees), None while all are the design's
         self.phase_scale = np.ones(n) if s.sensor_errors is not None and s.sensor_errors.detuned else None
         self.rngs = list(rngs)
+        self._episodes_restart = True  # (placeholder generators until the first, seeded reset)
         z = np.zeros
         self._command, self._mirror, self._residual = z(n), z(n), z(n)
         self.psi = z(n)  # residual phase pi r / lambda at the end of the last frame
@@ -146,6 +147,10 @@ class PistonKernel:
             raise ValueError(f"need {self.n} generators, got {len(rngs)}")
         self.rngs = list(rngs)
         self.block_valid = False
+        # Every environment starts a new episode now: the block drawn next must not also draw the old
+        # episodes' wander and event draws from the new generators (a seeded episode would then
+        # depend on what the previous episode was).
+        self._episodes_restart = True
 
     def next_row(self) -> int:
         """Advance to the next frame of noise, drawing a new block when the current one is spent."""
@@ -154,7 +159,9 @@ class PistonKernel:
             self.noise.refill(self.rngs)
             # Continue every disturbance from the end of the previous block.
             self.disturbance.next_block(self.noise.walk_normals(slice(None), 0),
-                                        self.noise.turbulence_normals(slice(None), 0), self.rngs)
+                                        self.noise.turbulence_normals(slice(None), 0),
+                                        None if self._episodes_restart else self.rngs)
+            self._episodes_restart = False
             self.block_valid = True
             self.scalar.block_changed()
             self.row = 0

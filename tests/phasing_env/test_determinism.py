@@ -190,3 +190,24 @@ def test_single_env_takes_the_batched_path_where_libm_and_numpy_differ(monkeypat
     env = gym.make("Piston-v0", sensor=SENSOR).unwrapped
     env.reset(seed=0)
     assert not env.kernel.scalar.ready
+
+
+def test_a_seeded_episode_does_not_depend_on_the_episode_before() -> None:
+    # Wandering lines and events draw per block while their episode runs; a seeded reset must not
+    # draw the ending episode's share from the new generator.
+    cfg = DisturbanceConfig(vibration_amplitudes_m=(1e-8,), vibration_frequencies_hz=(40.0,),
+                            vibration_wander_fraction=(0.02,), dropout_rate_hz=20.0, step_rate_hz=20.0,
+                            step_rms_m=2e-8)
+    actions = np.random.default_rng(3).uniform(-1, 1, (130, 1)).astype(np.float32)
+
+    def episode(env: gym.Env) -> list[bytes]:
+        obs, _ = env.reset(seed=0)
+        return [obs.tobytes()] + [env.step(a)[0].tobytes() for a in actions]
+
+    fresh = episode(gym.make("Piston-v0", sensor=SENSOR, scenario=cfg, aberration_rms_waves=0.0))
+    for before in ("static", cfg):  # the episode before: without, then with, wandering lines and events
+        env = gym.make("Piston-v0", sensor=SENSOR, scenario=cfg, aberration_rms_waves=0.0)
+        env.reset(seed=9, options={"scenario": before})
+        for a in actions[:70]:  # past a block boundary
+            env.step(a)
+        assert episode(env) == fresh
