@@ -352,12 +352,10 @@ class PistonKernel:
         if self.config.brute_force:
             energies = self.model.brute_force_energies(psi / self.half_k, [self._episode_aberrations[i] for i in ids],
                                                        [self._episode_benches[i] for i in ids])  # (m, Q, K)
-            light = np.einsum("q,mqk->mk", SUBFRAME_WEIGHTS, energies)
-            return self.photodiodes.quantum_efficiency * self.photon_flux[ids][:, None] * light + self.dark_e
+            return self._brute_counts(np.einsum("q,mqk->mk", SUBFRAME_WEIGHTS, energies), ids)
         if self.phase_scale is not None:
             psi = psi * self.phase_scale[ids][:, None]
-        fr, fi = fringe_average_nodes(psi)
-        return self.kb[ids] * fr[:, None] + self.alpha[ids] + self.kc[ids] * fi[:, None]
+        return self._counts(*fringe_average_nodes(psi), ids)
 
     def _dimmed(self, mean: np.ndarray, transmission: np.ndarray, second: np.ndarray, ids: np.ndarray) -> np.ndarray:
         """The expected counts of environments ``ids`` whose light is dimmed by ``transmission`` (all
@@ -379,7 +377,11 @@ class PistonKernel:
         if self.phase_scale is not None:  # the sensor's light is detuned: it sees the phase at its wavelength
             scale = self.phase_scale if idx is None else self.phase_scale[idx]
             psi0, psi1 = psi0 * scale, psi1 * scale
-        fr, fi = fringe_average(psi0, psi1)
+        return self._counts(*fringe_average(psi0, psi1), idx)
+
+    def _counts(self, fr: np.ndarray, fi: np.ndarray, idx: np.ndarray | None) -> np.ndarray:
+        """Expected photoelectrons ``a + b <cos phi> + c <sin phi>`` (plus dark) of environments ``idx``
+        (None: all) from their frame averages of the fringe."""
         if idx is None:
             alpha, kb, kc = self.alpha, self.kb, self.kc
         else:
@@ -389,12 +391,16 @@ class PistonKernel:
         mean += kc * fi[:, None]
         return mean
 
+    def _brute_counts(self, energies: np.ndarray, ids: np.ndarray) -> np.ndarray:
+        """Expected photoelectrons of environments ``ids`` from region energies propagated in full."""
+        return self.photodiodes.quantum_efficiency * self.photon_flux[ids][:, None] * energies + self.dark_e
+
     def _exposure_brute_force(self, r0: np.ndarray, r1: np.ndarray, idx: np.ndarray | None) -> np.ndarray:
         """Same as the fast path, by propagating the field through the frame (for checks)."""
         idx = np.arange(self.n) if idx is None else idx
         energies = self.model.brute_force_frame_energies(r0, r1, [self._episode_aberrations[i] for i in idx],
                                                          [self._episode_benches[i] for i in idx])
-        return self.photodiodes.quantum_efficiency * self.photon_flux[idx][:, None] * energies + self.dark_e
+        return self._brute_counts(energies, idx)
 
     def _read(self, mean: np.ndarray, row: int, idx: np.ndarray | None, action: np.ndarray) -> np.ndarray:
         """Read the photodiodes of frame ``row``: counts, read noise, ADC -> normalised observations."""

@@ -143,10 +143,8 @@ class SensorModel:
                               scale, np.concatenate(seconds))
 
     def _second_share(self, outputs: torch.Tensor) -> np.ndarray:
-        """``(batch, K)`` region energies of the second sub-aperture's light alone."""
-        masks = self.sensor.network.region_masks.to(torch.float64)
-        energy = outputs[:, 1].to(torch.complex128).abs() ** 2
-        return torch.einsum("byx,kyx->bk", energy, masks).cpu().numpy()
+        """``(batch, K)`` region energies of the second sub-aperture's light alone (float64)."""
+        return self.sensor.network.region_energies(outputs[:, 1].to(torch.complex128)).cpu().numpy()
 
     @functools.cached_property
     def nominal_second(self) -> np.ndarray:

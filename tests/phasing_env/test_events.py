@@ -6,22 +6,15 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from phasing_env import DisturbanceConfig, PhotodiodeConfig, PistonVectorEnv
+from phasing_env import DisturbanceConfig, PhotodiodeConfig
 
-from . import SENSOR
+from . import SENSOR, open_loop_m
 
 QUIET = PhotodiodeConfig(photon_noise=False, read_noise_e=0.0, adc_bits=32, gain_e_per_dn=1e-6)
 
 
 def _disturbance(cfg: DisturbanceConfig, n: int = 64, steps: int = 2000) -> np.ndarray:
-    venv = PistonVectorEnv(num_envs=n, max_episode_steps=steps + 1, scenario=cfg, sensor=SENSOR,
-                           aberration_rms_waves=0.0)
-    _, info = venv.reset(seed=8)
-    rows = [info["disturbance_m"]]
-    zeros = np.zeros((n, 1), dtype=np.float32)
-    for _ in range(steps):
-        rows.append(venv.step(zeros)[4]["disturbance_m"])
-    return np.array(rows)
+    return open_loop_m(cfg, n, steps, 8, aberration_rms_waves=0.0)[0]
 
 
 def test_steps_come_at_their_rate_with_their_size() -> None:

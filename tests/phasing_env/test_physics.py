@@ -23,7 +23,7 @@ from phasing_env.photodiodes import (
     poisson_from_normal,
 )
 
-from . import SENSOR
+from . import SENSOR, open_loop_m
 
 WAVE = 600e-9
 STILL = DisturbanceConfig()  # nothing moves: the residual is what the actuator does
@@ -31,13 +31,7 @@ STILL = DisturbanceConfig()  # nothing moves: the residual is what the actuator 
 
 def open_loop(scenario: str | DisturbanceConfig, n_envs: int = 256, steps: int = 1000) -> np.ndarray:
     """Disturbance ``(steps + 1, n_envs)`` in waves with the actuator at rest."""
-    venv = PistonVectorEnv(num_envs=n_envs, max_episode_steps=steps + 1, scenario=scenario, sensor=SENSOR)
-    _, info = venv.reset(seed=11)
-    rows = [info["disturbance_m"]]
-    zeros = np.zeros((n_envs, 1), dtype=np.float32)
-    for _ in range(steps):
-        rows.append(venv.step(zeros)[4]["disturbance_m"])
-    return np.array(rows) / WAVE
+    return open_loop_m(scenario, n_envs, steps, 11)[0] / WAVE
 
 
 def test_documented_open_loop_rms_of_each_preset() -> None:

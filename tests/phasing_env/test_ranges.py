@@ -12,7 +12,7 @@ import phasing_env
 from phasing_env import DisturbanceConfig, PistonVectorEnv
 from phasing_env.disturbances.seeing import seeing_statistics
 
-from . import SENSOR
+from . import SENSOR, open_loop_m
 
 MIXED = dataclasses.replace(phasing_env.PRESETS["mixed"], ranges={
     "turbulence_rms_m": (1e-8, 6e-8), "vibration_frequency_scale": (0.8, 1.2), "step_rate_hz": (0.0, 5.0)})
@@ -46,15 +46,8 @@ def test_single_and_vector_agree_with_ranges() -> None:
 def test_a_drawn_r0_scales_the_seeing() -> None:
     cfg = dataclasses.replace(phasing_env.PRESETS["seeing"], ranges={"seeing_r0_m": (0.05, 0.2)})
     n, steps = 128, 600
-    venv = PistonVectorEnv(num_envs=n, max_episode_steps=steps + 1, scenario=cfg, sensor=SENSOR,
-                           aberration_rms_waves=0.0)
-    _, info = venv.reset(seed=2)
+    d, venv = open_loop_m(cfg, n, steps, 2, aberration_rms_waves=0.0)  # one episode: its draws stay in the kernel
     expected = np.array([seeing_statistics(venv.kernel.episode_scenario(i).seeing)[0] for i in range(n)])
-    rows = [info["disturbance_m"]]
-    zeros = np.zeros((n, 1), dtype=np.float32)
-    for _ in range(steps):
-        rows.append(venv.step(zeros)[4]["disturbance_m"])
-    d = np.array(rows)
     assert np.mean(d**2) == pytest.approx(np.mean(expected**2), rel=0.05)
     # each env at its own r0: the envs with the smallest r0 (strongest seeing) move the most
     order = np.argsort(expected)

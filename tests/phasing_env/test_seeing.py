@@ -10,7 +10,7 @@ import pytest
 from scipy import special
 
 import phasing_env
-from phasing_env import DisturbanceConfig, PistonVectorEnv
+from phasing_env import DisturbanceConfig
 from phasing_env.disturbances.seeing import (
     R0_WAVELENGTH_M,
     SeeingConfig,
@@ -19,7 +19,7 @@ from phasing_env.disturbances.seeing import (
     seeing_statistics,
 )
 
-from . import SENSOR
+from . import open_loop_m
 
 RAD2_TO_M2 = (R0_WAVELENGTH_M / (2 * math.pi)) ** 2
 
@@ -61,14 +61,7 @@ def test_preset_seeing_in_the_environment_matches_the_theory() -> None:
     # 256 x 2000 frames: the estimates scatter by 0.3 % (RMS), 0.003 (autocorrelation) and 1.5 % (1/e time)
     # over seeds, measured with the synthesis alone
     n, steps = 256, 2000
-    venv = PistonVectorEnv(num_envs=n, max_episode_steps=steps + 1, scenario="seeing", sensor=SENSOR,
-                           aberration_rms_waves=0.0)
-    _, info = venv.reset(seed=3)
-    rows = [info["disturbance_m"]]
-    zeros = np.zeros((n, 1), dtype=np.float32)
-    for _ in range(steps):
-        rows.append(venv.step(zeros)[4]["disturbance_m"])
-    d = np.array(rows)
+    d = open_loop_m("seeing", n, steps, 3, aberration_rms_waves=0.0)[0]
     cfg = phasing_env.PRESETS["seeing"].seeing
     theory = seeing_autocovariance(np.arange(11) / 1000.0, cfg)
     assert np.sqrt(np.mean(d**2)) == pytest.approx(math.sqrt(theory[0]), rel=0.02)  # stationary from frame 0
