@@ -43,13 +43,17 @@ class Perturbation:
             multiples of ``1 / subpixels``, the square-pixel model any value (exactly).
         gap_errors_m: Change of each gap in metres (one per layer: after layer ``i``; the last is
             the gap to the photodiodes), or ``()`` for none.
-        image_shift_neurons: ``(dy, dx)`` motion of the focal image (tip/tilt) in neurons, any value.
+        image_shift_neurons: ``(dy, dx)`` motion of the whole focal image in neurons, any value: a
+            pointing error (envelopes and fringes move together).
         level_scale: Depth of the etched levels relative to the design, per layer (1.02: 2 % too
             deep; a height error scales every phase of that layer), or ``()`` for all 1.
         phase_noise_rad: RMS of an independent Gaussian phase error per neuron (etch roughness).
         phase_noise_seed: Seed of that per-neuron error (the same seed gives the same plate).
         wavelength_m: Wavelength of the light, or ``None`` for the design wavelength. The etched
             phases scale as ``lambda_design / lambda`` (material dispersion neglected).
+        subaperture_tilts_neurons: ``(dy, dx)`` image motion of each sub-aperture about its own
+            centre (its tip/tilt: the envelope moves, the fringes stay; :mod:`odnn.image_motion`),
+            one pair per sub-aperture, or ``()`` for none.
     """
 
     layer_shifts_neurons: tuple[tuple[float, float], ...] = ()
@@ -59,6 +63,7 @@ class Perturbation:
     phase_noise_rad: float = 0.0
     phase_noise_seed: int = 0
     wavelength_m: float | None = None
+    subaperture_tilts_neurons: tuple[tuple[float, float], ...] = ()
 
     def __post_init__(self) -> None:
         shifts = tuple(_pair(f"layer_shifts_neurons[{i}]", s) for i, s in enumerate(self.layer_shifts_neurons))
@@ -73,13 +78,16 @@ class Perturbation:
         require_int("phase_noise_seed", self.phase_noise_seed, minimum=0)
         if self.wavelength_m is not None:
             require_positive("wavelength_m", self.wavelength_m, "m")
+        object.__setattr__(self, "subaperture_tilts_neurons", tuple(
+            _pair(f"subaperture_tilts_neurons[{i}]", s) for i, s in enumerate(self.subaperture_tilts_neurons)))
 
     @property
     def is_nominal(self) -> bool:
         """Whether this is the design itself (no error of any kind)."""
         return (all(s == (0.0, 0.0) for s in self.layer_shifts_neurons) and all(e == 0 for e in self.gap_errors_m)
                 and self.image_shift_neurons == (0.0, 0.0) and all(s == 1 for s in self.level_scale)
-                and self.phase_noise_rad == 0 and self.wavelength_m is None)
+                and self.phase_noise_rad == 0 and self.wavelength_m is None
+                and all(s == (0.0, 0.0) for s in self.subaperture_tilts_neurons))
 
     def check_layers(self, n_layers: int) -> None:
         """Raise ``ValueError`` unless the per-layer entries fit a network of ``n_layers`` layers."""

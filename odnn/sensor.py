@@ -24,6 +24,7 @@ from types import ModuleType
 import numpy as np
 import torch
 
+from .image_motion import ImageMotionResponse, TiltSeries, tilt_weights
 from .network import DiffractiveNetwork
 from .perturbation import Perturbation
 from .telescope import Telescope
@@ -175,28 +176,85 @@ class PistonSensor:
         return torch.as_tensor(differential_piston_m, dtype=torch.float64) * (
             2 * math.pi / self.wavelength_of(perturbation))
 
+    def _tilts(self, telescope: Telescope, p: Perturbation) -> torch.Tensor | None:
+        """Pupil weights of the sub-apertures' own tip/tilt in bench state ``p`` (None: none)."""
+        tilts = p.subaperture_tilts_neurons
+        if not tilts or all(t == (0.0, 0.0) for t in tilts):
+            return None
+        if len(tilts) != 2:
+            raise ValueError(f"subaperture_tilts_neurons has {len(tilts)} pairs for 2 sub-apertures; give one "
+                             "(dy, dx) per sub-aperture, or () for none")
+        return tilt_weights(telescope, torch.tensor([tilts], dtype=torch.float64))
+
+    def _fields(self, p: Perturbation, aberrations_m: torch.Tensor | None,
+                pistons_m: torch.Tensor | None = None) -> torch.Tensor:
+        """Sub-aperture fields (pistons None), or the combined focal field, in bench state ``p``."""
+        telescope = self.telescope_at(self.wavelength_of(p))
+        shift = tuple(s * self.network.telescope.focal_pitch_m for s in p.image_shift_neurons)
+        weights = self._tilts(telescope, p)
+        if pistons_m is None:
+            return telescope.subaperture_fields(aberrations_m, shift, weights)
+        return telescope.focal_field(pistons_m, aberrations_m, shift, weights)
+
     def subaperture_fields(self, aberrations_m: torch.Tensor | None = None,
                            perturbation: Perturbation | Sequence[Perturbation] | None = None) -> torch.Tensor:
         """Focal fields ``(batch, 2, n, n)`` of each sub-aperture alone, with the image motion and
         wavelength of ``perturbation`` (one, or one per aberration realisation)."""
-        dx = self.network.telescope.focal_pitch_m
         if perturbation is None or isinstance(perturbation, Perturbation):
-            p = self.network.perturbation if perturbation is None else perturbation
-            shift = tuple(s * dx for s in p.image_shift_neurons)
-            return self.telescope_at(self.wavelength_of(p)).subaperture_fields(aberrations_m, shift)
+            return self._fields(self.network.perturbation if perturbation is None else perturbation, aberrations_m)
         draws = list(perturbation)
         if aberrations_m is not None and aberrations_m.shape[0] != len(draws):
             raise ValueError(f"{len(draws)} perturbations for {aberrations_m.shape[0]} aberration realisations; "
                              "give one per realisation")
-        return torch.cat([
-            self.telescope_at(self.wavelength_of(p)).subaperture_fields(
-                None if aberrations_m is None else aberrations_m[i:i + 1], tuple(s * dx for s in p.image_shift_neurons))
-            for i, p in enumerate(draws)])
+        return torch.cat([self._fields(p, None if aberrations_m is None else aberrations_m[i:i + 1])
+                          for i, p in enumerate(draws)])
 
     def subaperture_outputs(self, aberrations_m: torch.Tensor | None = None,
                             perturbation: Perturbation | Sequence[Perturbation] | None = None) -> torch.Tensor:
         """Output fields ``(batch, 2, n, n)`` of each sub-aperture alone (two network passes each)."""
         return self.network(self.subaperture_fields(aberrations_m, perturbation), perturbation)
+
+    @torch.no_grad()
+    def image_motion_response(self, series: TiltSeries, aberrations_m: torch.Tensor | None = None,
+                              perturbation: Perturbation | Sequence[Perturbation] | None = None,
+                              chunk: int = 4) -> ImageMotionResponse:
+        """The response at every image position of ``series``' square, for each aberration
+        realisation (or none) with its bench state: ``2 Q`` network passes per realisation, ``chunk``
+        terms at a time (:mod:`odnn.image_motion`). The bench state's own sub-aperture tilts stay
+        and the image motion moves the images from there."""
+        count = 1 if aberrations_m is None else aberrations_m.shape[0]
+        if perturbation is None or isinstance(perturbation, Perturbation):
+            benches = [self.network.perturbation if perturbation is None else perturbation] * count
+        else:
+            benches = list(perturbation)
+            if len(benches) != count:
+                raise ValueError(f"{len(benches)} perturbations for {count} aberration realisations; give one per "
+                                 "realisation")
+        masks = self.network.region_masks.to(torch.float64).reshape(self.n_regions, -1)
+        pixels = torch.nonzero(masks.sum(0) > 0)[:, 0]  # the samples of any region
+        masks = masks[:, pixels]  # (K, P)
+        tables: list[list[np.ndarray]] = [[], [], []]
+        for i, p in enumerate(benches):
+            telescope = self.telescope_at(self.wavelength_of(p))
+            weights = series.weights(telescope)  # (Q, 2, n_c, n_c)
+            fixed = self._tilts(telescope, p)
+            if fixed is not None:
+                weights = weights * fixed
+            shift = tuple(s * self.network.telescope.focal_pitch_m for s in p.image_shift_neurons)
+            aberr = None if aberrations_m is None else aberrations_m[i:i + 1]
+            parts = []
+            for q in range(0, series.size, chunk):
+                fields = telescope.subaperture_fields(aberr, shift, weights[q:q + chunk])
+                out = self.network(fields, p).reshape(fields.shape[0], 2, -1)
+                parts.append(out[:, :, pixels].to(torch.complex128))
+            o = torch.cat(parts)  # (Q, 2, P)
+            o0, o1 = o[:, 0], o[:, 1]
+            for store, (x, y) in zip(tables, ((o0, o0), (o1, o1), (o0, o1)), strict=True):
+                store.append(torch.einsum("kp,ap,bp->kab", masks.to(torch.complex128), x.conj(), y).cpu().numpy())
+        h0, h1, g = (np.stack(t) for t in tables)
+        for t in (h0, h1, g):
+            t.setflags(write=False)
+        return ImageMotionResponse(series, h0, h1, g)
 
     def response_from_outputs(self, outputs: torch.Tensor) -> SensorResponse:
         """Calibrated :class:`SensorResponse` from sub-aperture outputs ``(batch, 2, n, n)``."""
@@ -229,9 +287,7 @@ class PistonSensor:
             return torch.cat([self.output_field(p[i:i + 1], None if aberrations_m is None else aberrations_m[i:i + 1],
                                                 bench) for i, bench in enumerate(draws)])
         bench = self.network.perturbation if perturbation is None else perturbation
-        shift = tuple(s * self.network.telescope.focal_pitch_m for s in bench.image_shift_neurons)
-        focal = self.telescope_at(self.wavelength_of(bench)).focal_field(pistons, aberrations_m, shift)
-        return self.network(focal, bench)
+        return self.network(self._fields(bench, aberrations_m, pistons), bench)
 
     def region_energies(self, differential_piston_m: torch.Tensor, aberrations_m: torch.Tensor | None = None,
                         perturbation: Perturbation | Sequence[Perturbation] | None = None) -> torch.Tensor:

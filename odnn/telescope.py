@@ -323,7 +323,8 @@ class Telescope:
         return torch.einsum("bam,amyx->bayx", coeff, self.zernike_basis)
 
     def subaperture_fields(self, aberrations_m: torch.Tensor | None = None,
-                           image_shift_m: torch.Tensor | tuple[float, float] | None = None) -> torch.Tensor:
+                           image_shift_m: torch.Tensor | tuple[float, float] | None = None,
+                           aperture_weights: torch.Tensor | None = None) -> torch.Tensor:
         """Focal field of each sub-aperture alone (zero piston), for the linearity theorem.
 
         Args:
@@ -331,6 +332,9 @@ class Telescope:
                 of OPD, or ``None`` for a perfect telescope (batch of 1).
             image_shift_m: ``(dy, dx)`` motion of the image in metres (tip/tilt common to every
                 sub-aperture, exact: a linear phase on the pupil), shared or ``(batch, 2)``.
+            aperture_weights: ``(batch, n_apertures, n_c, n_c)`` complex factors of each
+                sub-aperture's pupil on the compact grid (:attr:`pupil_coordinates_m`), or None:
+                e.g. each sub-aperture's own tip/tilt (:func:`odnn.image_motion.tilt_weights`).
 
         Returns:
             ``(batch, n_apertures, n, n)`` complex fields on :attr:`sampling`; summed over
@@ -341,6 +345,11 @@ class Telescope:
         if aberrations_m is not None:
             phase = (2 * math.pi / cfg.wavelength_m) * self.aperture_opd_m(aberrations_m)
             pupil = pupil * torch.polar(torch.ones_like(phase), phase)
+        if aperture_weights is not None:
+            if aperture_weights.ndim != 4 or tuple(aperture_weights.shape[1:]) != tuple(self.pupil.shape):
+                raise ValueError(f"aperture_weights must have shape (batch, {', '.join(map(str, self.pupil.shape))}), "
+                                 f"got {tuple(aperture_weights.shape)}")
+            pupil = pupil * aperture_weights.to(self.device, self.dtype)
         # Sampling at u + offset is the image moved by -offset: U(u - s) has the pupil times
         # exp(+i 2 pi xi . s / (lambda f)) (far-field kernel exp(-i 2 pi xi u / (lambda f))).
         shift = torch.zeros(1, 2, dtype=torch.float64) if image_shift_m is None else (
@@ -362,6 +371,7 @@ class Telescope:
     def focal_field(
         self, pistons_m: torch.Tensor, aberrations_m: torch.Tensor | None = None,
         image_shift_m: torch.Tensor | tuple[float, float] | None = None,
+        aperture_weights: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Combined focal field for given pistons (and aberrations).
 
@@ -370,6 +380,7 @@ class Telescope:
             aberrations_m: ``(batch, n_apertures, n_modes)`` in metres, or ``(1, ...)`` shared
                 by the batch, or ``None``.
             image_shift_m: Image motion, as in :meth:`subaperture_fields`.
+            aperture_weights: Factors of each sub-aperture's pupil, as in :meth:`subaperture_fields`.
 
         Returns:
             ``(batch, N, N)`` complex focal field with unit energy.
@@ -382,7 +393,7 @@ class Telescope:
             )
         if not torch.isfinite(pistons_m).all():
             raise ValueError("pistons_m contains NaN or inf; pass finite pistons in metres")
-        fields = self.subaperture_fields(aberrations_m, image_shift_m)  # (b or 1, n_ap, n, n)
+        fields = self.subaperture_fields(aberrations_m, image_shift_m, aperture_weights)  # (b or 1, n_ap, n, n)
         # Phase in float64 first: 2 pi p / lambda can be large for big pistons.
         phase = (2 * math.pi / self.config.wavelength_m) * pistons_m.to(torch.float64)
         phasor = torch.polar(torch.ones_like(phase), phase).to(self.device, self.dtype)

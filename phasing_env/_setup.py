@@ -55,6 +55,7 @@ def reset_overrides(setup: Setup, options: Mapping[str, Any] | None) -> tuple[Di
     scenario = resolve_scenario(options["scenario"]) if "scenario" in options else cfg.scenario
     flux = photon_flux_value(options["photon_flux"]) if "photon_flux" in options else cfg.photon_flux
     frame_parameters(scenario, cfg.frame_rate_hz, NOISE_BLOCK_FRAMES)  # before anything changes
+    cfg.check_scenario(scenario)
     return scenario, flux
 
 

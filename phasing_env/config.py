@@ -137,6 +137,16 @@ class EnvConfig:
         put(self, "telescope", telescope)
         put(self, "sensor_errors", SensorErrors.coerce(self.sensor_errors))
         frame_parameters(self.scenario, self.frame_rate_hz, NOISE_BLOCK_FRAMES)  # scenario against the frame rate
+        self.check_scenario(self.scenario)
+
+    def check_scenario(self, scenario: DisturbanceConfig) -> None:
+        """Raise ``ValueError`` for a scenario this environment cannot run: image motion without a
+        calibrated pool (a fresh realisation per episode would cost ``2 Q`` network passes at
+        every reset)."""
+        fresh = self.aberration_rms_waves > 0 or (self.sensor_errors is not None and self.sensor_errors.is_random)
+        if scenario.image_motion is not None and self.aberration_pool_size == 0 and fresh:
+            raise ValueError("image_motion needs a calibrated aberration pool, got aberration_pool_size=0; pass "
+                             "aberration_pool_size >= 1 (its image-motion tables are computed once per process)")
 
     @classmethod
     def from_kwargs(cls, config: EnvConfig | None, kwargs: Mapping[str, Any]) -> EnvConfig:

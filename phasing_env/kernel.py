@@ -48,7 +48,7 @@ import numpy as np
 
 from . import actuator
 from .config import NOISE_BLOCK_FRAMES, EnvConfig
-from .disturbances import DisturbanceBlock, DisturbanceConfig, frame_parameters
+from .disturbances import DisturbanceBlock, DisturbanceConfig, FrameParameters, frame_parameters
 from .exposure import SUBFRAME_TIMES, SUBFRAME_WEIGHTS, fringe_average, fringe_average_nodes
 from .photodiodes import EXACT_POISSON_BELOW, NoiseBlock, poisson_counts, poisson_from_normal, read_out
 from .scalar_step import ScalarPath
@@ -59,6 +59,7 @@ Index = slice | np.ndarray
 if TYPE_CHECKING:  # the kernel itself never touches torch
     import torch
 
+    from odnn.image_motion import ImageMotionResponse
     from odnn.perturbation import Perturbation
 
 #: Batches up to this size prepare a whole block's float64 noise terms at once.
@@ -130,6 +131,11 @@ class PistonKernel:
         # per env: fast vibration lines (exposure at sub-frame nodes), drop-outs possible (dimmed light)
         self._fast, self._dim = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
         self._any_fast = self._any_dim = False
+        # per env: image motion (the response follows the images frame by frame), its calibrated radius
+        self._moving = np.zeros(n, dtype=bool)
+        self._any_moving = False
+        self._motion_radius = np.zeros(n)
+        self._motion: dict[float, ImageMotionResponse] = {}  # tables per calibrated radius
         self._floor_e = np.zeros(n)  # lowest expected count of any photodiode over the episode
         self._all_bright = False  # every expected count >= EXACT_POISSON_BELOW: no exact draws
         self.obs_scale = np.ones((n, 1))  # DN -> normalised signal
@@ -219,7 +225,8 @@ class PistonKernel:
         if blocks_one and self.config.brute_force:
             raise ValueError("brute_force=True does not model a blocked sub-aperture (dropout_aperture='one'); use "
                              "dropout_aperture='both' or the fast path")
-        self._start_sensor(idx, uni[:, 2], fresh_seeds, photon_flux, blocks_one)
+        self._start_sensor(idx, uni[:, 2], fresh_seeds, photon_flux, blocks_one, fps)
+        self._move_images(idx, row)
         # Plant at rest, residual = disturbance.
         self._command[idx] = self._mirror[idx] = self.queue[idx] = 0.0
         self._episode_start[idx] = self.frames
@@ -231,8 +238,8 @@ class PistonKernel:
         return obs
 
     def _start_sensor(self, idx: np.ndarray, pick_uniform: np.ndarray, fresh_seeds: list[int],
-                      photon_flux: float, blocks_one: bool = False) -> None:
-        """The episodes' aberrations, expected-count constants and ADC scaling."""
+                      photon_flux: float, blocks_one: bool, fps: list[FrameParameters]) -> None:
+        """The episodes' aberrations, expected-count constants (with still images) and ADC scaling."""
         if self.pool is not None:
             rows = np.minimum((pick_uniform * self.pool.size).astype(np.int64), self.pool.size - 1)
             drawn = self.pool
@@ -262,14 +269,23 @@ class PistonKernel:
         self._fast[idx] = vib.fast_mask(idx)
         self._dim[idx] = events.active[idx] & (events.p[idx, 2] > 0)
         self._any_fast, self._any_dim = bool(self._fast.any()), bool(self._dim.any())
-        # (a drop-out dims the light below the floor: such episodes draw their counts exactly where dim)
+        self._moving[idx] = self.disturbance.image_motion.active[idx]
+        self._any_moving = bool(self._moving.any())
+        for f in {f.image_motion.radius_neurons for f in fps if f.image_motion is not None}:
+            if f not in self._motion:
+                self._motion[f] = self.model.image_motion(self.pool, f)
+        for j, i in enumerate(idx):
+            im = fps[j if len(fps) > 1 else 0].image_motion
+            self._motion_radius[i] = 0.0 if im is None else im.radius_neurons
+        # (a drop-out dims the light below the floor, a moving image changes it: such episodes draw their
+        # counts exactly where needed)
         self._all_bright = (bool(self._floor_e.min() >= EXACT_POISSON_BELOW) and not self.config.brute_force
-                            and not self._any_dim)
+                            and not self._any_dim and not self._any_moving)
         scale = pd.gain_e_per_dn / max(electrons, 1.0)  # normalise by the expected total (at least 1 e-)
         self.obs_scale[idx] = scale
         self.dn_clip[idx] = min(float(pd.max_dn), SIGNAL_HIGH / scale * (1 - 1e-12))
         self.scalar.episode_changed(self.n == 1 and not self.config.brute_force and self.phase_scale is None
-                                    and not self._any_dim and not self._any_fast
+                                    and not self._any_dim and not self._any_fast and not self._any_moving
                                     and (self._all_bright or not pd.photon_noise))
 
     # ------------------------------------------------------------------ step
@@ -289,6 +305,8 @@ class PistonKernel:
         """
         row = self.next_row()
         self.scalar.publish()
+        if self._any_moving:
+            self._move_images(None, row)
         psi0 = self.psi
         # 1. Actuator.
         command, mirror, self.queue_slot = actuator.advance(self.act, self._command, self._mirror, self.queue,
@@ -317,6 +335,36 @@ class PistonKernel:
         """Write environment 0's state (the scalar path's frame) into the state arrays."""
         self._command[0], self._mirror[0], self._residual[0], self.psi[0] = command, mirror, residual, psi
         self._lost[0], self._saturated[0] = lost, saturated
+
+    def _move_images(self, idx: np.ndarray | None, row: int) -> None:
+        """The expected-count constants of the environments ``idx`` (None: all) with image motion, at
+        their images' positions in block row ``row`` (:meth:`odnn.image_motion.ImageMotionResponse.response`)."""
+        if not self._any_moving:
+            return
+        ids = np.arange(self.n) if idx is None else idx
+        ids = ids[self._moving[ids]]
+        if ids.size == 0:
+            return
+        positions = self.disturbance.image_motion.positions[row, ids]  # (m, 2, 2)
+        radius = self._motion_radius[ids]
+        for r in np.unique(radius):
+            sel = radius == r
+            e = ids[sel]
+            a, b, c, second = self._motion[float(r)].response(self.aberration_index[e], positions[sel, 0],
+                                                               positions[sel, 1])
+            electrons = self.photodiodes.quantum_efficiency * self.photon_flux[e][:, None]
+            self.alpha[e] = electrons * a + self.dark_e
+            self.kb[e] = electrons * b
+            self.kc[e] = electrons * c
+            self.second_e[e] = electrons * second
+
+    def _benches(self, ids: np.ndarray) -> list[Perturbation | None]:
+        """The true sensor's bench states of environments ``ids`` in this frame (their images moved)."""
+        benches = [self._episode_benches[i] for i in ids]
+        if not self._any_moving:
+            return benches
+        positions = self.disturbance.image_motion.positions[self.row]
+        return [self.model.moved(b, positions[i]) if self._moving[i] else b for b, i in zip(benches, ids, strict=True)]
 
     def _exposure(self, psi0: np.ndarray, psi1: np.ndarray, idx: np.ndarray | None, row: int,
                   held: bool = False) -> np.ndarray:
@@ -351,7 +399,7 @@ class PistonKernel:
                + vib.fast_values(ids, row - 1.0 + SUBFRAME_TIMES) * self.half_k)  # (m, Q)
         if self.config.brute_force:
             energies = self.model.brute_force_energies(psi / self.half_k, [self._episode_aberrations[i] for i in ids],
-                                                       [self._episode_benches[i] for i in ids])  # (m, Q, K)
+                                                       self._benches(ids))  # (m, Q, K)
             return self._brute_counts(np.einsum("q,mqk->mk", SUBFRAME_WEIGHTS, energies), ids)
         if self.phase_scale is not None:
             psi = psi * self.phase_scale[ids][:, None]
@@ -399,7 +447,7 @@ class PistonKernel:
         """Same as the fast path, by propagating the field through the frame (for checks)."""
         idx = np.arange(self.n) if idx is None else idx
         energies = self.model.brute_force_frame_energies(r0, r1, [self._episode_aberrations[i] for i in idx],
-                                                         [self._episode_benches[i] for i in idx])
+                                                         self._benches(idx))
         return self._brute_counts(energies, idx)
 
     def _read(self, mean: np.ndarray, row: int, idx: np.ndarray | None, action: np.ndarray) -> np.ndarray:
@@ -480,6 +528,12 @@ class PistonKernel:
     def disturbance_m(self) -> np.ndarray:
         """``(n,)`` disturbance at the end of the last frame (a view, valid until the next call)."""
         return self.disturbance.values[self.row]
+
+    @property
+    def image_positions_neurons(self) -> np.ndarray:
+        """``(n, 2, 2)`` image position ``(dy, dx)`` of each sub-aperture in the last frame, neurons
+        (zero without image motion; a view, valid until the next call)."""
+        return self.disturbance.image_motion.positions[self.row]
 
     def episode_aberrations(self, i: int) -> torch.Tensor | None:
         """Zernike coefficients ``(1, 2, n_modes)`` (metres, torch) of environment ``i``'s episode, or None."""

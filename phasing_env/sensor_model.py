@@ -28,6 +28,7 @@ aberrations are ``(P, 2, n_modes)`` float64 torch tensors in metres.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import os
 import weakref
@@ -36,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from odnn.image_motion import ImageMotionResponse, tilt_series
 from odnn.network import DiffractiveNetwork
 from odnn.perturbation import Perturbation
 from odnn.sensor import PistonSensor, SensorResponse
@@ -94,6 +96,7 @@ class SensorModel:
         #: The aberration-free calibration, numpy ``(K,)`` (:meth:`odnn.sensor.SensorResponse.numpy`).
         self.nominal = sensor.calibrate().numpy().row(0)
         self._pools: dict[tuple[float, int, int], AberrationPool] = {}
+        self._motion: dict[tuple[int, float], ImageMotionResponse] = {}
 
     @property
     def wavelength_m(self) -> float:
@@ -141,6 +144,33 @@ class SensorModel:
             scale = np.array([self.wavelength_m / self.sensor.wavelength_of(p) for p in perturbations])
         return AberrationPool(aberrations_m, response.numpy(), None if perturbations is None else tuple(perturbations),
                               scale, np.concatenate(seconds))
+
+    def image_motion(self, pool: AberrationPool, radius_neurons: float) -> ImageMotionResponse:
+        """The responses of a pool's realisations (a pool this model made and keeps) at every image
+        position within ``+-radius_neurons``: ``2 Q`` network passes per realisation, once per process
+        (:meth:`odnn.sensor.PistonSensor.image_motion_response`)."""
+        key = (id(pool), float(radius_neurons))
+        if key not in self._motion:
+            series = tilt_series(radius_neurons, self.sensor.telescope)
+            count = pool.size
+            parts = []
+            for i in range(count):  # one realisation at a time (2 Q output fields in memory)
+                aberr = None if pool.aberrations_m is None else pool.aberrations_m[i:i + 1]
+                bench = None if pool.perturbations is None else pool.perturbations[i]
+                parts.append(self.sensor.image_motion_response(series, aberr, bench))
+            tables = [np.concatenate([getattr(p, k) for p in parts]) for k in ("h0", "h1", "g")]
+            for t in tables:
+                t.setflags(write=False)
+            self._motion[key] = ImageMotionResponse(series, *tables)
+        return self._motion[key]
+
+    def moved(self, bench: Perturbation | None, positions_neurons: np.ndarray) -> Perturbation:
+        """``bench`` (None: the design) with the sub-apertures' images moved by ``positions_neurons``
+        ``(2, 2)`` (``(dy, dx)`` each) from where its own tilts put them, for brute force."""
+        base = self.sensor.network.perturbation if bench is None else bench
+        own = base.subaperture_tilts_neurons or ((0.0, 0.0), (0.0, 0.0))
+        return dataclasses.replace(base, subaperture_tilts_neurons=tuple(
+            (o[0] + float(p[0]), o[1] + float(p[1])) for o, p in zip(own, np.asarray(positions_neurons), strict=True)))
 
     def _second_share(self, outputs: torch.Tensor) -> np.ndarray:
         """``(batch, K)`` region energies of the second sub-aperture's light alone (float64)."""

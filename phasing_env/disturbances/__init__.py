@@ -15,6 +15,7 @@ from .config import (
     frame_parameters,
     resolve_scenario,
 )
+from .image_motion import ImageMotionConfig
 from .state import DisturbanceBlock
 
 __all__ = [
@@ -25,6 +26,7 @@ __all__ = [
     "DisturbanceBlock",
     "DisturbanceConfig",
     "FrameParameters",
+    "ImageMotionConfig",
     "frame_parameters",
     "resolve_scenario",
 ]

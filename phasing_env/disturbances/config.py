@@ -72,6 +72,7 @@ import numpy as np
 from odnn.checks import require_bool, require_in_range, require_int, require_positive, require_real_tuple
 from odnn.telescope import TelescopeConfig
 
+from .image_motion import ImageMotionConfig, ImageMotionParameters, image_motion_parameters
 from .seeing import SeeingConfig, SeeingModel, r0_scale, seeing_model, seeing_statistics
 
 #: Lines advancing more than this phase per frame (an eighth of a cycle: above 125 Hz at 1 kHz) are
@@ -144,6 +145,9 @@ class DisturbanceConfig:
             (:class:`~phasing_env.disturbances.seeing.SeeingConfig`, a dict of its fields, or None):
             a frozen-flow von Karman layer, synthesised exactly from its theory. It replaces the
             generic ``turbulence`` (give one of the two).
+        image_motion: Common and differential tip/tilt of the sub-apertures' images
+            (:class:`~phasing_env.disturbances.image_motion.ImageMotionConfig`, a dict of its fields,
+            or None: still images). It moves the light on the sensor, not the piston.
 
     Every size, and the drift rate, lies in ``[0, MAX_DISTURBANCE_M]`` (1 mm).
     """
@@ -170,6 +174,7 @@ class DisturbanceConfig:
     dropout_aperture: str = "both"
     ranges: Mapping[str, tuple[float, float]] | tuple = ()
     seeing: SeeingConfig | Mapping | None = None
+    image_motion: ImageMotionConfig | Mapping | None = None
 
     def __post_init__(self) -> None:
         big = MAX_DISTURBANCE_M
@@ -225,16 +230,9 @@ class DisturbanceConfig:
         if self.dropout_aperture not in ("both", "one"):
             raise ValueError(f"dropout_aperture must be 'both' (a cloud) or 'one' (a blocked sub-aperture), got "
                              f"{self.dropout_aperture!r}; pick one of the two")
-        seeing = self.seeing
-        if isinstance(seeing, Mapping):
-            try:
-                seeing = SeeingConfig(**seeing)
-            except TypeError as exc:
-                raise TypeError(f"seeing: {exc}; the fields of SeeingConfig are "
-                                f"{list(SeeingConfig.__dataclass_fields__)}") from None
-        if seeing is not None and not isinstance(seeing, SeeingConfig):
-            raise TypeError(f"seeing must be a SeeingConfig, a dict of its fields or None, got {type(seeing).__name__}")
+        seeing = _coerce("seeing", self.seeing, SeeingConfig)
         object.__setattr__(self, "seeing", seeing)
+        object.__setattr__(self, "image_motion", _coerce("image_motion", self.image_motion, ImageMotionConfig))
         if seeing is not None and self.turbulence_rms_m > 0:
             raise ValueError(f"turbulence_rms_m must be 0 when seeing is given, got {self.turbulence_rms_m!r}; "
                              "both describe the atmosphere's differential piston: keep one")
@@ -316,6 +314,19 @@ class DisturbanceConfig:
                + self.turbulence_rms_m**2
                + (seeing_statistics(self.seeing)[0] ** 2 if self.seeing is not None else 0.0))
         return math.sqrt(var)
+
+
+def _coerce(name: str, value: object, kind: type) -> object:
+    """``value`` as a ``kind`` dataclass (from a dict of its fields), or None."""
+    if isinstance(value, Mapping):
+        try:
+            return kind(**value)
+        except TypeError as exc:
+            raise TypeError(f"{name}: {exc}; the fields of {kind.__name__} are "
+                            f"{list(kind.__dataclass_fields__)}") from None
+    if value is not None and not isinstance(value, kind):
+        raise TypeError(f"{name} must be a {kind.__name__}, a dict of its fields or None, got {type(value).__name__}")
+    return value
 
 
 def _waves(x: float) -> float:
@@ -429,6 +440,7 @@ class FrameParameters:
         seeing_rms_m: Its open-loop RMS (0 without seeing).
         seeing_time_s: The 1/e time of its autocorrelation (0 without seeing).
         period_s: The frame period.
+        image_motion: The image motion per frame, or None (still images).
     """
 
     static_range_m: float
@@ -447,6 +459,7 @@ class FrameParameters:
     seeing_rms_m: float = 0.0
     seeing_time_s: float = 0.0
     period_s: float = 1e-3
+    image_motion: ImageMotionParameters | None = None
 
     @property
     def turb_drive_gain(self) -> float:
@@ -544,4 +557,6 @@ def frame_parameters(config: DisturbanceConfig, frame_rate_hz: float, block_rows
         seeing_rms_m=0.0 if config.seeing is None else seeing_statistics(config.seeing)[0],
         seeing_time_s=0.0 if config.seeing is None else seeing_statistics(config.seeing)[1],
         period_s=period,
+        image_motion=(None if config.image_motion is None
+                      else image_motion_parameters(config.image_motion, frame_rate_hz)),
     )

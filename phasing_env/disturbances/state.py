@@ -5,7 +5,8 @@ its contribution to rows of a block: :class:`Walk` (static offset and drift), :c
 (two equal real poles), :class:`Seeing` (the unrolled autoregression of
 :mod:`~phasing_env.disturbances.seeing`), :class:`Vibration` (one rotating phasor per fixed line),
 :class:`WanderingLines` (lines whose frequency wanders, their phases summed frame by frame),
-:class:`Events` (piston steps, gusts and flux drop-outs, frame by frame).
+:class:`Events` (piston steps, gusts and flux drop-outs, frame by frame), :class:`ImageMotion`
+(the sub-apertures' image positions, which move the light on the sensor, not the piston).
 :class:`DisturbanceBlock` sums them into the ``(rows, n)`` samples the kernel reads, one row per
 frame. Every operation runs along one environment's own column, so an environment's samples do
 not depend on how many share the batch.
@@ -432,6 +433,82 @@ class Vibration:
             dist += amp[:, j] * phasor.imag
 
 
+def reflect(x: np.ndarray, bound: np.ndarray) -> np.ndarray:
+    """``x`` reflected into ``[-bound, bound]`` (a triangle wave of period ``4 bound``; 0 where ``bound`` is 0)."""
+    safe = np.where(bound > 0, bound, 1.0)
+    return np.where(bound > 0, safe - np.abs(np.mod(x + safe, 4 * safe) - 2 * safe), 0.0)
+
+
+class ImageMotion:
+    """Common and differential image motion (:mod:`~phasing_env.disturbances.image_motion`): four
+    reflected AR(1) components ``(c_y, c_x, d_y, d_x)`` per environment, stepped frame by frame.
+    Each environment with image motion draws, from its own generator, four start normals at a reset
+    and ``(rows, 4)`` normals per block.
+
+    Attributes:
+        positions: ``(rows, n, 2, 2)`` image position ``(dy, dx)`` of each sub-aperture at the end of
+            each frame of the block, neurons (zero without image motion).
+        active: ``(n,)`` which environments have image motion.
+    """
+
+    def __init__(self, n: int, rows: int) -> None:
+        self.n, self.rows = n, rows
+        self.active = np.zeros(n, dtype=bool)
+        self.any = False
+        self.rho = np.zeros(n)
+        self.drive = np.zeros((n, 4))  # rms sqrt(1 - rho^2)
+        self.bound = np.zeros((n, 4))
+        self.state = np.zeros((n, 4))  # at the last row computed
+        self.draws = np.zeros((rows, n, 4))
+        self.positions = np.zeros((rows, n, 2, 2))
+
+    def draw_block(self, rngs: list[np.random.Generator]) -> None:
+        """The normals of a new block for every environment with image motion."""
+        if self.any:
+            for i in np.flatnonzero(self.active):
+                self.draws[:, i] = rngs[i].standard_normal((self.rows, 4))
+
+    def _write(self, rows: slice | int, envs: np.ndarray, x: np.ndarray) -> None:
+        common, half = x[..., :2], 0.5 * x[..., 2:]
+        self.positions[rows, envs, 0] = common - half
+        self.positions[rows, envs, 1] = common + half
+
+    def start(self, idx: np.ndarray, fp: FrameParameters, row: int, rngs: list[np.random.Generator]) -> None:
+        """New episodes at block row ``row``: a stationary start, then the block's draws."""
+        im = fp.image_motion
+        self.active[idx] = im is not None
+        self.any = bool(self.active.any())
+        self.positions[row:, idx] = 0.0
+        self.state[idx] = 0.0
+        if im is None:
+            return
+        rms, bound = np.array(im.rms), np.array(im.bound)
+        self.rho[idx] = im.rho
+        self.drive[idx] = rms * math.sqrt(1 - im.rho**2)
+        self.bound[idx] = bound
+        for i in idx:
+            x0 = reflect(rms * rngs[i].standard_normal(4), bound)
+            self.draws[:, i] = rngs[i].standard_normal((self.rows, 4))
+            self.state[i] = x0
+            self._write(row, np.array([i]), x0[None])
+
+    def fill(self, idx: Index, first: int) -> None:
+        """Rows ``first ..`` of environments ``idx`` (those with image motion), from their states."""
+        if not self.any:
+            return
+        envs = np.arange(self.n)[idx]
+        e = envs[self.active[envs]]
+        if e.size == 0:
+            return
+        x, rho, drive, bound = self.state[e], self.rho[e, None], self.drive[e], self.bound[e]
+        out = np.empty((self.rows - first, e.size, 4))
+        for r in range(first, self.rows):
+            x = reflect(rho * x + drive * self.draws[r, e], bound)
+            out[r - first] = x
+        self.state[e] = x
+        self._write(slice(first, None), e, out)
+
+
 class DisturbanceBlock:
     """The disturbance of ``n`` environments over a block of ``rows`` frames: ``values[i]`` is the
     ``(n,)`` disturbance at the end of frame ``i`` of the block (metres).
@@ -449,6 +526,7 @@ class DisturbanceBlock:
         self.vibration = Vibration(n)
         self.wandering = WanderingLines(n, rows)
         self.events = Events(n, rows)
+        self.image_motion = ImageMotion(n, rows)
         self.values = np.zeros((rows, n))
 
     def start(self, idx: np.ndarray, fp: FrameParameters, uniforms: np.ndarray, normals: np.ndarray,
@@ -463,7 +541,7 @@ class DisturbanceBlock:
             normals: ``(m, 2)`` standard normal: the turbulence stages.
             row: Block row of the episodes' first sample.
             seeing_normals: ``(m, M)`` standard normal: the seeing's history (with seeing only).
-            rngs: Every environment's generator (the wandering lines draw from them).
+            rngs: Every environment's generator (the wandering lines, events and image motion draw from them).
 
         Returns:
             The ``(m,)`` first disturbance (also written to ``values[row, idx]``).
@@ -477,6 +555,8 @@ class DisturbanceBlock:
             d0 = d0 + self.wandering.start(idx, fp, uniforms[:, 2:], rngs)
         if fp.events is not None or self.events.any:
             self.events.start(idx, fp, row, rngs)
+        if fp.image_motion is not None or self.image_motion.any:
+            self.image_motion.start(idx, fp, row, rngs)
         self.values[row, idx] = d0
         return d0
 
@@ -495,6 +575,7 @@ class DisturbanceBlock:
         self.wandering.add_rows(dist, idx, first)
         self.events.add_rows(dist, idx, first)
         self.values[first:, idx] = dist
+        self.image_motion.fill(idx, first)
 
     def next_block(self, walk_normals: np.ndarray, turb_normals: np.ndarray,
                    rngs: list[np.random.Generator] | None = None) -> None:
@@ -504,4 +585,5 @@ class DisturbanceBlock:
         if rngs is not None:
             self.wandering.draw_block(rngs)
             self.events.draw_block(rngs)
+            self.image_motion.draw_block(rngs)
         self.fill(slice(None), 0, walk_normals, turb_normals)

@@ -1,0 +1,218 @@
+"""Image motion of each sub-aperture (its tip/tilt) and the exact fast path that follows it.
+
+A tilt of sub-aperture ``j`` about its own centre ``c_j`` multiplies its pupil by
+``exp(i 2 pi s . (xi - c_j) / (lambda f))`` and moves its image by ``s`` on the first layer: the
+envelope moves, the fringes of the pair stay (a common tilt of both moves both envelopes; a
+pointing error, the whole image translated as :attr:`odnn.perturbation.Perturbation.image_shift_neurons`
+does, is that common tilt plus the differential piston ``s . B / (lambda f)`` waves).
+
+The sensor's output is linear in each sub-aperture's pupil (docs/PHYSICS.md, the linearity
+theorem), so the dependence on ``s`` can be expanded once. With ``t = s / R`` in ``[-1, 1]^2`` and
+``u = 2 pi R (xi - c_j) / (lambda f)``, the Jacobi-Anger expansion
+``exp(i u t) = J0(u) + 2 sum_m i^m J_m(u) T_m(t)`` (Abramowitz & Stegun 9.1.44-45, with
+Chebyshev polynomials ``T_m``) factorises along y and x:
+
+    exp(i (u_y t_y + u_x t_x)) = sum_{m, n} e_m e_n i^(m+n) J_m(u_y) J_n(u_x) T_m(t_y) T_n(t_x)
+
+(``e_0 = 1``, ``e_m = 2``). Truncated to total degree ``m + n <= N`` (:class:`TiltSeries`), each
+term's pupil weight ``g_mn(xi)`` is one network pass per sub-aperture; a sub-aperture's output at
+any image position in the square is then ``sum T_m(t_y) T_n(t_x) O_mn``, exact up to the series'
+tail, which :meth:`TiltSeries.bound` states (its largest value over the pupil's samples). A
+Chebyshev series is the optimal polynomial interpolation of the phase on the square: it needs
+fewer passes than interpolating a grid of image positions to the same accuracy, and it is valid
+only inside the square (``|s_y|, |s_x| <= R``), outside which the polynomials grow: positions
+there are refused.
+
+Units: image positions in neurons of the first layer (``focal_pitch_m``), ``(dy, dx)`` per
+sub-aperture, positive towards increasing row / column.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.special
+import torch
+
+from .checks import require_int, require_positive
+from .telescope import Telescope
+
+#: Bound of the truncated series on the pupil weight (absolute; the weight has modulus 1) that
+#: :func:`tilt_series` aims for; measured errors of the region energies are ten times smaller (a test).
+TILT_SERIES_TOLERANCE = 1e-4
+#: Highest total degree :func:`tilt_series` uses (a radius that needs more is refused).
+MAX_TILT_DEGREE = 12
+
+
+def _offsets_m(telescope: Telescope) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(n_apertures, n_c)`` y and x offsets of the pupil samples from each sub-aperture's centre."""
+    coords = telescope.pupil_coordinates_m
+    centers = torch.tensor(telescope.config.aperture_centers_m, dtype=torch.float64)  # (n_ap, 2) (x, y)
+    return coords[None, :] - centers[:, 1, None], coords[None, :] - centers[:, 0, None]
+
+
+def tilt_weights(telescope: Telescope, shifts_neurons: torch.Tensor) -> torch.Tensor:
+    """Pupil phasors that move each sub-aperture's image by ``shifts_neurons`` about its centre.
+
+    Args:
+        telescope: The telescope (its wavelength sets the phase of a given shift).
+        shifts_neurons: ``(batch, n_apertures, 2)`` ``(dy, dx)`` in neurons.
+
+    Returns:
+        ``(batch, n_apertures, n_c, n_c)`` complex weights in the telescope's dtype.
+    """
+    cfg = telescope.config
+    s = torch.as_tensor(shifts_neurons, dtype=torch.float64)
+    if s.ndim != 3 or tuple(s.shape[1:]) != (cfg.n_apertures, 2):
+        raise ValueError(f"shifts_neurons must have shape (batch, {cfg.n_apertures}, 2), one (dy, dx) per "
+                         f"sub-aperture, got {tuple(s.shape)}")
+    if not torch.isfinite(s).all():
+        raise ValueError("shifts_neurons contains NaN or inf; pass finite (dy, dx) in neurons")
+    kappa = 2 * math.pi * cfg.focal_pitch_m / (cfg.wavelength_m * cfg.focal_length_m)  # rad per neuron per metre
+    oy, ox = _offsets_m(telescope)
+    py = kappa * s[..., 0, None] * oy[None]  # (b, n_ap, n_c)
+    px = kappa * s[..., 1, None] * ox[None]
+    phase = py[..., :, None] + px[..., None, :]
+    return torch.polar(torch.ones_like(phase), phase).to(telescope.device, telescope.dtype)
+
+
+@dataclass(frozen=True)
+class TiltSeries:
+    """The truncated Jacobi-Anger series of the tilt phasor on ``|s_y|, |s_x| <= radius_neurons``.
+
+    Attributes:
+        radius_neurons: Half-width ``R`` of the square of image positions it covers, neurons.
+        degree: Highest total Chebyshev degree ``N`` (``m + n <= N``): ``(N + 1)(N + 2) / 2`` terms.
+    """
+
+    radius_neurons: float
+    degree: int
+
+    def __post_init__(self) -> None:
+        require_positive("radius_neurons", self.radius_neurons, "neurons")
+        require_int("degree", self.degree, minimum=0, maximum=MAX_TILT_DEGREE)
+
+    @property
+    def terms(self) -> tuple[tuple[int, int], ...]:
+        """``(m, n)`` degrees along y and x of each term, in order."""
+        return tuple((m, k - m) for k in range(self.degree + 1) for m in range(k + 1))
+
+    @property
+    def size(self) -> int:
+        """Number of terms ``Q`` (network passes per sub-aperture and realisation)."""
+        return len(self.terms)
+
+    def _arguments(self, telescope: Telescope) -> tuple[np.ndarray, np.ndarray]:
+        """``u_y, u_x`` ``(n_apertures, n_c)`` of the pupil samples (zero weight outside the pupil is
+        the pupil map's business)."""
+        cfg = telescope.config
+        kappa = 2 * math.pi * cfg.focal_pitch_m / (cfg.wavelength_m * cfg.focal_length_m)
+        oy, ox = _offsets_m(telescope)
+        return (kappa * self.radius_neurons * oy).numpy(), (kappa * self.radius_neurons * ox).numpy()
+
+    def weights(self, telescope: Telescope) -> torch.Tensor:
+        """``(Q, n_apertures, n_c, n_c)`` pupil weight ``g_mn`` of each term (complex, the telescope's dtype)."""
+        uy, ux = self._arguments(telescope)
+        out = []
+        for m, n in self.terms:
+            cy = (1.0 if m == 0 else 2.0) * scipy.special.jv(m, uy)  # (n_ap, n_c)
+            cx = (1.0 if n == 0 else 2.0) * scipy.special.jv(n, ux)
+            out.append((1j ** (m + n)) * cy[:, :, None] * cx[:, None, :])
+        return torch.as_tensor(np.stack(out)).to(telescope.device, telescope.dtype)
+
+    def bound(self, telescope: Telescope) -> float:
+        """Largest error of the truncated phasor over the sub-apertures' pupil samples and the square:
+        ``max sum_{m + n > N} |e_m J_m(u_y)| |e_n J_n(u_x)|`` (``|T_m| <= 1``)."""
+        uy, ux = self._arguments(telescope)
+        inside = (telescope.pupil > 0).cpu().numpy()  # (n_ap, n_c, n_c)
+        top = self.degree + 30  # J_m(u) falls like (u / 2)^m / m!: the rest is far below rounding
+        orders = np.arange(top + 1)
+        scale = np.where(orders == 0, 1.0, 2.0)[:, None, None]
+        ay = np.abs(scale * scipy.special.jv(orders[:, None, None], uy[None]))  # (top + 1, n_ap, n_c)
+        ax = np.abs(scale * scipy.special.jv(orders[:, None, None], ux[None]))
+        total = np.zeros(inside.shape)
+        for m in orders:
+            tail = ax[max(self.degree - m + 1, 0):].sum(axis=0)  # n > N - m
+            total += ay[m][:, :, None] * tail[:, None, :]
+        return float(total[inside].max())
+
+    def chebyshev(self, shifts_neurons: np.ndarray) -> np.ndarray:
+        """``(..., Q)`` products ``T_m(t_y) T_n(t_x)`` at image positions ``(..., 2)`` ``(dy, dx)`` in neurons.
+
+        Raises:
+            ValueError: A position outside the square the series covers.
+        """
+        s = np.asarray(shifts_neurons, dtype=np.float64)
+        t = s / self.radius_neurons
+        worst = float(np.max(np.abs(t))) if t.size else 0.0
+        if not worst <= 1.0 + 1e-12:
+            raise ValueError(f"image position {worst * self.radius_neurons:.4g} neurons from the axis is outside the "
+                             f"+-{self.radius_neurons:g} neurons the image-motion series was calibrated for; "
+                             "calibrate a larger radius (more network passes)")
+        t = np.clip(t, -1.0, 1.0)  # (rounding only: |t| <= 1 + 1e-12 checked above)
+        cheb = np.empty((self.degree + 1, *t.shape))  # T_k(t) for both axes
+        cheb[0] = 1.0
+        if self.degree:
+            cheb[1] = t
+        for k in range(2, self.degree + 1):
+            cheb[k] = 2 * t * cheb[k - 1] - cheb[k - 2]
+        return np.stack([cheb[m, ..., 0] * cheb[n, ..., 1] for m, n in self.terms], axis=-1)
+
+
+def tilt_series(radius_neurons: float, telescope: Telescope, tolerance: float = TILT_SERIES_TOLERANCE) -> TiltSeries:
+    """The series of lowest degree whose :meth:`~TiltSeries.bound` is at most ``tolerance``.
+
+    Raises:
+        ValueError: A radius that needs more than :data:`MAX_TILT_DEGREE`.
+    """
+    require_positive("tolerance", tolerance)
+    for degree in range(MAX_TILT_DEGREE + 1):
+        series = TiltSeries(float(radius_neurons), degree)
+        if series.bound(telescope) <= tolerance:
+            return series
+    raise ValueError(f"an image-motion radius of {radius_neurons:g} neurons needs a Chebyshev degree above "
+                     f"{MAX_TILT_DEGREE} for {tolerance:g}; keep the image motion smaller (a tip/tilt loop upstream)")
+
+
+@dataclass(frozen=True)
+class ImageMotionResponse:
+    """Region responses of aberration realisations at any image positions inside a series' square.
+
+    With the output fields ``O_jq`` of sub-aperture ``j`` for each series term ``q``, and
+    ``T_j = TiltSeries.chebyshev(s_j)``, the region sums of the linearity theorem are quadratic
+    forms: ``sum_k |O_j|^2 = T_j^T H_j T_j`` and ``sum_k conj(O_0) O_1 = T_0^T G T_1``.
+
+    Attributes:
+        series: The tilt series the tables were computed with.
+        h0: ``(P, K, Q, Q)`` complex128 ``sum_k conj(O_0a) O_0b`` per realisation and region.
+        h1: The same for the second sub-aperture.
+        g: ``(P, K, Q, Q)`` complex128 ``sum_k conj(O_0a) O_1b``.
+    """
+
+    series: TiltSeries
+    h0: np.ndarray
+    h1: np.ndarray
+    g: np.ndarray
+
+    @property
+    def size(self) -> int:
+        """Number of realisations P."""
+        return self.h0.shape[0]
+
+    def response(self, rows: np.ndarray, s0_neurons: np.ndarray, s1_neurons: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(a, b, c, a_second)``, each ``(m, K)``, of realisations ``rows`` ``(m,)`` with the
+        sub-apertures' images at ``s0_neurons`` and ``s1_neurons`` ``(m, 2)`` (``a_second``: the part
+        of ``a`` from the second sub-aperture). Every product runs along one row's own tables (no
+        BLAS call), so a row's result does not depend on the others.
+
+        Raises:
+            ValueError: A position outside the series' square.
+        """
+        t0, t1 = self.series.chebyshev(s0_neurons), self.series.chebyshev(s1_neurons)  # (m, Q)
+        a0 = np.einsum("mq,mkqr,mr->mk", t0, self.h0[rows], t0).real
+        a1 = np.einsum("mq,mkqr,mr->mk", t1, self.h1[rows], t1).real
+        cross = np.einsum("mq,mkqr,mr->mk", t0, self.g[rows], t1)
+        return a0 + a1, 2 * cross.real, -2 * cross.imag, a1
