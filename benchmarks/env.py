@@ -8,6 +8,9 @@ latency 1, observing the previous command):
 * vector env: env-steps per second of ``PistonVectorEnv`` against ``CartPoleVectorEnv`` at the same
   number of sub-environments (the target at 1024: at least 2,000,000, goal half of CartPole's rate);
 * the cost of the physical seeing (the ``seeing`` preset against the default, one env and 1024);
+* the cost of image motion (:data:`IMAGE_MOTION`, a tip/tilt loop's residual, added to the default
+  scenario; both with one aberration realisation): per step, one env and 1024, and once per
+  realisation for its tables (``2 Q`` network passes against the two of a still image);
 * fast path against ``brute_force=True`` (a full propagation at each of 4 quadrature nodes);
 * the sensor's calibration when the first environment starts, in its own optical model, against the
   same layers in the paper's point model.
@@ -22,8 +25,13 @@ import numpy as np
 from gymnasium.envs.classic_control.cartpole import CartPoleEnv, CartPoleVectorEnv
 
 from phasing_env import EnvConfig, PistonEnv, PistonVectorEnv
+from phasing_env.disturbances import ImageMotionConfig
 
 from .timing import Record, median_spread, paired
+
+#: The image motion of the benchmark: an upstream tip/tilt loop's residual, 0.1 neuron RMS per axis
+#: common and 0.05 differential, 10 ms time scale (a calibrated square of +-0.56 neurons).
+IMAGE_MOTION = ImageMotionConfig(common_rms_neurons=0.1, differential_rms_neurons=0.05, time_s=0.01)
 
 
 def single(sensor: Path | None, repeats: int, calls: int) -> Record:
@@ -84,6 +92,57 @@ def seeing_cost(sensor: Path | None, n: int, repeats: int, calls: int) -> Record
                   params={"envs": n})
 
 
+def image_motion_cost(sensor: Path | None, n: int, repeats: int, calls: int) -> Record:
+    """Step time with :data:`IMAGE_MOTION` added to the default scenario, against without it."""
+    from dataclasses import replace
+
+    base = EnvConfig(sensor=sensor, aberration_pool_size=1)
+    moving = base.replace(scenario=replace(base.scenario, image_motion=IMAGE_MOTION))
+
+    def stepper(config: EnvConfig) -> Callable[[], object]:
+        if n == 1:
+            env = PistonEnv(config)
+            env.reset(seed=0)
+            action = np.zeros(1, dtype=np.float32)
+            return lambda: env.step(action)
+        venv = PistonVectorEnv(num_envs=n, config=config)
+        venv.reset(seed=0)
+        actions = np.zeros((n, 1), dtype=np.float32)
+        return lambda: venv.step(actions)
+
+    tm, ts, ratios = paired(stepper(moving), stepper(base), calls, calls, repeats)
+    med, spread = median_spread([t / n for t in tm], 1e6)
+    rmed, rspread = median_spread(ratios)
+    return Record("env", "image motion step" + (" (unwrapped)" if n == 1 else ", vector"), med, "us/env-step",
+                  spread, baseline="still images", baseline_value=median_spread([t / n for t in ts], 1e6)[0],
+                  ratio=rmed, ratio_spread=rspread, ratio_meaning="time / the same scenario's time without it",
+                  params={"envs": n})
+
+
+def image_motion_tables(sensor: Path | None, repeats: int) -> Record:
+    """What image motion costs once per realisation: its tables (``2 Q`` passes) against the still
+    image's calibration (two passes), for :data:`IMAGE_MOTION`'s square on the sensor."""
+    from odnn.image_motion import tilt_series
+    from odnn.sensor import PistonSensor
+    from odnn.sensor_io import load_network
+
+    from .timing import block_seconds
+
+    piston = PistonSensor(load_network(sensor))
+    series = tilt_series(IMAGE_MOTION.radius_neurons, piston.telescope)
+    tables, still = [], []
+    for _ in range(repeats):
+        tables.append(block_seconds(lambda: piston.image_motion_response(series), 1))
+        still.append(block_seconds(piston.calibrate, 1))
+    med, spread = median_spread(tables)
+    rmed, rspread = median_spread([a / b for a, b in zip(tables, still, strict=True)])
+    return Record("env", f"image-motion tables per realisation (+-{series.radius_neurons:g} neurons, degree "
+                  f"{series.degree}: {2 * series.size} passes)", med, "s", spread,
+                  baseline="a still image's calibration (2 passes)", baseline_value=median_spread(still)[0],
+                  ratio=rmed, ratio_spread=rspread, ratio_meaning="time / still calibration's time",
+                  params={"terms": series.size})
+
+
 def brute_force(sensor: Path | None, repeats: int) -> Record:
     fast = PistonEnv(sensor=sensor)
     brute = PistonEnv(sensor=sensor, brute_force=True)
@@ -111,6 +170,11 @@ def run(sensor: Path | None, env_counts: tuple[int, ...], repeats: int, quick: b
     for n in (1, 1024):
         records.append(seeing_cost(sensor, n, repeats, (5_000 if quick else 20_000) if n == 1 else 100))
         log(records[-1])
+    for n in (1, 1024):
+        records.append(image_motion_cost(sensor, n, repeats, (2_000 if quick else 10_000) if n == 1 else 50))
+        log(records[-1])
+    records.append(image_motion_tables(sensor, 1))
+    log(records[-1])
     records.append(brute_force(sensor, 2 if quick else 5))
     log(records[-1])
     records.append(calibration(sensor, 1 if quick else 3))

@@ -29,6 +29,7 @@ sub-aperture, positive towards increasing row / column.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -94,10 +95,14 @@ class TiltSeries:
         require_positive("radius_neurons", self.radius_neurons, "neurons")
         require_int("degree", self.degree, minimum=0, maximum=MAX_TILT_DEGREE)
 
-    @property
+    @functools.cached_property
     def terms(self) -> tuple[tuple[int, int], ...]:
         """``(m, n)`` degrees along y and x of each term, in order."""
         return tuple((m, k - m) for k in range(self.degree + 1) for m in range(k + 1))
+
+    @functools.cached_property
+    def _degrees(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.array([m for m, _ in self.terms]), np.array([n for _, n in self.terms])
 
     @property
     def size(self) -> int:
@@ -144,21 +149,15 @@ class TiltSeries:
         Raises:
             ValueError: A position outside the square the series covers.
         """
-        s = np.asarray(shifts_neurons, dtype=np.float64)
-        t = s / self.radius_neurons
-        worst = float(np.max(np.abs(t))) if t.size else 0.0
-        if not worst <= 1.0 + 1e-12:
+        t = np.asarray(shifts_neurons, dtype=np.float64) / self.radius_neurons
+        if not np.all(np.abs(t) <= 1.0 + 1e-12):
+            worst = float(np.max(np.abs(t)))
             raise ValueError(f"image position {worst * self.radius_neurons:.4g} neurons from the axis is outside the "
                              f"+-{self.radius_neurons:g} neurons the image-motion series was calibrated for; "
                              "calibrate a larger radius (more network passes)")
-        t = np.clip(t, -1.0, 1.0)  # (rounding only: |t| <= 1 + 1e-12 checked above)
-        cheb = np.empty((self.degree + 1, *t.shape))  # T_k(t) for both axes
-        cheb[0] = 1.0
-        if self.degree:
-            cheb[1] = t
-        for k in range(2, self.degree + 1):
-            cheb[k] = 2 * t * cheb[k - 1] - cheb[k - 2]
-        return np.stack([cheb[m, ..., 0] * cheb[n, ..., 1] for m, n in self.terms], axis=-1)
+        angle = np.arccos(np.clip(t, -1.0, 1.0))  # T_k(cos a) = cos(k a); the clip only absorbs rounding
+        my, nx = self._degrees
+        return np.cos(angle[..., 0, None] * my) * np.cos(angle[..., 1, None] * nx)
 
 
 def tilt_series(radius_neurons: float, telescope: Telescope, tolerance: float = TILT_SERIES_TOLERANCE) -> TiltSeries:
@@ -181,38 +180,67 @@ class ImageMotionResponse:
     """Region responses of aberration realisations at any image positions inside a series' square.
 
     With the output fields ``O_jq`` of sub-aperture ``j`` for each series term ``q``, and
-    ``T_j = TiltSeries.chebyshev(s_j)``, the region sums of the linearity theorem are quadratic
-    forms: ``sum_k |O_j|^2 = T_j^T H_j T_j`` and ``sum_k conj(O_0) O_1 = T_0^T G T_1``.
+    ``T_j = TiltSeries.chebyshev(s_j)`` (real), the region sums of the linearity theorem are
+    quadratic forms: ``sum_k |O_j|^2 = T_j^T Re(H_j) T_j`` with ``H_j = sum_k conj(O_ja) O_jb``
+    (Hermitian, so its imaginary part drops out), and ``sum_k conj(O_0) O_1 = T_0^T G T_1`` with
+    ``G = sum_k conj(O_0a) O_1b``.
 
     Attributes:
         series: The tilt series the tables were computed with.
-        h0: ``(P, K, Q, Q)`` complex128 ``sum_k conj(O_0a) O_0b`` per realisation and region.
-        h1: The same for the second sub-aperture.
-        g: ``(P, K, Q, Q)`` complex128 ``sum_k conj(O_0a) O_1b``.
+        tables: ``(P, 4, K, Q, Q)`` float64 per realisation: ``Re(H_0)``, ``Re(H_1)``, ``2 Re(G)``,
+            ``-2 Im(G)`` of each region (so that the forms are the two sub-apertures' parts of ``a``,
+            then ``b`` and ``c`` of :class:`odnn.sensor.SensorResponse`).
     """
 
     series: TiltSeries
-    h0: np.ndarray
-    h1: np.ndarray
-    g: np.ndarray
+    tables: np.ndarray
+
+    @classmethod
+    def from_fields(cls, series: TiltSeries, masks: torch.Tensor, outputs: list[torch.Tensor]) -> ImageMotionResponse:
+        """The tables from each realisation's output fields ``(Q, 2, S)`` on the ``S`` samples that the
+        region masks ``(K, S)`` cover (complex128)."""
+        weights = masks.to(torch.complex128)
+        rows = []
+        for o in outputs:
+            o0, o1 = o[:, 0], o[:, 1]
+            h0, h1, g = (torch.einsum("ks,as,bs->kab", weights, x.conj(), y).cpu().numpy()
+                         for x, y in ((o0, o0), (o1, o1), (o0, o1)))
+            rows.append(np.stack([h0.real, h1.real, 2 * g.real, -2 * g.imag]))
+        return cls.stack(series, np.stack(rows))
+
+    @classmethod
+    def stack(cls, series: TiltSeries, tables: np.ndarray) -> ImageMotionResponse:
+        """From tables ``(P, 4, K, Q, Q)`` (kept as a read-only float64 copy)."""
+        t = np.array(tables, dtype=np.float64)
+        if t.ndim != 5 or t.shape[1] != 4 or t.shape[3:] != (series.size, series.size):
+            raise ValueError(f"image-motion tables must have shape (P, 4, K, {series.size}, {series.size}), "
+                             f"got {t.shape}")
+        t.setflags(write=False)
+        return cls(series, t)
 
     @property
     def size(self) -> int:
         """Number of realisations P."""
-        return self.h0.shape[0]
+        return self.tables.shape[0]
 
-    def response(self, rows: np.ndarray, s0_neurons: np.ndarray, s1_neurons: np.ndarray
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``(a, b, c, a_second)``, each ``(m, K)``, of realisations ``rows`` ``(m,)`` with the
-        sub-apertures' images at ``s0_neurons`` and ``s1_neurons`` ``(m, 2)`` (``a_second``: the part
-        of ``a`` from the second sub-aperture). Every product runs along one row's own tables (no
-        BLAS call), so a row's result does not depend on the others.
+    def response(self, rows: np.ndarray, s0_neurons: np.ndarray, s1_neurons: np.ndarray) -> np.ndarray:
+        """``(m, 4, K)``: ``a`` of the first sub-aperture's light, ``a`` of the second's, ``b`` and
+        ``c`` (``a`` is the sum of the first two), of realisations ``rows`` ``(m,)`` with the
+        sub-apertures' images at ``s0_neurons`` and ``s1_neurons`` ``(m, 2)``. The products run row
+        by row on each realisation's tables (numpy's own loops, no BLAS call), so a row's result does
+        not depend on the others.
 
         Raises:
             ValueError: A position outside the series' square.
         """
-        t0, t1 = self.series.chebyshev(s0_neurons), self.series.chebyshev(s1_neurons)  # (m, Q)
-        a0 = np.einsum("mq,mkqr,mr->mk", t0, self.h0[rows], t0).real
-        a1 = np.einsum("mq,mkqr,mr->mk", t1, self.h1[rows], t1).real
-        cross = np.einsum("mq,mkqr,mr->mk", t0, self.g[rows], t1)
-        return a0 + a1, 2 * cross.real, -2 * cross.imag, a1
+        t = self.series.chebyshev(np.stack([s0_neurons, s1_neurons], axis=1))  # (m, 2, Q)
+        right = t[:, [0, 1, 1, 1]]  # the vector each table multiplies on the right, and on the left
+        left = t[:, [0, 1, 0, 0]]
+        rows = np.asarray(rows)
+        if rows.shape[0] == 1 or np.all(rows == rows[0]):
+            return np.einsum("mjkq,mjq->mjk", np.einsum("jkqr,mjr->mjkq", self.tables[rows[0]], right), left)
+        forms = np.empty((rows.shape[0], 4, self.tables.shape[2]))
+        for p in np.unique(rows):
+            sel = np.flatnonzero(rows == p)
+            forms[sel] = np.einsum("mjkq,mjq->mjk", np.einsum("jkqr,mjr->mjkq", self.tables[p], right[sel]), left[sel])
+        return forms

@@ -232,8 +232,7 @@ class PistonSensor:
                                  "realisation")
         masks = self.network.region_masks.to(torch.float64).reshape(self.n_regions, -1)
         pixels = torch.nonzero(masks.sum(0) > 0)[:, 0]  # the samples of any region
-        masks = masks[:, pixels]  # (K, P)
-        tables: list[list[np.ndarray]] = [[], [], []]
+        outputs = []
         for i, p in enumerate(benches):
             telescope = self.telescope_at(self.wavelength_of(p))
             weights = series.weights(telescope)  # (Q, 2, n_c, n_c)
@@ -247,14 +246,8 @@ class PistonSensor:
                 fields = telescope.subaperture_fields(aberr, shift, weights[q:q + chunk])
                 out = self.network(fields, p).reshape(fields.shape[0], 2, -1)
                 parts.append(out[:, :, pixels].to(torch.complex128))
-            o = torch.cat(parts)  # (Q, 2, P)
-            o0, o1 = o[:, 0], o[:, 1]
-            for store, (x, y) in zip(tables, ((o0, o0), (o1, o1), (o0, o1)), strict=True):
-                store.append(torch.einsum("kp,ap,bp->kab", masks.to(torch.complex128), x.conj(), y).cpu().numpy())
-        h0, h1, g = (np.stack(t) for t in tables)
-        for t in (h0, h1, g):
-            t.setflags(write=False)
-        return ImageMotionResponse(series, h0, h1, g)
+            outputs.append(torch.cat(parts))  # (Q, 2, S)
+        return ImageMotionResponse.from_fields(series, masks[:, pixels], outputs)
 
     def response_from_outputs(self, outputs: torch.Tensor) -> SensorResponse:
         """Calibrated :class:`SensorResponse` from sub-aperture outputs ``(batch, 2, n, n)``."""

@@ -12,7 +12,9 @@ One frame, in order (``T = 1 / frame_rate_hz``):
 3. exposure (:mod:`phasing_env.exposure`): the residual moves linearly from ``r0`` to ``r1`` over
    the frame, and the expected count is ``a_k + sinc(h) (b_k cos phi_m + c_k sin phi_m)`` in closed
    form (times the photoelectrons, plus dark current); an environment with a fast vibration line
-   integrates it at sub-frame nodes instead, and one in a flux drop-out dims its light;
+   integrates it at sub-frame nodes instead, one in a flux drop-out dims its light, and one with
+   image motion takes the frame's ``a, b, c`` from its image positions
+   (:class:`odnn.image_motion.ImageMotionResponse`; the position at the end of the frame);
 4. photodiodes (:mod:`phasing_env.photodiodes`): Poisson counts, read noise, ADC
    (:func:`~phasing_env.photodiodes.read_out`);
 5. reward ``cos^2(pi r1 / lambda)``; loss of lock when ``|r1| > lambda / 2``.
@@ -347,16 +349,14 @@ class PistonKernel:
             return
         positions = self.disturbance.image_motion.positions[row, ids]  # (m, 2, 2)
         radius = self._motion_radius[ids]
-        for r in np.unique(radius):
-            sel = radius == r
+        groups = [(float(radius[0]), slice(None))] if len(self._motion) == 1 else [
+            (float(r), radius == r) for r in np.unique(radius)]
+        for r, sel in groups:
             e = ids[sel]
-            a, b, c, second = self._motion[float(r)].response(self.aberration_index[e], positions[sel, 0],
-                                                               positions[sel, 1])
-            electrons = self.photodiodes.quantum_efficiency * self.photon_flux[e][:, None]
-            self.alpha[e] = electrons * a + self.dark_e
-            self.kb[e] = electrons * b
-            self.kc[e] = electrons * c
-            self.second_e[e] = electrons * second
+            forms = self._motion[r].response(self.aberration_index[e], positions[sel, 0], positions[sel, 1])
+            forms *= self.photodiodes.quantum_efficiency * self.photon_flux[e][:, None, None]  # (m, 4, K)
+            self.alpha[e] = forms[:, 0] + forms[:, 1] + self.dark_e
+            self.kb[e], self.kc[e], self.second_e[e] = forms[:, 2], forms[:, 3], forms[:, 1]
 
     def _benches(self, ids: np.ndarray) -> list[Perturbation | None]:
         """The true sensor's bench states of environments ``ids`` in this frame (their images moved)."""

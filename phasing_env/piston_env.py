@@ -122,9 +122,11 @@ class PistonEnv(PlantAttributes, gym.Env[np.ndarray, np.ndarray]):
 
     * ``scenario``: a preset name (``static``, ``drift``, ``vibration``, ``turbulence``,
       ``mixed``, ``seeing``, ``space``) or a :class:`~phasing_env.disturbances.DisturbanceConfig`
-      (which adds events: piston steps, gusts, flux drop-outs, and parameters drawn per episode:
-      ``ranges``); the presets' definitions and open-loop RMS (0.231, 0.161, 0.038, 0.100, 0.102,
-      0.082 and 0.065 waves) are tabled in :mod:`phasing_env.disturbances`.
+      (which adds events: piston steps, gusts, flux drop-outs; image motion, the sub-apertures'
+      tip/tilt moving their light on the sensor: ``image_motion``, its tables ``2 Q`` network passes
+      per pool realisation; and parameters drawn per episode: ``ranges``); the presets' definitions
+      and open-loop RMS (0.231, 0.161, 0.038, 0.100, 0.102, 0.082 and 0.065 waves) are tabled in
+      :mod:`phasing_env.disturbances`.
     * ``photon_flux``: photons per frame entering the network (>= 0; None: 1e5), or
       ``photon_rate_per_s``: photons per second (the flux per frame is then the rate over
       ``frame_rate_hz``, so a faster loop gets fewer photons per frame).

@@ -22,6 +22,10 @@ calibrated for the true sensor instead of the design; each realisation then carr
 state (an :class:`odnn.perturbation.Perturbation`), which brute force and rendering propagate too.
 The same pool seed gives the same aberrations with and without errors.
 
+Image motion (:mod:`phasing_env.disturbances.image_motion`): :meth:`SensorModel.image_motion` gives a
+pool's responses at every image position in a square, ``2 Q`` network passes per realisation
+(:mod:`odnn.image_motion`), once per process.
+
 Array layout: calibrations are ``(K,)`` (nominal) or ``(P, K)`` (pool) float64 numpy arrays;
 aberrations are ``(P, 2, n_modes)`` float64 torch tensors in metres.
 """
@@ -158,10 +162,7 @@ class SensorModel:
                 aberr = None if pool.aberrations_m is None else pool.aberrations_m[i:i + 1]
                 bench = None if pool.perturbations is None else pool.perturbations[i]
                 parts.append(self.sensor.image_motion_response(series, aberr, bench))
-            tables = [np.concatenate([getattr(p, k) for p in parts]) for k in ("h0", "h1", "g")]
-            for t in tables:
-                t.setflags(write=False)
-            self._motion[key] = ImageMotionResponse(series, *tables)
+            self._motion[key] = ImageMotionResponse.stack(series, np.concatenate([p.tables for p in parts]))
         return self._motion[key]
 
     def moved(self, bench: Perturbation | None, positions_neurons: np.ndarray) -> Perturbation:

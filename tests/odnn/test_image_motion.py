@@ -101,7 +101,8 @@ def test_series_response_matches_direct_propagation(sensor64: PistonSensor) -> N
     worst = 0.0
     for row in (0, 1):
         for s in positions:
-            a, b, c, second = tables.response(np.array([row]), s[None, 0], s[None, 1])
+            first, second, b, c = tables.response(np.array([row]), s[None, 0], s[None, 1]).transpose(1, 0, 2)
+            a = first + second
             p = Perturbation(layer_shifts_neurons=bench.layer_shifts_neurons,
                              subaperture_tilts_neurons=(tuple(s[0]), tuple(s[1])))
             direct = sensor64.calibrate(aberr[row:row + 1], p)
@@ -113,8 +114,9 @@ def test_series_response_matches_direct_propagation(sensor64: PistonSensor) -> N
             assert np.allclose(second, alone.numpy(), rtol=0, atol=1e-4 * scale)
     assert worst < 1e-4
     still = sensor64.calibrate(aberr[:1], bench)
-    a, b, c, _ = tables.response(np.array([0]), np.zeros((1, 2)), np.zeros((1, 2)))
-    assert np.allclose(a, still.a.numpy(), atol=1e-5 * float(still.a.max()))  # no motion: the still response
+    forms = tables.response(np.array([0]), np.zeros((1, 2)), np.zeros((1, 2)))[0]
+    for fast, slow in ((forms[0] + forms[1], still.a), (forms[2], still.b), (forms[3], still.c)):
+        assert np.allclose(fast, slow.numpy(), rtol=0, atol=1e-5 * float(still.a.max()))  # no motion: still
 
 
 def test_positions_outside_the_square_are_refused() -> None:
