@@ -42,6 +42,7 @@ import numpy as np
 
 from odnn.checks import out_of_range, require_in_range, require_int
 from odnn.sensor import SensorResponse
+from phasing_env.disturbances import DisturbanceConfig
 from phasing_env.exposure import fringe_average
 
 from .plant import ActuatorReplica, PlantModel
@@ -96,7 +97,7 @@ class InSituCalibration:
 
 
 def calibrate(env: gym.Env, scan_waves: float = SCAN_WAVES, frames: int = SCAN_FRAMES, seed: int | None = None,
-              scenario: str = "static") -> InSituCalibration:
+              scenario: str | DisturbanceConfig = "static") -> InSituCalibration:
     """Scan the actuator with the loop open and fit the response of every photodiode.
 
     Runs one episode of ``env`` (reset with ``seed`` and the disturbance ``scenario``: the quiet
@@ -108,7 +109,8 @@ def calibrate(env: gym.Env, scan_waves: float = SCAN_WAVES, frames: int = SCAN_F
         scan_waves: Span of the scan, waves (at least one fringe; at most 20).
         frames: Frames of the scan (at least 50).
         seed: Seed of the episode's reset.
-        scenario: Disturbance during the scan (a reset option).
+        scenario: Disturbance during the scan (a reset option: a preset name or a configuration,
+            e.g. the static one with the bench's image motion).
 
     Returns:
         The measured calibration, for ``agents.make(name, env, calibration=...)``.

@@ -23,6 +23,7 @@ from odnn.cli import add_psf_command, add_reproduce_command, add_sensor_commands
 from odnn.sensor_io import resolve_sensor
 
 if TYPE_CHECKING:
+    from phasing_env.disturbances import ImageMotionConfig
     from phasing_env.sensor_errors import SensorErrors
 
 #: Plot formats ``piston compare --plot`` writes (from the file's suffix).
@@ -32,6 +33,8 @@ MAX_RL_SEED = 2**32 - 1
 #: An example of ``piston compare --sensor-errors`` (layer 2 one neuron across the baseline, the
 #: gaps between the layers 1.25 mm long).
 SENSOR_ERRORS_EXAMPLE = '{"layer_shifts_neurons": [[0, 0], [0, 1], [0, 0]], "gap_errors_m": [0.00125, 0.00125, 0]}'
+#: An example of ``piston compare --image-motion`` (an upstream tip/tilt loop's residual).
+IMAGE_MOTION_EXAMPLE = '{"common_rms_neurons": 0.1, "differential_rms_neurons": 0.05, "time_s": 0.01}'
 
 
 def _command_line(args: argparse.Namespace) -> str:
@@ -49,6 +52,22 @@ def _no_repeats(flag: str, names: list[str]) -> None:
         raise UserError(f"{flag} names {repeated} more than once; list each name once")
 
 
+def _json_fields(flag: str, text: str, kind: type, example: str) -> dict:
+    """A JSON object whose keys are fields of the dataclass ``kind``, or a one-line UserError."""
+    fix = f"pass a JSON object of {kind.__name__} fields, e.g. '{example}'"
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise UserError(f"{flag} must be valid JSON, got {text!r} ({exc}); {fix}") from None
+    if not isinstance(value, dict):
+        raise UserError(f"{flag} must be a JSON object, got {text!r}; {fix}")
+    fields = list(kind.__dataclass_fields__)
+    unknown = sorted(set(value) - set(fields))
+    if unknown:
+        raise UserError(f"{flag} fields must be among {fields}, got {unknown}; check the spelling")
+    return value
+
+
 def _sensor_errors(text: str | None) -> SensorErrors | None:
     """``--sensor-errors``: a JSON object of :class:`~phasing_env.sensor_errors.SensorErrors`
     fields (JSON lists for its pairs and ranges), validated; None when not given or all zero."""
@@ -56,21 +75,25 @@ def _sensor_errors(text: str | None) -> SensorErrors | None:
         return None
     from phasing_env.sensor_errors import SensorErrors
 
-    fix = f"pass a JSON object of SensorErrors fields, e.g. '{SENSOR_ERRORS_EXAMPLE}'"
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise UserError(f"--sensor-errors must be valid JSON, got {text!r} ({exc}); {fix}") from None
-    if not isinstance(value, dict):
-        raise UserError(f"--sensor-errors must be a JSON object, got {text!r}; {fix}")
-    fields = list(SensorErrors.__dataclass_fields__)
-    unknown = sorted(set(value) - set(fields))
-    if unknown:
-        raise UserError(f"--sensor-errors fields must be among {fields}, got {unknown}; check the spelling")
+    value = _json_fields("--sensor-errors", text, SensorErrors, SENSOR_ERRORS_EXAMPLE)
     try:
         return SensorErrors.coerce(value)
     except (TypeError, ValueError) as exc:
         raise UserError(f"--sensor-errors: {exc}") from None
+
+
+def _image_motion(text: str | None) -> ImageMotionConfig | None:
+    """``--image-motion``: a JSON object of :class:`~phasing_env.disturbances.ImageMotionConfig`
+    fields, validated; None when not given."""
+    if text is None:
+        return None
+    from phasing_env.disturbances import ImageMotionConfig
+
+    value = _json_fields("--image-motion", text, ImageMotionConfig, IMAGE_MOTION_EXAMPLE)
+    try:
+        return ImageMotionConfig(**value)
+    except (TypeError, ValueError) as exc:
+        raise UserError(f"--image-motion: {exc}") from None
 
 
 def add_compare_command(sub: argparse._SubParsersAction) -> None:
@@ -106,6 +129,10 @@ def add_compare_command(sub: argparse._SubParsersAction) -> None:
                         "fields (layer_shifts_neurons, gap_errors_m, phase_error_rms_rad, wavelength_offset_m, "
                         "phase_error_seed; a [low, high] list for a range), e.g. "
                         f"'{SENSOR_ERRORS_EXAMPLE}' (default: none)")
+    p.add_argument("--image-motion", metavar="JSON", default=None,
+                   help="common and differential tip/tilt of the sub-apertures' images added to every scenario, a "
+                        "JSON object of ImageMotionConfig fields (common_rms_neurons, differential_rms_neurons, "
+                        f"time_s, radius_neurons), e.g. '{IMAGE_MOTION_EXAMPLE}' (default: still images)")
     p.add_argument("--calibration", choices=CALIBRATIONS, default=CALIBRATIONS[0],
                    help="the response the controllers read: the design's, or measured by an open-loop actuator "
                         f"scan (agents.calibrate, seeded --seed + {CALIBRATION_SEED_OFFSET}) before the runs "
@@ -138,6 +165,7 @@ def run_compare(args: argparse.Namespace) -> None:
         raise UserError(f"--episodes must be >= 1, got {args.episodes}")
     check_seed("--seed", args.seed)
     sensor_errors = _sensor_errors(args.sensor_errors)
+    image_motion = _image_motion(args.image_motion)
     if args.aberration_pool_size is not None and args.aberration_pool_size < 0:
         raise UserError(f"--aberration-pool-size must be >= 0, got {args.aberration_pool_size}; pass 1 for fixed "
                         "aberrations")
@@ -164,7 +192,7 @@ def run_compare(args: argparse.Namespace) -> None:
                      rerun_image_every=args.rerun_image_every, keep_traces=args.plot is not None,
                      progress=sys.stderr.isatty(), sensor_errors=sensor_errors, calibration=args.calibration,
                      aberration_pool_size=args.aberration_pool_size, frame_rate_hz=args.frame_rate,
-                     photon_rate_per_s=args.photon_rate)
+                     photon_rate_per_s=args.photon_rate, image_motion=image_motion)
     print(format_table(result))
     if args.json is not None:
         write_json(result, args.json, command=_command_line(args))

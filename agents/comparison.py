@@ -14,6 +14,7 @@ calibration, or, with ``calibration="in-situ"``, a response measured on the benc
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -27,6 +28,7 @@ import gymnasium as gym
 
 import phasing_env
 from odnn.checks import MAX_SEED, out_of_range
+from phasing_env.disturbances import ImageMotionConfig
 from phasing_env.sensor_errors import SensorErrors
 
 from .calibration import SCAN_FRAMES, SCAN_WAVES, InSituCalibration, calibrate
@@ -82,6 +84,7 @@ def compare(
     aberration_pool_size: int | None = None,
     frame_rate_hz: float | None = None,
     photon_rate_per_s: float | None = None,
+    image_motion: ImageMotionConfig | Mapping[str, Any] | None = None,
 ) -> CompareResult:
     """Evaluate every controller on every scenario.
 
@@ -112,13 +115,18 @@ def compare(
         frame_rate_hz: Loop rate (None: the environment's 1 kHz); episodes stay 1000 frames.
         photon_rate_per_s: Photons per second instead of ``photon_flux`` per frame, so that a
             faster loop gets fewer photons per frame.
+        image_motion: Image motion added to every scenario (and to the in-situ scan)
+            (:class:`~phasing_env.disturbances.ImageMotionConfig` or a dict of its fields; None: still
+            images).
     """
     import sys
 
     for name in controllers:
         entry(name)  # unknown names: ValueError listing the registered ones
-    for s in scenarios:
-        phasing_env.resolve_scenario(s)
+    configs = {s: phasing_env.resolve_scenario(s) for s in scenarios}
+    if image_motion is not None:
+        motion = image_motion if isinstance(image_motion, ImageMotionConfig) else ImageMotionConfig(**image_motion)
+        configs = {s: dataclasses.replace(c, image_motion=motion) for s, c in configs.items()}
     if calibration not in CALIBRATIONS:
         raise out_of_range("calibration", calibration, f"one of {list(CALIBRATIONS)}",
                            "pass 'design' (the design's response) or 'in-situ' (measured by agents.calibrate)")
@@ -141,8 +149,11 @@ def compare(
         # One bench, one scan: the scenario is a reset option of the scan (static), so the
         # response is the same for every scenario's environment.
         calibration_seed = (int(seed) + CALIBRATION_SEED_OFFSET) % (MAX_SEED + 1)
-        scan_env = gym.make(phasing_env.ENV_ID, scenario="static", **env_kwargs)
-        measured = calibrate(scan_env, SCAN_WAVES, SCAN_FRAMES, seed=calibration_seed, scenario="static")
+        quiet = phasing_env.resolve_scenario("static")
+        if image_motion is not None:
+            quiet = dataclasses.replace(quiet, image_motion=motion)
+        scan_env = gym.make(phasing_env.ENV_ID, scenario=quiet, **env_kwargs)
+        measured = calibrate(scan_env, SCAN_WAVES, SCAN_FRAMES, seed=calibration_seed, scenario=quiet)
         scan_env.close()
     extra = {} if measured is None else {"calibration": measured}
     factories = {name: builder(name, policy if entry(name).learned else None, **extra) for name in controllers}
@@ -157,7 +168,7 @@ def compare(
     flux = math.nan
     config = None
     for scenario in scenarios:
-        base_env = gym.make(phasing_env.ENV_ID, scenario=scenario, **env_kwargs)
+        base_env = gym.make(phasing_env.ENV_ID, scenario=configs[scenario], **env_kwargs)
         wavelength = base_env.unwrapped.wavelength_m
         flux = base_env.unwrapped.photon_flux
         config = base_env.unwrapped.config
@@ -189,6 +200,7 @@ def compare(
         "aberration_pool_size": None if config is None else config.aberration_pool_size,
         "frame_rate_hz": None if config is None else config.frame_rate_hz,
         "photon_rate_per_s": None if config is None else config.photon_rate_per_s,
+        "image_motion": None if image_motion is None else dataclasses.asdict(motion),
         "policy": str(policy_path(policy)) if any(entry(c).learned for c in controllers) else None,
         "lock_threshold_waves": 0.05, "loss_of_lock_threshold_waves": 0.5,
     }

@@ -165,7 +165,7 @@ class RerunLogger(gym.Wrapper):
         u = self.env.unwrapped
         model = u.sensor_model
         intensity = model.output_intensity(float(info["residual_m"]), u.kernel.episode_aberrations(0),
-                                         u.kernel.episode_bench(0))
+                                         u.kernel.frame_bench(0))
         peak = float(intensity.max())
         scaled = (np.log10(np.maximum(intensity, peak * 1e-4) / peak) / 4 + 1) if peak > 0 else intensity * 0
         self.rec.log(self._path("output_plane/intensity"), rr.Image(colormap(scaled)).compress(jpeg_quality=90))

@@ -234,13 +234,14 @@ class ImageMotionResponse:
             ValueError: A position outside the series' square.
         """
         t = self.series.chebyshev(np.stack([s0_neurons, s1_neurons], axis=1))  # (m, 2, Q)
-        right = t[:, [0, 1, 1, 1]]  # the vector each table multiplies on the right, and on the left
-        left = t[:, [0, 1, 0, 0]]
+        # the outer products T_0 T_0, T_1 T_1 and T_0 T_1 (the last for both cross tables), (m, 3, Q^2)
+        outer = (t[:, [0, 1, 0], :, None] * t[:, [0, 1, 1], None, :]).reshape(t.shape[0], 3, -1)
+        flat = self.tables.reshape(*self.tables.shape[:3], -1)  # (P, 4, K, Q^2), a view
         rows = np.asarray(rows)
-        if rows.shape[0] == 1 or np.all(rows == rows[0]):
-            return np.einsum("mjkq,mjq->mjk", np.einsum("jkqr,mjr->mjkq", self.tables[rows[0]], right), left)
         forms = np.empty((rows.shape[0], 4, self.tables.shape[2]))
-        for p in np.unique(rows):
-            sel = np.flatnonzero(rows == p)
-            forms[sel] = np.einsum("mjkq,mjq->mjk", np.einsum("jkqr,mjr->mjkq", self.tables[p], right[sel]), left[sel])
+        groups = [(rows[0], slice(None))] if rows.shape[0] == 1 or np.all(rows == rows[0]) else [
+            (p, np.flatnonzero(rows == p)) for p in np.unique(rows)]
+        for p, sel in groups:
+            forms[sel, :2] = np.einsum("jkz,mjz->mjk", flat[p, :2], outer[sel, :2])
+            forms[sel, 2:] = np.einsum("jkz,mz->mjk", flat[p, 2:], outer[sel, 2])
         return forms

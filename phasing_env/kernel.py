@@ -543,6 +543,11 @@ class PistonKernel:
         """The disturbance of environment ``i``'s episode, its ranges drawn (None before a reset)."""
         return self._episode_scenarios[i]
 
+    def frame_bench(self, i: int) -> Perturbation | None:
+        """The true sensor's bench state in environment ``i``'s last frame: the episode's, with the
+        sub-apertures' images where the image motion put them (None: the design, still)."""
+        return self._benches(np.array([i]))[0]
+
     def episode_bench(self, i: int) -> Perturbation | None:
         """The true sensor's bench state in environment ``i``'s episode (None: the design)."""
         return self._episode_benches[i]

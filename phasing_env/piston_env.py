@@ -247,6 +247,6 @@ class PistonEnv(PlantAttributes, gym.Env[np.ndarray, np.ndarray]):
             raise ResetNeeded("Piston-v0: call reset() before render()")
         model = self.sensor_model
         intensity = model.output_intensity(float(self.kernel.residual_m[0]), self.kernel.episode_aberrations(0),
-                                             self.kernel.episode_bench(0))
+                                             self.kernel.frame_bench(0))
         return compose_frame(intensity, model.region_boxes(), self._last_obs[:self.n_regions],
                              np.fromiter(self._trace, dtype=np.float64))

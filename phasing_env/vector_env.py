@@ -193,6 +193,6 @@ class PistonVectorEnv(PlantAttributes, VectorEnv):
         frames = []
         for i in range(self.num_envs):
             intensity = model.output_intensity(float(self.kernel.residual_m[i]), self.kernel.episode_aberrations(i),
-                                                 self.kernel.episode_bench(i))
+                                                 self.kernel.frame_bench(i))
             frames.append(compose_frame(intensity, boxes, self._last_obs[i, :self.n_regions], self._trace[i]))
         return tuple(frames)

@@ -129,3 +129,29 @@ def test_compare_frame_rate_and_photon_rate_reach_the_environments(tmp_path: Pat
     capsys.readouterr()
     assert main(["compare", "--flux", "1e4", "--photon-rate", "1e7"]) == 2
     assert "--flux and --photon-rate must not both be given" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("value", "message"), [
+    ('{"common_rms_neurons": 0.1', "--image-motion must be valid JSON"),
+    ("[0.1, 0.05]", "--image-motion must be a JSON object"),
+    ('{"common_rms": 0.1}', "--image-motion fields must be among ['common_rms_neurons'"),
+    ('{"common_rms_neurons": 0.1, "radius_neurons": 0.2}', "is only 2 sigma of the image motion"),
+    ('{"differential_rms_neurons": -0.1}', "differential_rms_neurons must be"),
+])
+def test_compare_bad_image_motion_exits_2(value: str, message: str, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["compare", *BENCH_ARGS, "--image-motion", value]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("piston compare: error: ") and message in err and err.count("\n") == 1, err
+
+
+def test_compare_adds_image_motion_to_every_scenario() -> None:
+    from agents.comparison import compare
+
+    motion = {"common_rms_neurons": 0.02, "differential_rms_neurons": 0.02, "time_s": 0.01}  # a cheap square
+    still = compare(["integrator"], ["static"], episodes=1, seed=2, aberration_pool_size=1, sensor=SENSOR)
+    moving = compare(["integrator"], ["static"], episodes=1, seed=2, aberration_pool_size=1, sensor=SENSOR,
+                     image_motion=motion)
+    assert moving.settings["image_motion"] == {**motion, "radius_neurons": pytest.approx(0.135)}
+    assert still.settings["image_motion"] is None
+    a, b = (r.results["integrator"]["static"]["residual_rms_waves"] for r in (still, moving))
+    assert a != b  # the same seeds, other readings

@@ -106,3 +106,14 @@ def test_bad_image_motion_is_refused_at_construction(network: DiffractiveNetwork
     env = _env(network, scenario="static", aberration_pool_size=0)
     with pytest.raises(ValueError, match="aberration_pool_size >= 1"):
         env.reset(seed=0, options={"scenario": SCENARIO})
+
+
+def test_rendering_shows_the_moved_images(network: DiffractiveNetwork) -> None:
+    env = _env(network, render_mode="rgb_array")
+    env.reset(seed=1)
+    env.step(np.zeros(1, dtype=np.float32))
+    bench = env.kernel.frame_bench(0)
+    assert np.array_equal(np.array(bench.subaperture_tilts_neurons), env.kernel.image_positions_neurons[0])
+    assert env.kernel.episode_bench(0) is None  # the episode's sensor is the design; only the images move
+    frame = env.render()
+    assert frame.ndim == 3 and frame.shape[2] == 3
