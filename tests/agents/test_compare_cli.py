@@ -147,11 +147,11 @@ def test_compare_bad_image_motion_exits_2(value: str, message: str, capsys: pyte
 def test_compare_adds_image_motion_to_every_scenario() -> None:
     from agents.comparison import compare
 
-    motion = {"common_rms_neurons": 0.02, "differential_rms_neurons": 0.02, "time_s": 0.01}  # a cheap square
+    motion = {"common_rms_neurons": 0.004, "differential_rms_neurons": 0.004, "time_s": 0.01}  # degree 1: 6 passes
     still = compare(["integrator"], ["static"], episodes=1, seed=2, aberration_pool_size=1, sensor=SENSOR)
     moving = compare(["integrator"], ["static"], episodes=1, seed=2, aberration_pool_size=1, sensor=SENSOR,
                      image_motion=motion)
-    assert moving.settings["image_motion"] == {**motion, "radius_neurons": pytest.approx(0.135)}
+    assert moving.settings["image_motion"] == {**motion, "radius_neurons": pytest.approx(0.027)}
     assert still.settings["image_motion"] is None
     a, b = (r.results["integrator"]["static"]["residual_rms_waves"] for r in (still, moving))
     assert a != b  # the same seeds, other readings
