@@ -7,8 +7,11 @@ and ``reset()``), so one evaluation loop runs them all and any SB3 model drops i
 * :class:`BangBang` (``bang-bang``) and :class:`Integrator` (``integrator``) on the paper's
   bin-centre readout (:mod:`agents.classical`);
 * :class:`KalmanController` (``kalman``: linear filter on the bin centre), :class:`EKFController`
-  (``ekf``) and :class:`UKFController` (``ukf``) on the calibrated ten-region response
-  (:mod:`agents.kalman`, filterpy);
+  (``ekf``) and :class:`UKFController` (``ukf``) on the calibrated ten-region response, their
+  disturbance model identified from telemetry (:mod:`agents.kalman`, filterpy;
+  :func:`identify`, :mod:`agents.identification`); :class:`EKFOracle` (``ekf-oracle``) and
+  :class:`UKFOracle` (``ukf-oracle``), the same filters on the simulator's disturbance settings:
+  an upper bound, not a telescope's controller;
 * :class:`PolicyController` (``ppo``): a policy trained by ``piston train-rl`` (:mod:`agents.rl`);
   :func:`load_policy` loads the shipped one.
 
@@ -20,7 +23,7 @@ for ``make(name, env, calibration=...)``.
 
 Modules: :mod:`~agents.plant` (what controllers know of the plant), :mod:`~agents.readout`,
 :mod:`~agents.base`, :mod:`~agents.classical`, :mod:`~agents.disturbance_model`,
-:mod:`~agents.kalman`, :mod:`~agents.features`, :mod:`~agents.policy`, :mod:`~agents.rl`,
+:mod:`~agents.identification`, :mod:`~agents.kalman`, :mod:`~agents.features`, :mod:`~agents.policy`, :mod:`~agents.rl`,
 :mod:`~agents.evaluation`, :mod:`~agents.comparison`, :mod:`~agents.plotting`,
 :mod:`~agents.rerun_logger`, :mod:`~agents.registry`, :mod:`~agents.calibration` and :mod:`~agents.cli`.
 """
@@ -34,7 +37,8 @@ from .calibration import InSituCalibration, calibrate
 from .classical import BangBang, Integrator
 from .comparison import CompareResult, compare
 from .evaluation import METRIC_KEYS, Episode, evaluate, rollout, rollouts
-from .kalman import EKFController, KalmanController, UKFController
+from .identification import IdentifiedDisturbance, identify, pseudo_open_loop
+from .kalman import EKFController, EKFOracle, KalmanController, UKFController, UKFOracle
 from .policy import PolicyController, TrainedPolicy, load_policy, shipped_policy_path
 from .registry import CLASSICAL_NAMES, CONTROLLER_NAMES, Entry, builder, make, register
 
@@ -59,8 +63,10 @@ __all__ = [
     "CompareResult",
     "Controller",
     "EKFController",
+    "EKFOracle",
     "Entry",
     "Episode",
+    "IdentifiedDisturbance",
     "InSituCalibration",
     "Integrator",
     "KalmanController",
@@ -69,12 +75,15 @@ __all__ = [
     "RerunLogger",
     "TrainedPolicy",
     "UKFController",
+    "UKFOracle",
     "builder",
     "calibrate",
     "compare",
     "evaluate",
+    "identify",
     "load_policy",
     "make",
+    "pseudo_open_loop",
     "register",
     "rollout",
     "rollouts",

@@ -76,15 +76,17 @@ def _block_diag(blocks: list[np.ndarray]) -> np.ndarray:
     return out
 
 
-def _combine(parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, tuple[str, ...]]]
-             ) -> DisturbanceModel:
-    """Independent components ``(F, Q, C, P0, labels)`` summed into one disturbance."""
+def combine_parts(parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, tuple[str, ...]]],
+                  x0: np.ndarray | None = None) -> DisturbanceModel:
+    """Independent components ``(F, Q, C, P0, labels)`` summed into one disturbance (prior mean
+    ``x0``, default zero)."""
     F = _block_diag([p[0] for p in parts])
     Q = _block_diag([p[1] for p in parts])
     C = np.concatenate([p[2] for p in parts])
     P0 = _block_diag([p[3] for p in parts])
     labels = tuple(name for p in parts for name in p[4])
-    return DisturbanceModel(F, Q, C, np.zeros(F.shape[0]), P0, labels)
+    return DisturbanceModel(F, Q, C, np.zeros(F.shape[0]) if x0 is None else np.asarray(x0, dtype=np.float64), P0,
+                            labels)
 
 
 def piston_rate_model(piston_step_waves: float = 3e-3, rate_step_waves: float = 5e-4,
@@ -103,7 +105,7 @@ def piston_rate_model(piston_step_waves: float = 3e-3, rate_step_waves: float = 
     F = np.array([[1.0, 1.0], [0.0, 1.0]])
     Q = np.diag([piston_step_waves**2, rate_step_waves**2])
     P0 = np.diag([start_range_waves**2 / 3 + 1e-12, start_rate_waves**2 + 1e-12])
-    return _combine([(F, Q, np.array([1.0, 0.0]), P0, ("piston", "rate"))])
+    return combine_parts([(F, Q, np.array([1.0, 0.0]), P0, ("piston", "rate"))])
 
 
 def _two_pole(rms_waves: float, rho: float, name: str) -> tuple:
@@ -139,7 +141,7 @@ def scenario_model(config: DisturbanceConfig, frame_rate_hz: float, wavelength_m
         Q = np.eye(2) * (math.hypot(OSCILLATOR_JITTER, rate * wander[j]) * amp) ** 2
         P0 = np.eye(2) * (amp**2 / 2 + 1e-12)  # a uniform phase: zero mean, A^2 / 2 per component
         parts.append((F, Q, np.array([1.0, 0.0]), P0, (f"vibration_{j}_sin", f"vibration_{j}_cos")))
-    return _combine(parts)
+    return combine_parts(parts)
 
 
 @dataclass(frozen=True)

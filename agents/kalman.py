@@ -24,11 +24,27 @@ Measurements:
   signal. It tracks piston far below the bin size, to the photon-noise limit.
 * :class:`UKFController` (``ukf``): the same model with filterpy's ``UnscentedKalmanFilter``.
 
-The EKF and UKF use the scenario's disturbance model by default (random walk, turbulence stages,
-one oscillator per vibration line: :func:`agents.disturbance_model.scenario_model`), or the generic
-``[piston, rate]`` model with ``disturbance="generic"``. Each episode starts from the model's
-prior, updated once, linearly, with the calibrated least-squares phase of the first frame (so the
-non-linear filter starts near the truth even for a 0.4-wave offset).
+Their disturbance model (``disturbance=``):
+
+* ``"identified"`` (``ekf``, ``ukf``): honest. The filter records pseudo-open-loop telemetry (the
+  calibrated least-squares phase of each frame, unwrapped around the filter's prediction, plus the
+  mirror's mid-frame position: what a telescope measures); ``identify_after`` frames into an
+  episode (:data:`IDENTIFY_AFTER`) it fits vibration lines and a walk to it
+  (:func:`agents.identification.identify`) and continues on that model, refitted every
+  ``reidentify_every`` frames on the episode's last ``window`` frames, so a disturbance that
+  changes is followed. The filter's estimate of the disturbance carries over each change of model.
+  The first episode starts on the generic ``[piston, rate]`` model; later ones on the model
+  identified last (the telescope's vibrations outlive an episode), at unknown line phases.
+* ``"scenario"`` (``ekf-oracle``, ``ukf-oracle``, :class:`EKFOracle`, :class:`UKFOracle`): the
+  disturbance statistics read from the simulator's configuration (random walk, turbulence stages,
+  one oscillator per vibration line: :func:`agents.disturbance_model.scenario_model`). This is LQG
+  with perfect knowledge of the disturbance: an upper bound no telescope's telemetry gives, named
+  as one.
+* ``"generic"``: the ``[piston, rate]`` model throughout.
+
+Each episode starts from the model's prior, updated once, linearly, with the calibrated
+least-squares phase of the first frame (so the non-linear filter starts near the truth even for a
+0.4-wave offset).
 """
 
 from __future__ import annotations
@@ -40,12 +56,14 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter, KalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
 from filterpy.kalman import update as kalman_update
 
+from odnn.checks import require_int
 from odnn.data import bin_center_waves
 from phasing_env.exposure import phase_and_contrast
 
 from .base import Controller
 from .calibration import InSituCalibration
-from .disturbance_model import LoopModel, loop_model, piston_rate_model, scenario_model
+from .disturbance_model import DisturbanceModel, LoopModel, loop_model, piston_rate_model, scenario_model
+from .identification import MIN_FRAMES, WALK_STATES, IdentifiedDisturbance, identify
 from .readout import PhaseReadout, bin_index
 
 #: Prior RMS of the flux scale (aberrations of 0.05 waves RMS cost a few per cent of throughput).
@@ -53,6 +71,14 @@ SCALE_PRIOR_SIGMA = 0.05
 #: Variance (waves^2) added to the first frame's phase: the sensor's zero moves with the episode's
 #: aberrations (about 2e-3 waves RMS) and the nominal calibration does not know it.
 CALIBRATION_ERROR_WAVES = 3e-3
+#: Frames of an episode before an honest filter's first identification (a 17 Hz line shows 1.7
+#: periods at 1 kHz, above the lowest frequency the identification searches).
+IDENTIFY_AFTER = 100
+#: Frames between re-identifications, and the most recent frames each one uses.
+REIDENTIFY_EVERY = 100
+IDENTIFY_WINDOW = 600
+#: The disturbance models of the EKF and UKF (see the module docstring).
+DISTURBANCES = ("identified", "scenario", "generic")
 
 
 def _wrap(x: float) -> float:
@@ -219,33 +245,75 @@ class EKFController(_LoopFilterController):
 
     Args:
         env: The environment.
-        disturbance: ``"scenario"`` (the env's disturbance statistics, vibration oscillators
-            included) or ``"generic"`` (``[piston, rate]``).
+        disturbance: ``"identified"`` (from telemetry, honest), ``"scenario"`` (the simulator's
+            disturbance settings: an oracle) or ``"generic"`` (``[piston, rate]``); see the module
+            docstring.
         estimate_scale: Estimate the flux scale of the episode as a state.
+        calibration: A measured response in place of the design's.
+        identify_after: Frames on the generic model before the first identification.
+        reidentify_every: Frames between identifications after that.
+        window: Most recent frames each identification uses.
     """
 
     name = "ekf"
 
-    def __init__(self, env: gym.Env, disturbance: str = "scenario", estimate_scale: bool = True,
-                 calibration: InSituCalibration | None = None) -> None:
-        if disturbance not in ("scenario", "generic"):
-            raise ValueError(f"disturbance = {disturbance!r} is not supported: allowed 'scenario' or 'generic'")
+    def __init__(self, env: gym.Env, disturbance: str = "identified", estimate_scale: bool = True,
+                 calibration: InSituCalibration | None = None, identify_after: int = IDENTIFY_AFTER,
+                 reidentify_every: int = REIDENTIFY_EVERY, window: int = IDENTIFY_WINDOW) -> None:
+        if disturbance not in DISTURBANCES:
+            raise ValueError(f"disturbance = {disturbance!r} is not supported: allowed {list(DISTURBANCES)}")
         self.disturbance, self.estimate_scale = disturbance, bool(estimate_scale)
+        self.identify_after = require_int("identify_after", identify_after, MIN_FRAMES, 10**9,
+                                          f"identify on at least {MIN_FRAMES} frames")
+        self.reidentify_every = require_int("reidentify_every", reidentify_every, 1, 10**9, "pass a number of frames")
+        self.window = require_int("window", window, MIN_FRAMES, 10**9,
+                                  f"identify on at least {MIN_FRAMES} frames")
+        #: The disturbance identified last (None before the first identification).
+        self.identified: IdentifiedDisturbance | None = None
         super().__init__(env, calibration)
 
-    def _build_model(self) -> LoopModel:
+    def _base_model(self) -> DisturbanceModel:
         p = self.plant
-        base = (scenario_model(p.scenario, p.frame_rate_hz, p.wavelength_m) if self.disturbance == "scenario"
-                else piston_rate_model())
-        return loop_model(base, SCALE_PRIOR_SIGMA if self.estimate_scale else None)
+        if self.disturbance == "scenario":
+            return scenario_model(p.scenario, p.frame_rate_hz, p.wavelength_m)
+        return piston_rate_model()
+
+    def _build_model(self) -> LoopModel:
+        return loop_model(self._base_model(), SCALE_PRIOR_SIGMA if self.estimate_scale else None)
 
     def _setup(self) -> None:
         super()._setup()
+        self._make_filter()
+
+    def _make_filter(self) -> None:
         m = self.model
         self.response = _CalibratedResponse(self)
         self.filter = ExtendedKalmanFilter(dim_x=m.n, dim_z=self.plant.n_regions)
         self.filter.F = m.F
         self.filter.Q = m.Q
+
+    def reset(self) -> None:
+        super().reset()
+        self._telemetry: list[float] = []
+        if self.disturbance == "identified" and self.identified is not None:
+            # A new episode of the same telescope: the last model, its lines at unknown phases.
+            self._install(loop_model(self.identified.model(start="new"),
+                                     SCALE_PRIOR_SIGMA if self.estimate_scale else None))
+
+    @property
+    def telemetry_waves(self) -> np.ndarray:
+        """The episode's pseudo-open-loop telemetry so far, one sample per frame after the first
+        (``disturbance="identified"`` only; empty otherwise)."""
+        return np.array(self._telemetry)
+
+    def _install(self, model: LoopModel, x: np.ndarray | None = None, P: np.ndarray | None = None) -> None:
+        """Run on ``model`` from now on (with state ``x``, ``P``, when given)."""
+        self.model = model
+        self._ahead = model.ahead_row(self.plant.latency_frames + 1)
+        self._row = model.disturbance_row
+        self._make_filter()
+        if x is not None:
+            self._set(x, P)
 
     def _get(self) -> tuple[np.ndarray, np.ndarray]:
         return self.filter.x, self.filter.P
@@ -257,9 +325,57 @@ class EKFController(_LoopFilterController):
         f = self.filter
         f.predict()
         ends = self._mirror_ends()
+        if self.disturbance == "identified":
+            self._record(readings, ends)
         variance = self.plant.observation_variance(self.response.hx(f.x, *ends))
         f.update(readings.reshape(-1, 1), self._jacobian, self._hx, R=np.diag(variance), args=ends, hx_args=ends)
+        if self.disturbance == "identified":
+            self._maybe_identify()
         return self._control()
+
+    def _record(self, readings: np.ndarray, ends: tuple[float, float]) -> None:
+        """One frame of pseudo-open-loop telemetry: the frame's measured residual (unwrapped around
+        the prediction) plus the mirror at mid-frame."""
+        x, _ = self._get()
+        mirror_mid = 0.5 * (ends[0] + ends[1])
+        predicted = float(self.model.mid_frame_row @ x.ravel()) - mirror_mid
+        measured = predicted + _wrap(float(self._fit.phase_waves(readings)) - predicted)
+        self._telemetry.append(measured + mirror_mid)
+
+    def _maybe_identify(self) -> None:
+        n = len(self._telemetry)
+        if n < self.identify_after or (n - self.identify_after) % self.reidentify_every:
+            return
+        ident = identify(np.array(self._telemetry[-self.window:]), self.plant.frame_rate_hz)
+        self.identified = ident
+        old = self.model
+        x_old, p_old = self._get()
+        x_old = x_old.ravel()
+        d_end, cov_end = float(old.disturbance_row @ x_old), old.disturbance_row @ p_old
+        base = ident.model()
+        new = loop_model(base, SCALE_PRIOR_SIGMA if self.estimate_scale else None)
+        # The identified state refers to the last telemetry sample (mid-frame): advance the lines half
+        # a frame to the frame's end, and give the walk what the filter knows of the disturbance.
+        x = new.x0.copy()
+        first = WALK_STATES  # the walk and its step come first, then two states per line
+        half = np.eye(base.n)
+        for j in range(len(ident.lines)):
+            rate = 0.5 * 2 * math.pi * ident.lines[j].frequency_hz / self.plant.frame_rate_hz
+            c, s_ = math.cos(rate), math.sin(rate)
+            half[first + 2 * j:first + 2 + 2 * j, first + 2 * j:first + 2 + 2 * j] = [[c, s_], [-s_, c]]
+        x[:base.n] = half @ x[:base.n]
+        x[0] = d_end - float(base.C[first:] @ x[first:base.n])
+        P = new.P0.copy()
+        P[:base.n, :base.n] = half @ P[:base.n, :base.n] @ half.T
+        # walk, previous and scale: the old filter's (co)variances of the disturbance, the delay and the scale
+        keep_old = [old.previous_index] + ([old.scale_index] if old.scale_index is not None else [])
+        keep_new = [new.previous_index] + ([new.scale_index] if new.scale_index is not None else [])
+        x[keep_new] = x_old[keep_old]
+        P[0, 0] = float(cov_end @ old.disturbance_row)
+        P[np.ix_(keep_new, keep_new)] = p_old[np.ix_(keep_old, keep_old)]
+        P[0, keep_new] = P[keep_new, 0] = cov_end[keep_old]
+        P[1:base.n, keep_new] = P[keep_new, 1:base.n] = 0.0  # the step and lines start independent of the rest
+        self._install(new, x, P)
 
     def _hx(self, x: np.ndarray, m0: float, m1: float) -> np.ndarray:
         return self.response.hx(x, m0, m1).reshape(-1, 1)
@@ -273,12 +389,11 @@ class EKFController(_LoopFilterController):
 
 class UKFController(EKFController):
     """Unscented Kalman filter on the ten calibrated readings (filterpy ``UnscentedKalmanFilter``,
-    Merwe's scaled sigma points). Same model and arguments as :class:`EKFController`."""
+    Merwe's scaled sigma points). Same models and arguments as :class:`EKFController`."""
 
     name = "ukf"
 
-    def _setup(self) -> None:
-        _LoopFilterController._setup(self)
+    def _make_filter(self) -> None:
         m = self.model
         self.response = _CalibratedResponse(self)
         points = MerweScaledSigmaPoints(m.n, alpha=0.3, beta=2.0, kappa=0.0)
@@ -297,6 +412,31 @@ class UKFController(EKFController):
         f = self.filter
         f.predict()
         m0, m1 = self._mirror_ends()
+        if self.disturbance == "identified":
+            self._record(readings, (m0, m1))
         f.R = np.diag(self.plant.observation_variance(self.response.hx(f.x, m0, m1)))
         f.update(readings, m0=m0, m1=m1)
+        if self.disturbance == "identified":
+            self._maybe_identify()
         return self._control()
+
+
+class EKFOracle(EKFController):
+    """The EKF on the simulator's disturbance settings (``disturbance="scenario"``): LQG with perfect
+    knowledge of the disturbance, an upper bound for :class:`EKFController`."""
+
+    name = "ekf-oracle"
+
+    def __init__(self, env: gym.Env, estimate_scale: bool = True, calibration: InSituCalibration | None = None
+                 ) -> None:
+        super().__init__(env, "scenario", estimate_scale, calibration)
+
+
+class UKFOracle(UKFController):
+    """The UKF on the simulator's disturbance settings: an upper bound for :class:`UKFController`."""
+
+    name = "ukf-oracle"
+
+    def __init__(self, env: gym.Env, estimate_scale: bool = True, calibration: InSituCalibration | None = None
+                 ) -> None:
+        super().__init__(env, "scenario", estimate_scale, calibration)

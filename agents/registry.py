@@ -17,7 +17,7 @@ import gymnasium as gym
 
 from .base import PolicyPredictor
 from .classical import BangBang, Integrator
-from .kalman import EKFController, KalmanController, UKFController
+from .kalman import EKFController, EKFOracle, KalmanController, UKFController, UKFOracle
 
 #: A factory of controllers for environments.
 Factory = Callable[[gym.Env], PolicyPredictor]
@@ -66,7 +66,7 @@ def _trained_policy(policy: str | os.PathLike[str] | None, **kwargs: Any) -> Fac
     return lambda env: trained.controller(env, calibration)
 
 
-for _cls in (BangBang, Integrator, KalmanController, EKFController, UKFController):
+for _cls in (BangBang, Integrator, KalmanController, EKFController, UKFController, EKFOracle, UKFOracle):
     register(_classical(_cls))
 register(Entry("ppo", _trained_policy, learned=True))  # the shipped policy by default
 
@@ -96,7 +96,9 @@ def builder(name: str, policy: str | os.PathLike[str] | None = None, **kwargs: A
     Args:
         name: One of :data:`CONTROLLER_NAMES`: ``bang-bang``, ``integrator``, ``kalman`` (linear
             filter on the bin centre), ``ekf`` / ``ukf`` (non-linear filters on the calibrated
-            readings), ``ppo`` (a trained policy, by default the shipped one).
+            readings, their disturbance model identified from telemetry), ``ekf-oracle`` /
+            ``ukf-oracle`` (the same on the simulator's disturbance settings: an upper bound),
+            ``ppo`` (a trained policy, by default the shipped one).
         policy: For a learned controller: a policy file or run directory (default: the shipped policy).
         **kwargs: Arguments of the controller's class (e.g. ``ki=0.4`` for the integrator);
             every controller takes ``calibration=``, a response measured on the telescope

@@ -35,6 +35,8 @@ TOLERANCES = {
     "kalman": (0.06, 0.06),
     "ekf": (0.004, 0.008),
     "ukf": (0.004, 0.008),
+    "ekf-oracle": (0.004, 0.008),
+    "ukf-oracle": (0.004, 0.008),
     "ppo": (0.015, 0.015),
 }
 
@@ -85,24 +87,29 @@ def test_a_controller_that_does_nothing_fails_the_tolerances(envs: dict[str, gym
 
 def test_calibrated_filters_meet_their_targets_and_beat_the_bin_controllers() -> None:
     """The controllers' targets on the presets at the default flux (seeded, the episodes of a plain
-    ``piston compare``): the EKF beats bang-bang and the integrator on every preset (by 25 %, by a
-    few per cent on ``seeing``) and reaches a
-    third of the bin floor (0.0289 / 3 waves) on vibration. On drift the target sits at the physical
-    limit of a loop with one frame of latency (a 0.005-wave walk unpredictable over the 2.5 frames
-    from mid-exposure to the mirror's arrival: 0.0079 waves, plus photon noise, plus the first frame
-    before any correction can land), so the test allows 10 % over it; the report gives the numbers."""
+    ``piston compare``). The oracle EKF (the simulator's disturbance settings) beats bang-bang and the
+    integrator on every preset (by 25 %, by a few per cent on ``seeing``) and reaches a third of the
+    bin floor (0.0289 / 3 waves) on vibration. On drift the target sits at the physical limit of a
+    loop with one frame of latency (a 0.005-wave walk unpredictable over the 2.5 frames from
+    mid-exposure to the mirror's arrival: 0.0079 waves, plus photon noise, plus the first frame before
+    any correction can land), so the test allows 10 % over it. The honest EKF, which identifies its
+    model from its own telemetry, stays within 1.5x of the oracle on every preset (steady state, after
+    the first lock) and is at least twice as good as the integrator on vibration."""
     floor_third = 0.1 / np.sqrt(12) / 3
     for scenario in phasing_env.PRESETS:
         env = gym.make(phasing_env.ENV_ID, scenario=scenario, sensor=SENSOR)
-        rms = {name: agents.evaluate(agents.make(name, env), env, episodes=4, seed=0)["residual_rms_waves"]
-               for name in ("bang-bang", "integrator", "ekf")}
+        runs = {name: agents.evaluate(agents.make(name, env), env, episodes=4, seed=0)
+                for name in ("bang-bang", "integrator", "ekf-oracle", "ekf")}
+        rms = {name: r["residual_rms_waves"] for name, r in runs.items()}
         # "Beats", with a margin: on static the shared first frames of a 0.4-wave offset (the
         # actuator slews 0.1 wave per frame) dominate both, and the EKF's RMS is 0.56x here. The
         # seeing's 4 ms time scale is beyond a 1 kHz loop with a frame of latency: every controller
-        # stays near the open loop's 0.082 waves, and the EKF leads by a few per cent (0.94x).
+        # stays near the open loop's 0.082 waves, and the oracle EKF leads by a few per cent (0.94x).
         margin = 0.97 if scenario == "seeing" else 0.75
-        assert rms["ekf"] < margin * min(rms["bang-bang"], rms["integrator"]), (scenario, rms)
+        assert rms["ekf-oracle"] < margin * min(rms["bang-bang"], rms["integrator"]), (scenario, rms)
         if scenario == "vibration":
-            assert rms["ekf"] <= floor_third, (scenario, rms)
+            assert rms["ekf-oracle"] <= floor_third, (scenario, rms)
+            assert rms["ekf"] <= 0.5 * rms["integrator"], (scenario, rms)
         if scenario == "drift":
-            assert rms["ekf"] <= 1.1 * floor_third, (scenario, rms)
+            assert rms["ekf-oracle"] <= 1.1 * floor_third, (scenario, rms)
+        assert runs["ekf"]["steady_rms_waves"] <= 1.5 * runs["ekf-oracle"]["steady_rms_waves"], (scenario, rms)
