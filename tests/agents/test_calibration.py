@@ -44,7 +44,8 @@ def test_scan_recovers_the_true_response_within_photon_noise() -> None:
     ("vibration", MISALIGNED, 1.5), ("drift", BIASED, 3.0), ("vibration", BIASED, 3.0)])
 def test_in_situ_calibrated_ekf_matches_the_aligned_sensor(scenario: str, errors: dict, design_worse: float) -> None:
     def residual(env: gym.Env, calibration: agents.InSituCalibration | None) -> float:
-        controller = agents.make("ekf", env, calibration=calibration)
+        # the oracle's disturbance model, so that only the calibration differs between the runs
+        controller = agents.make("ekf-oracle", env, calibration=calibration)
         return agents.evaluate(controller, env, episodes=3, seed=0)["steady_rms_waves"]
 
     aligned_env, bench_env = _bench(scenario, None), _bench(scenario, errors)
