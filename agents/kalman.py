@@ -421,22 +421,51 @@ class UKFController(EKFController):
         return self._control()
 
 
-class EKFOracle(EKFController):
+class _Oracle:
+    """What the oracle filters share: their model is the simulator's disturbance setting, so an
+    episode reset with another one (``reset(options={"scenario": ...})``) is refused rather than
+    run on the wrong model. They may look: reading the simulator is what makes them oracles."""
+
+    def _watch(self, env: gym.Env) -> None:
+        kernel = getattr(env.unwrapped, "kernel", None)
+        self._configuration = None if kernel is None else kernel.episode_configuration
+
+    def _check_episode(self) -> None:
+        episode = None if self._configuration is None else self._configuration(0)
+        if episode is not None and episode != self.plant.scenario:
+            raise ValueError(f"{self.name}'s model is the environment's configured scenario, but this episode was "
+                             f"reset with another one ({episode}); build the oracle on an environment configured "
+                             "with that scenario, or use the honest 'ekf' / 'ukf', which identify theirs")
+
+
+class EKFOracle(_Oracle, EKFController):
     """The EKF on the simulator's disturbance settings (``disturbance="scenario"``): LQG with perfect
-    knowledge of the disturbance, an upper bound for :class:`EKFController`."""
+    knowledge of the disturbance, an upper bound for :class:`EKFController`. An episode reset with
+    another scenario than the environment's configured one raises ``ValueError``."""
 
     name = "ekf-oracle"
 
     def __init__(self, env: gym.Env, estimate_scale: bool = True, calibration: InSituCalibration | None = None
                  ) -> None:
+        self._watch(env)
         super().__init__(env, "scenario", estimate_scale, calibration)
 
+    def _start(self, readings: np.ndarray) -> float:
+        self._check_episode()
+        return super()._start(readings)
 
-class UKFOracle(UKFController):
-    """The UKF on the simulator's disturbance settings: an upper bound for :class:`UKFController`."""
+
+class UKFOracle(_Oracle, UKFController):
+    """The UKF on the simulator's disturbance settings: an upper bound for :class:`UKFController`
+    (and, like :class:`EKFOracle`, refusing an episode of another scenario)."""
 
     name = "ukf-oracle"
 
     def __init__(self, env: gym.Env, estimate_scale: bool = True, calibration: InSituCalibration | None = None
                  ) -> None:
+        self._watch(env)
         super().__init__(env, "scenario", estimate_scale, calibration)
+
+    def _start(self, readings: np.ndarray) -> float:
+        self._check_episode()
+        return super()._start(readings)

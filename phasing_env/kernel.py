@@ -111,6 +111,7 @@ class PistonKernel:
         self._episode_aberrations: list[torch.Tensor | None] = [None] * n  # per env: brute force, rendering
         self._episode_benches: list[Perturbation | None] = [None] * n  # the true sensor's bench states
         self._episode_scenarios: list[DisturbanceConfig | None] = [None] * n  # with ranges: the drawn ones
+        self._episode_configurations: list[DisturbanceConfig | None] = [None] * n  # as the reset gave them
         # design over light wavelength per env (the phase the sensor sees), None while all are the design's
         self.phase_scale = np.ones(n) if s.sensor_errors is not None and s.sensor_errors.detuned else None
         self.rngs = list(rngs)
@@ -220,6 +221,7 @@ class PistonKernel:
             d0 = self.disturbance.start(idx, fp, uni[:, cols], nrm, row, seeing_nrm, self.rngs)
         for j, i in enumerate(idx):
             self._episode_scenarios[i] = episodes[j]
+            self._episode_configurations[i] = scenario
         self.disturbance.fill(idx, row + 1, self.noise.walk_normals(idx, row + 1),
                               self.noise.turbulence_normals(idx, row + 1))
         blocks_one = any(f.events is not None and f.events.dropout_one_aperture and f.events.dropout_probability > 0
@@ -547,6 +549,11 @@ class PistonKernel:
         """The true sensor's bench state in environment ``i``'s last frame: the episode's, with the
         sub-apertures' images where the image motion put them (None: the design, still)."""
         return self._benches(np.array([i]))[0]
+
+    def episode_configuration(self, i: int) -> DisturbanceConfig | None:
+        """The disturbance configuration environment ``i``'s episode was reset with (its ranges not
+        drawn; None before a reset): the simulator's setting, which only an oracle may read."""
+        return self._episode_configurations[i]
 
     def episode_bench(self, i: int) -> Perturbation | None:
         """The true sensor's bench state in environment ``i``'s episode (None: the design)."""

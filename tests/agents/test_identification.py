@@ -80,21 +80,27 @@ def test_two_lines_and_their_phase_at_the_last_frame() -> None:
 
 
 def test_honest_ekf_follows_a_disturbance_the_configuration_does_not_name() -> None:
-    """Built on an environment configured as static, run on a 31 Hz line through reset options: the
-    oracle keeps its (wrong) model, the honest filter identifies the line and does far better; when
-    the line then jumps to 45 Hz, it is found again within IDENTIFY_AFTER frames of the new episode."""
+    """Built on an environment configured as static and run on a 31 Hz line through reset options, the
+    honest filter identifies the line and comes within 2x of an oracle built for that line in this, its
+    first episode (measured 1.6x from frame 200 on; the presets' 8 episodes: 1.12x), while the static
+    oracle refuses the episode; when the line then jumps to 45 Hz, it is found again within the
+    new episode."""
     env = gym.make(phasing_env.ENV_ID, scenario="static", sensor=SENSOR)
-    honest, oracle = agents.make("ekf", env), agents.make("ekf-oracle", env)
-    r = {}
-    for name, c in (("honest", honest), ("oracle", oracle)):
-        e = agents.rollout(c, env, seed=2, options={"scenario": _line(31.0)})
-        r[name] = float(np.sqrt(np.mean(e.residual_waves[2 * IDENTIFY_AFTER:] ** 2)))
+    honest, wrong = agents.make("ekf", env), agents.make("ekf-oracle", env)
+    with pytest.raises(ValueError, match="ekf-oracle's model is the environment's configured scenario"):
+        agents.rollout(wrong, env, seed=2, options={"scenario": _line(31.0)})
+    line_env = gym.make(phasing_env.ENV_ID, scenario=_line(31.0), sensor=SENSOR)
+    oracle = agents.make("ekf-oracle", line_env)
+    late = slice(2 * IDENTIFY_AFTER, None)
+    e = agents.rollout(honest, env, seed=2, options={"scenario": _line(31.0)})
+    r_honest = float(np.sqrt(np.mean(e.residual_waves[late] ** 2)))
+    e = agents.rollout(oracle, line_env, seed=2)
+    r_oracle = float(np.sqrt(np.mean(e.residual_waves[late] ** 2)))
     assert honest.identified.lines[0].frequency_hz == pytest.approx(31.0, abs=0.2)
-    assert r["honest"] < 0.5 * r["oracle"], r
+    assert r_honest < 2 * r_oracle, (r_honest, r_oracle)
     e = agents.rollout(honest, env, seed=3, options={"scenario": _line(45.0)})
     assert honest.identified.lines[0].frequency_hz == pytest.approx(45.0, abs=0.2)
-    late = float(np.sqrt(np.mean(e.residual_waves[2 * IDENTIFY_AFTER:] ** 2)))
-    assert late < 1.5 * r["honest"]
+    assert float(np.sqrt(np.mean(e.residual_waves[late] ** 2))) < 1.5 * r_honest
 
 
 @pytest.mark.parametrize(("telemetry", "message"), [
