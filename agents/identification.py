@@ -150,7 +150,7 @@ def pseudo_open_loop(residual_waves: np.ndarray, mirror_waves: np.ndarray) -> np
 
 
 def _design(t: np.ndarray, omega: float) -> np.ndarray:
-    """Columns ``cos(omega t), sin(omega t), 1, t, t^2`` (t scaled to [-1, 1] for the baseline)."""
+    """Columns ``cos(omega t), sin(omega t), 1, u, u^2`` (``u``: ``t`` scaled to [-1, 1], for the baseline)."""
     u = t / max(t[-1], 1.0) * 2 - 1
     return np.stack([np.cos(omega * t), np.sin(omega * t), np.ones_like(t), u, u * u], axis=1)
 
@@ -185,7 +185,8 @@ def _local_median(p: np.ndarray, half: int) -> np.ndarray:
 
 
 def identify(disturbance_waves: np.ndarray, frame_rate_hz: float, max_lines: int = MAX_LINES) -> IdentifiedDisturbance:
-    """Fit vibration lines and a random walk seen through white noise to a disturbance sequence.
+    """Fit vibration lines and a walk (an integrated AR(1) process) seen through white noise to a
+    disturbance sequence (see the module docstring).
 
     Args:
         disturbance_waves: ``(T,)`` pseudo-open-loop disturbance, one sample per frame
