@@ -18,7 +18,7 @@ Chebyshev polynomials ``T_m``) factorises along y and x:
 term's pupil weight ``g_mn(xi)`` is one network pass per sub-aperture; a sub-aperture's output at
 any image position in the square is then ``sum T_m(t_y) T_n(t_x) O_mn``, exact up to the series'
 tail, which :meth:`TiltSeries.bound` states (its largest value over the pupil's samples). A
-Chebyshev series is the optimal polynomial interpolation of the phase on the square: it needs
+Chebyshev series is a near-best polynomial approximation of the phasor on the square: it needs
 fewer passes than interpolating a grid of image positions to the same accuracy, and it is valid
 only inside the square (``|s_y|, |s_x| <= R``), outside which the polynomials grow: positions
 there are refused.
