@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Mapping
 from numbers import Integral, Real
 from pathlib import Path
 from typing import Any
@@ -140,3 +141,17 @@ def check_output(flag: str, path: Path, directory: bool = False, example: str = 
         raise UserError(f"{flag} {path} cannot be created: directory {ancestor} is not writable; "
                         "choose a writable location")
     return path
+
+
+def config_from(name: str, value: Any, kind: type) -> Any:
+    """``value`` as a ``kind`` configuration dataclass: an instance, a mapping of its fields, or None
+    (returned as None); anything else, or an unknown field, raises ``TypeError`` naming the fields."""
+    if value is None or isinstance(value, kind):
+        return value
+    if isinstance(value, Mapping):
+        try:
+            return kind(**value)
+        except TypeError as exc:
+            raise TypeError(f"{name}: {exc}; the fields of {kind.__name__} are "
+                            f"{list(kind.__dataclass_fields__)}") from None
+    raise TypeError(f"{name} must be a {kind.__name__}, a dict of its fields or None, got {type(value).__name__}")

@@ -13,7 +13,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from odnn.checks import require_bool, require_in_range, require_int, require_non_negative, require_positive
+from odnn.checks import config_from, require_bool, require_in_range, require_int, require_non_negative, require_positive
 from odnn.telescope import TelescopeConfig
 
 from .actuator import ActuatorConfig
@@ -35,17 +35,7 @@ NOISE_BLOCK_FRAMES = 64
 
 def _sub_config(name: str, value: Any, cls: type) -> Any:
     """A config instance from an instance, a mapping of its fields, or None (defaults)."""
-    if value is None:
-        return cls()
-    if isinstance(value, cls):
-        return value
-    if isinstance(value, Mapping):
-        try:
-            return cls(**value)
-        except TypeError as exc:
-            raise TypeError(f"{name}: {exc}; the fields of {cls.__name__} are "
-                            f"{list(cls.__dataclass_fields__)}") from None
-    raise TypeError(f"{name} must be a {cls.__name__}, a dict of its fields or None, got {type(value).__name__}")
+    return cls() if value is None else config_from(name, value, cls)
 
 
 def photon_flux_value(value: Any) -> float:

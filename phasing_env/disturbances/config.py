@@ -69,7 +69,7 @@ from types import MappingProxyType
 
 import numpy as np
 
-from odnn.checks import require_bool, require_in_range, require_int, require_positive, require_real_tuple
+from odnn.checks import config_from, require_bool, require_in_range, require_int, require_positive, require_real_tuple
 from odnn.telescope import TelescopeConfig
 
 from .image_motion import ImageMotionConfig, ImageMotionParameters, image_motion_parameters
@@ -230,9 +230,9 @@ class DisturbanceConfig:
         if self.dropout_aperture not in ("both", "one"):
             raise ValueError(f"dropout_aperture must be 'both' (a cloud) or 'one' (a blocked sub-aperture), got "
                              f"{self.dropout_aperture!r}; pick one of the two")
-        seeing = _coerce("seeing", self.seeing, SeeingConfig)
+        seeing = config_from("seeing", self.seeing, SeeingConfig)
         object.__setattr__(self, "seeing", seeing)
-        object.__setattr__(self, "image_motion", _coerce("image_motion", self.image_motion, ImageMotionConfig))
+        object.__setattr__(self, "image_motion", config_from("image_motion", self.image_motion, ImageMotionConfig))
         if seeing is not None and self.turbulence_rms_m > 0:
             raise ValueError(f"turbulence_rms_m must be 0 when seeing is given, got {self.turbulence_rms_m!r}; "
                              "both describe the atmosphere's differential piston: keep one")
@@ -314,19 +314,6 @@ class DisturbanceConfig:
                + self.turbulence_rms_m**2
                + (seeing_statistics(self.seeing)[0] ** 2 if self.seeing is not None else 0.0))
         return math.sqrt(var)
-
-
-def _coerce(name: str, value: object, kind: type) -> object:
-    """``value`` as a ``kind`` dataclass (from a dict of its fields), or None."""
-    if isinstance(value, Mapping):
-        try:
-            return kind(**value)
-        except TypeError as exc:
-            raise TypeError(f"{name}: {exc}; the fields of {kind.__name__} are "
-                            f"{list(kind.__dataclass_fields__)}") from None
-    if value is not None and not isinstance(value, kind):
-        raise TypeError(f"{name} must be a {kind.__name__}, a dict of its fields or None, got {type(value).__name__}")
-    return value
 
 
 def _waves(x: float) -> float:
