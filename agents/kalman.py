@@ -422,20 +422,24 @@ class UKFController(EKFController):
 
 
 class _Oracle:
-    """What the oracle filters share: their model is the simulator's disturbance setting, so an
-    episode reset with another one (``reset(options={"scenario": ...})``) is refused rather than
-    run on the wrong model. They may look: reading the simulator is what makes them oracles."""
+    """What the oracle filters share: their model is the simulator's disturbance setting
+    (``disturbance="scenario"``), so an episode reset with another one
+    (``reset(options={"scenario": ...})``) is refused rather than run on the wrong model. They may
+    look: reading the simulator is what makes them oracles. Mixed in before the filter's class."""
 
-    def _watch(self, env: gym.Env) -> None:
+    def __init__(self, env: gym.Env, estimate_scale: bool = True, calibration: InSituCalibration | None = None
+                 ) -> None:
         kernel = getattr(env.unwrapped, "kernel", None)
         self._configuration = None if kernel is None else kernel.episode_configuration
+        super().__init__(env, "scenario", estimate_scale, calibration)
 
-    def _check_episode(self) -> None:
+    def _start(self, readings: np.ndarray) -> float:
         episode = None if self._configuration is None else self._configuration(0)
         if episode is not None and episode != self.plant.scenario:
             raise ValueError(f"{self.name}'s model is the environment's configured scenario, but this episode was "
                              f"reset with another one ({episode}); build the oracle on an environment configured "
                              "with that scenario, or use the honest 'ekf' / 'ukf', which identify theirs")
+        return super()._start(readings)
 
 
 class EKFOracle(_Oracle, EKFController):
@@ -445,27 +449,9 @@ class EKFOracle(_Oracle, EKFController):
 
     name = "ekf-oracle"
 
-    def __init__(self, env: gym.Env, estimate_scale: bool = True, calibration: InSituCalibration | None = None
-                 ) -> None:
-        self._watch(env)
-        super().__init__(env, "scenario", estimate_scale, calibration)
-
-    def _start(self, readings: np.ndarray) -> float:
-        self._check_episode()
-        return super()._start(readings)
-
 
 class UKFOracle(_Oracle, UKFController):
     """The UKF on the simulator's disturbance settings: an upper bound for :class:`UKFController`
     (and, like :class:`EKFOracle`, refusing an episode of another scenario)."""
 
     name = "ukf-oracle"
-
-    def __init__(self, env: gym.Env, estimate_scale: bool = True, calibration: InSituCalibration | None = None
-                 ) -> None:
-        self._watch(env)
-        super().__init__(env, "scenario", estimate_scale, calibration)
-
-    def _start(self, readings: np.ndarray) -> float:
-        self._check_episode()
-        return super()._start(readings)
