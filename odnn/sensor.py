@@ -187,11 +187,14 @@ class PistonSensor:
         return tilt_weights(telescope, torch.tensor([tilts], dtype=torch.float64))
 
     def _fields(self, p: Perturbation, aberrations_m: torch.Tensor | None,
-                pistons_m: torch.Tensor | None = None) -> torch.Tensor:
-        """Sub-aperture fields (pistons None), or the combined focal field, in bench state ``p``."""
+                pistons_m: torch.Tensor | None = None, extra: torch.Tensor | None = None) -> torch.Tensor:
+        """Sub-aperture fields (pistons None), or the combined focal field, in bench state ``p``;
+        ``extra``: further pupil weights ``(batch, 2, n_c, n_c)`` on top of the bench's tilts."""
         telescope = self.telescope_at(self.wavelength_of(p))
         shift = tuple(s * self.network.telescope.focal_pitch_m for s in p.image_shift_neurons)
         weights = self._tilts(telescope, p)
+        if extra is not None:
+            weights = extra if weights is None else extra * weights
         if pistons_m is None:
             return telescope.subaperture_fields(aberrations_m, shift, weights)
         return telescope.focal_field(pistons_m, aberrations_m, shift, weights)
@@ -219,31 +222,26 @@ class PistonSensor:
                               perturbation: Perturbation | Sequence[Perturbation] | None = None,
                               chunk: int = 4) -> ImageMotionResponse:
         """The response at every image position of ``series``' square, for each aberration
-        realisation (or none) with its bench state: ``2 Q`` network passes per realisation, ``chunk``
-        terms at a time (:mod:`odnn.image_motion`). The bench state's own sub-aperture tilts stay
-        and the image motion moves the images from there."""
-        count = 1 if aberrations_m is None else aberrations_m.shape[0]
+        realisation (or none: one per bench state) with its bench state: ``2 Q`` network passes per
+        realisation, ``chunk`` terms at a time (:mod:`odnn.image_motion`). The bench state's own
+        sub-aperture tilts stay and the image motion moves the images from there."""
         if perturbation is None or isinstance(perturbation, Perturbation):
+            count = 1 if aberrations_m is None else aberrations_m.shape[0]
             benches = [self.network.perturbation if perturbation is None else perturbation] * count
-        else:
+        else:  # one bench state per realisation (without aberrations: one realisation per bench state)
             benches = list(perturbation)
-            if len(benches) != count:
-                raise ValueError(f"{len(benches)} perturbations for {count} aberration realisations; give one per "
-                                 "realisation")
+            if aberrations_m is not None and len(benches) != aberrations_m.shape[0]:
+                raise ValueError(f"{len(benches)} perturbations for {aberrations_m.shape[0]} aberration realisations; "
+                                 "give one per realisation")
         masks = self.network.region_masks.to(torch.float64).reshape(self.n_regions, -1)
         pixels = torch.nonzero(masks.sum(0) > 0)[:, 0]  # the samples of any region
         outputs = []
         for i, p in enumerate(benches):
-            telescope = self.telescope_at(self.wavelength_of(p))
-            weights = series.weights(telescope)  # (Q, 2, n_c, n_c)
-            fixed = self._tilts(telescope, p)
-            if fixed is not None:
-                weights = weights * fixed
-            shift = tuple(s * self.network.telescope.focal_pitch_m for s in p.image_shift_neurons)
+            weights = series.weights(self.telescope_at(self.wavelength_of(p)))  # (Q, 2, n_c, n_c)
             aberr = None if aberrations_m is None else aberrations_m[i:i + 1]
             parts = []
             for q in range(0, series.size, chunk):
-                fields = telescope.subaperture_fields(aberr, shift, weights[q:q + chunk])
+                fields = self._fields(p, aberr, extra=weights[q:q + chunk])
                 out = self.network(fields, p).reshape(fields.shape[0], 2, -1)
                 parts.append(out[:, :, pixels].to(torch.complex128))
             outputs.append(torch.cat(parts))  # (Q, 2, S)

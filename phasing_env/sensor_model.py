@@ -156,13 +156,8 @@ class SensorModel:
         key = (id(pool), float(radius_neurons))
         if key not in self._motion:
             series = tilt_series(radius_neurons, self.sensor.telescope)
-            count = pool.size
-            parts = []
-            for i in range(count):  # one realisation at a time (2 Q output fields in memory)
-                aberr = None if pool.aberrations_m is None else pool.aberrations_m[i:i + 1]
-                bench = None if pool.perturbations is None else pool.perturbations[i]
-                parts.append(self.sensor.image_motion_response(series, aberr, bench))
-            self._motion[key] = ImageMotionResponse.stack(series, np.concatenate([p.tables for p in parts]))
+            self._motion[key] = self.sensor.image_motion_response(  # realisation by realisation inside
+                series, pool.aberrations_m, None if pool.perturbations is None else list(pool.perturbations))
         return self._motion[key]
 
     def moved(self, bench: Perturbation | None, positions_neurons: np.ndarray) -> Perturbation:
