@@ -70,26 +70,35 @@ def vector(sensor: Path | None, n: int, repeats: int, calls: int) -> Record:
                   ratio_meaning="rate / CartPoleVectorEnv's rate" + target, params={"envs": n})
 
 
+def _stepper(config: EnvConfig, n: int) -> Callable[[], object]:
+    """One step of an env of ``config`` (unwrapped for ``n = 1``, else a vector env of ``n``), reset."""
+    if n == 1:
+        env = PistonEnv(config)
+        env.reset(seed=0)
+        action = np.zeros(1, dtype=np.float32)
+        return lambda: env.step(action)
+    venv = PistonVectorEnv(num_envs=n, config=config)
+    venv.reset(seed=0)
+    actions = np.zeros((n, 1), dtype=np.float32)
+    return lambda: venv.step(actions)
+
+
+def _step_cost(name: str, config: EnvConfig, baseline: str, base: EnvConfig, meaning: str, n: int, repeats: int,
+               calls: int) -> Record:
+    """Step time per env of ``config`` against ``base``'s, ``n`` environments."""
+    ta, tb, ratios = paired(_stepper(config, n), _stepper(base, n), calls, calls, repeats)
+    med, spread = median_spread([t / n for t in ta], 1e6)
+    rmed, rspread = median_spread(ratios)
+    return Record("env", name + (" (unwrapped)" if n == 1 else ", vector"), med, "us/env-step", spread,
+                  baseline=baseline, baseline_value=median_spread([t / n for t in tb], 1e6)[0], ratio=rmed,
+                  ratio_spread=rspread, ratio_meaning=meaning, params={"envs": n})
+
+
 def seeing_cost(sensor: Path | None, n: int, repeats: int, calls: int) -> Record:
     """Step time with the ``seeing`` preset against the default scenario, ``n`` environments."""
-    def stepper(scenario: str) -> Callable[[], object]:
-        if n == 1:
-            env = PistonEnv(sensor=sensor, scenario=scenario)
-            env.reset(seed=0)
-            action = np.zeros(1, dtype=np.float32)
-            return lambda: env.step(action)
-        venv = PistonVectorEnv(num_envs=n, sensor=sensor, scenario=scenario)
-        venv.reset(seed=0)
-        actions = np.zeros((n, 1), dtype=np.float32)
-        return lambda: venv.step(actions)
-
-    ts, td, ratios = paired(stepper("seeing"), stepper("mixed"), calls, calls, repeats)
-    med, spread = median_spread([t / n for t in ts], 1e6)
-    rmed, rspread = median_spread(ratios)
-    return Record("env", "seeing preset step" + (" (unwrapped)" if n == 1 else ", vector"), med, "us/env-step",
-                  spread, baseline="default (mixed) step", baseline_value=median_spread([t / n for t in td], 1e6)[0],
-                  ratio=rmed, ratio_spread=rspread, ratio_meaning="time / the default scenario's time",
-                  params={"envs": n})
+    return _step_cost("seeing preset step", EnvConfig(sensor=sensor, scenario="seeing"), "default (mixed) step",
+                      EnvConfig(sensor=sensor, scenario="mixed"), "time / the default scenario's time", n, repeats,
+                      calls)
 
 
 def image_motion_cost(sensor: Path | None, n: int, repeats: int, calls: int) -> Record:
@@ -98,25 +107,8 @@ def image_motion_cost(sensor: Path | None, n: int, repeats: int, calls: int) -> 
 
     base = EnvConfig(sensor=sensor, aberration_pool_size=1)
     moving = base.replace(scenario=replace(base.scenario, image_motion=IMAGE_MOTION))
-
-    def stepper(config: EnvConfig) -> Callable[[], object]:
-        if n == 1:
-            env = PistonEnv(config)
-            env.reset(seed=0)
-            action = np.zeros(1, dtype=np.float32)
-            return lambda: env.step(action)
-        venv = PistonVectorEnv(num_envs=n, config=config)
-        venv.reset(seed=0)
-        actions = np.zeros((n, 1), dtype=np.float32)
-        return lambda: venv.step(actions)
-
-    tm, ts, ratios = paired(stepper(moving), stepper(base), calls, calls, repeats)
-    med, spread = median_spread([t / n for t in tm], 1e6)
-    rmed, rspread = median_spread(ratios)
-    return Record("env", "image motion step" + (" (unwrapped)" if n == 1 else ", vector"), med, "us/env-step",
-                  spread, baseline="still images", baseline_value=median_spread([t / n for t in ts], 1e6)[0],
-                  ratio=rmed, ratio_spread=rspread, ratio_meaning="time / the same scenario's time without it",
-                  params={"envs": n})
+    return _step_cost("image motion step", moving, "still images", base, "time / the same scenario's time without it",
+                      n, repeats, calls)
 
 
 def image_motion_tables(sensor: Path | None, repeats: int) -> Record:
