@@ -39,21 +39,28 @@ def load(config: EnvConfig) -> Setup:
     return Setup(config, model)
 
 
-def reset_overrides(setup: Setup, options: Mapping[str, Any] | None) -> tuple[DisturbanceConfig, float]:
-    """Scenario and photon flux of the episodes a reset starts (options override the defaults)."""
+def episode_flux(config: EnvConfig) -> float | None:
+    """The photon flux the kernel starts an episode with: the configuration's, or None where each
+    episode draws its own from ``photon_flux_range``."""
+    return None if config.photon_flux_range is not None else config.photon_flux
+
+
+def reset_overrides(setup: Setup, options: Mapping[str, Any] | None) -> tuple[DisturbanceConfig, float | None]:
+    """Scenario and photon flux of the episodes a reset starts (options override the defaults;
+    a flux of None: drawn per episode, :func:`episode_flux`)."""
     cfg = setup.config
     if options is None:
-        return cfg.scenario, cfg.photon_flux
+        return cfg.scenario, episode_flux(cfg)
     if not isinstance(options, Mapping):
         raise TypeError(f"options must be a dict or None, got {options!r} of type {type(options).__name__}; "
                         f"pass e.g. {{'scenario': 'static'}} (keys {list(RESET_OPTIONS)})")
     if not options:
-        return cfg.scenario, cfg.photon_flux
+        return cfg.scenario, episode_flux(cfg)
     unknown = sorted(set(options) - set(RESET_OPTIONS))
     if unknown:
         raise ValueError(f"unknown reset options {unknown}: allowed {list(RESET_OPTIONS)}; remove the others")
     scenario = resolve_scenario(options["scenario"]) if "scenario" in options else cfg.scenario
-    flux = photon_flux_value(options["photon_flux"]) if "photon_flux" in options else cfg.photon_flux
+    flux = photon_flux_value(options["photon_flux"]) if "photon_flux" in options else episode_flux(cfg)
     frame_parameters(scenario, cfg.frame_rate_hz, NOISE_BLOCK_FRAMES)  # before anything changes
     cfg.check_scenario(scenario)
     return scenario, flux
@@ -79,7 +86,8 @@ class PlantSpec:
         actuator: The actuator's config.
         photodiodes: The photodiodes' config.
         frame_rate_hz: Loop rate.
-        photon_flux: Default photons per frame entering the network (a reset may override it).
+        photon_flux: Default photons per frame entering the network (a reset may override it; with
+            a ``photon_flux_range``, the range's geometric mean).
         calibration: The sensor's nominal (aberration-free) calibration: numpy ``(K,)`` arrays
             ``a, b, c`` with ``E_k(phi) = a_k + b_k cos(phi) + c_k sin(phi)``, ``phi = 2 pi r / lambda``,
             as fractions of the light entering the telescope. The expected observation ``k`` is

@@ -9,6 +9,7 @@ take one directly, and :meth:`EnvConfig.replace` derives another.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -44,6 +45,17 @@ def photon_flux_value(value: Any) -> float:
                                 "pass the photons entering the network per frame (default 1e5; 0 for darkness)")
 
 
+def photon_flux_range_value(value: Any) -> tuple[float, float]:
+    """Validated ``(low, high)`` photons per frame of :attr:`EnvConfig.photon_flux_range`."""
+    fix = "pass (low, high) photons per frame, e.g. (1e3, 1e7)"
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) != 2:
+        raise ValueError(f"photon_flux_range must be a (low, high) pair, got {value!r}; {fix}")
+    low, high = (require_positive(f"photon_flux_range[{i}]", v, "photons per frame", fix) for i, v in enumerate(value))
+    if low > high:
+        raise ValueError(f"photon_flux_range must have low <= high, got {value!r}; {fix}")
+    return (low, high)
+
+
 @dataclass(frozen=True)
 class EnvConfig:
     """Everything that defines a ``Piston-v0`` loop (validated at construction).
@@ -75,6 +87,10 @@ class EnvConfig:
             (:class:`~phasing_env.sensor_errors.SensorErrors`, a dict of its fields, or None: the
             design), fixed or drawn per realisation from ranges. The environment steps with the
             true sensor; controllers still read the design's calibration.
+        photon_flux_range: Domain randomisation of the light: ``(low, high)`` photons per frame,
+            each episode's flux drawn log-uniformly from its generator at reset. ``photon_flux`` then holds the
+            geometric mean (the nominal flux of the plant's data sheet); give one of the three.
+            A reset option ``photon_flux`` still fixes the flux of the episodes it starts.
     """
 
     scenario: str | DisturbanceConfig = DEFAULT_SCENARIO
@@ -92,13 +108,21 @@ class EnvConfig:
     telescope: TelescopeConfig | None = field(default=None)
     photon_rate_per_s: float | None = None
     sensor_errors: SensorErrors | Mapping | None = None
+    photon_flux_range: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         put = object.__setattr__  # frozen: normalise the fields once, here
         put(self, "scenario", resolve_scenario(self.scenario))
         put(self, "frame_rate_hz", require_positive("frame_rate_hz", self.frame_rate_hz, "Hz",
                                                     "pass the loop rate in hertz (default 1000)"))
-        if self.photon_rate_per_s is not None:
+        if self.photon_flux_range is not None:
+            if self.photon_flux is not None or self.photon_rate_per_s is not None:
+                raise ValueError(f"photon_flux_range must come alone, got photon_flux={self.photon_flux!r} and "
+                                 f"photon_rate_per_s={self.photon_rate_per_s!r} with it; give one of the three")
+            put(self, "photon_flux_range", photon_flux_range_value(self.photon_flux_range))
+            low, high = self.photon_flux_range
+            put(self, "photon_flux", math.sqrt(low * high))
+        elif self.photon_rate_per_s is not None:
             if self.photon_flux is not None:
                 raise ValueError(f"photon_flux and photon_rate_per_s must not both be given, got {self.photon_flux!r} "
                                  f"and {self.photon_rate_per_s!r}; give the flux per frame or the rate per second")
@@ -156,7 +180,17 @@ class EnvConfig:
     def replace(self, **changes: Any) -> EnvConfig:
         """A copy with ``changes`` applied (validated again). A configuration given as a photon rate
         keeps its rate (the flux per frame follows a new frame rate) unless ``changes`` names
-        ``photon_flux``, which then replaces the rate."""
+        ``photon_flux``, which then replaces the rate; a flux range is replaced by a flux or a rate
+        in ``changes``, and replaces them."""
+        if self.photon_flux_range is not None and "photon_flux_range" not in changes:
+            if "photon_flux" in changes or "photon_rate_per_s" in changes:
+                changes["photon_flux_range"] = None
+            else:
+                changes["photon_flux"] = None
+        elif changes.get("photon_flux_range") is not None:
+            changes.setdefault("photon_flux", None)
+            changes.setdefault("photon_rate_per_s", None)
+            return dataclasses.replace(self, **changes)
         if self.photon_rate_per_s is not None and "photon_rate_per_s" not in changes:
             if "photon_flux" in changes:
                 changes["photon_rate_per_s"] = None

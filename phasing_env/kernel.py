@@ -185,7 +185,9 @@ class PistonKernel:
         Args:
             idx: Environments to reset.
             scenario: Their disturbance.
-            photon_flux: Their photons per frame entering the network.
+            photon_flux: Their photons per frame entering the network; None draws each episode's
+                log-uniformly from the configuration's ``photon_flux_range`` (the last draw of the
+                episode).
             advance: Consume a frame of noise first (False when :meth:`step` already did).
         """
         self.scalar.publish()
@@ -208,6 +210,11 @@ class PistonKernel:
         # the seeing's history (drawn after the other episode draws, so scenarios without it draw as before)
         seeing_nrm = (np.stack([self.rngs[i].standard_normal(fp.seeing.order) for i in idx])
                       if fp.seeing is not None else None)
+        if photon_flux is None:  # domain randomisation of the light, after every other draw
+            low, high = self.config.photon_flux_range
+            flux = low * (high / low) ** np.array([self.rngs[i].random() for i in idx])
+        else:
+            flux = np.full(m, float(photon_flux))
         cols = [0, 1, *range(3, 3 + n_lines)]
         if scenario.ranges:
             episodes = [scenario.drawn(u) for u in drawn]
@@ -229,7 +236,7 @@ class PistonKernel:
         if blocks_one and self.config.brute_force:
             raise ValueError("brute_force=True does not model a blocked sub-aperture (dropout_aperture='one'); use "
                              "dropout_aperture='both' or the fast path")
-        self._start_sensor(idx, uni[:, 2], fresh_seeds, photon_flux, blocks_one, fps)
+        self._start_sensor(idx, uni[:, 2], fresh_seeds, flux, blocks_one, fps)
         self._move_images(idx, row)
         # Plant at rest, residual = disturbance.
         self._command[idx] = self._mirror[idx] = self.queue[idx] = 0.0
@@ -242,7 +249,7 @@ class PistonKernel:
         return obs
 
     def _start_sensor(self, idx: np.ndarray, pick_uniform: np.ndarray, fresh_seeds: list[int],
-                      photon_flux: float, blocks_one: bool, fps: list[FrameParameters]) -> None:
+                      photon_flux: np.ndarray, blocks_one: bool, fps: list[FrameParameters]) -> None:
         """The episodes' aberrations, expected-count constants (with still images) and ADC scaling."""
         if self.pool is not None:
             rows = np.minimum((pick_uniform * self.pool.size).astype(np.int64), self.pool.size - 1)
@@ -259,15 +266,16 @@ class PistonKernel:
         if self.phase_scale is not None:
             self.phase_scale[idx] = 1.0 if drawn.phase_scale is None else drawn.phase_scale[rows]
         pd = self.photodiodes
-        electrons = pd.quantum_efficiency * photon_flux  # photoelectrons per frame if all the light were detected
+        electrons = pd.quantum_efficiency * photon_flux  # (m,) photoelectrons per frame if all the light were detected
         self.photon_flux[idx] = photon_flux
-        self.alpha[idx] = electrons * r.a + self.dark_e
-        self.kb[idx] = electrons * r.b
-        self.kc[idx] = electrons * r.c
+        e = electrons[:, None]
+        self.alpha[idx] = e * r.a + self.dark_e
+        self.kb[idx] = e * r.b
+        self.kc[idx] = e * r.c
         if drawn.a_second is not None:
-            self.second_e[idx] = electrons * drawn.a_second[rows]
+            self.second_e[idx] = e * drawn.a_second[rows]
         elif blocks_one:
-            self.second_e[idx] = electrons * self.model.nominal_second
+            self.second_e[idx] = e * self.model.nominal_second
         self._floor_e[idx] = (self.alpha[idx] - np.hypot(self.kb[idx], self.kc[idx])).min(axis=1)
         events, vib = self.disturbance.events, self.disturbance.vibration
         self._fast[idx] = vib.fast_mask(idx)
@@ -285,9 +293,9 @@ class PistonKernel:
         # counts exactly where needed)
         self._all_bright = (bool(self._floor_e.min() >= EXACT_POISSON_BELOW) and not self.config.brute_force
                             and not self._any_dim and not self._any_moving)
-        scale = pd.gain_e_per_dn / max(electrons, 1.0)  # normalise by the expected total (at least 1 e-)
-        self.obs_scale[idx] = scale
-        self.dn_clip[idx] = min(float(pd.max_dn), SIGNAL_HIGH / scale * (1 - 1e-12))
+        scale = pd.gain_e_per_dn / np.maximum(electrons, 1.0)  # normalise by the expected total (at least 1 e-)
+        self.obs_scale[idx] = scale[:, None]
+        self.dn_clip[idx] = np.minimum(float(pd.max_dn), SIGNAL_HIGH / scale * (1 - 1e-12))[:, None]
         self.scalar.episode_changed(self.n == 1 and not self.config.brute_force and self.phase_scale is None
                                     and not self._any_dim and not self._any_fast and not self._any_moving
                                     and (self._all_bright or not pd.photon_noise))

@@ -117,7 +117,7 @@ class PistonEnv(PlantAttributes, gym.Env[np.ndarray, np.ndarray]):
                    actuator=None, photodiodes=None, frame_rate_hz=1000.0, brute_force=False,
                    observe_command=True, aberration_rms_waves=0.05, aberration_pool_size=8,
                    aberration_pool_seed=0, terminate_on_loss_of_lock=False, telescope=None,
-                   photon_rate_per_s=None, sensor_errors=None, render_mode=None)
+                   photon_rate_per_s=None, sensor_errors=None, photon_flux_range=None, render_mode=None)
     ```
 
     * ``scenario``: a preset name (``static``, ``drift``, ``vibration``, ``turbulence``,
@@ -129,7 +129,10 @@ class PistonEnv(PlantAttributes, gym.Env[np.ndarray, np.ndarray]):
       :mod:`phasing_env.disturbances`.
     * ``photon_flux``: photons per frame entering the network (>= 0; None: 1e5), or
       ``photon_rate_per_s``: photons per second (the flux per frame is then the rate over
-      ``frame_rate_hz``, so a faster loop gets fewer photons per frame).
+      ``frame_rate_hz``, so a faster loop gets fewer photons per frame), or ``photon_flux_range``:
+      ``(low, high)``, each episode's flux drawn log-uniformly (domain randomisation of the light;
+      ``photon_flux`` then holds the geometric mean, the episode's own flux is
+      ``env.unwrapped.kernel.photon_flux``).
     * ``sensor``: a sensor file, the name of a shipped one (``robust``, ``paper-model``), a trained
       :class:`~odnn.network.DiffractiveNetwork` or a :class:`~odnn.sensor.PistonSensor`; None loads
       the shipped default. It is read in the optical model it was trained in (square pixels for the

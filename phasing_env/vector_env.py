@@ -14,7 +14,7 @@ from gymnasium.vector.utils import batch_space
 
 from odnn.checks import require_int
 
-from ._setup import PlantAttributes, load, make_kernel, plant_spec, reset_overrides, single_spaces
+from ._setup import PlantAttributes, episode_flux, load, make_kernel, plant_spec, reset_overrides, single_spaces
 from .config import MAX_EPISODE_STEPS, EnvConfig
 from .rendering import TRACE_FRAMES, compose_frame
 
@@ -152,7 +152,7 @@ class PistonVectorEnv(PlantAttributes, VectorEnv):
         np.clip(a, -1.0, 1.0, out=a)
         reset_idx = np.flatnonzero(self._prev_done) if self._prev_done.any() else None
         cfg = self.config
-        obs, reward, terminated = self.kernel.step(a, reset_idx, cfg.scenario, cfg.photon_flux)
+        obs, reward, terminated = self.kernel.step(a, reset_idx, cfg.scenario, episode_flux(cfg))
         truncated = self.kernel.steps >= self.max_episode_steps
         self._prev_done = terminated | truncated
         if self.render_mode is not None and reset_idx is not None:

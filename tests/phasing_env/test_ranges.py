@@ -74,3 +74,49 @@ def test_a_range_beyond_nyquist_is_refused_at_construction() -> None:
                             ranges={"vibration_frequency_scale": (0.5, 6.0)})
     with pytest.raises(ValueError, match=r"ranges: at the high end .* must be < 500 Hz"):
         gym.make("Piston-v0", sensor=SENSOR, scenario=cfg)
+
+
+def test_each_episode_draws_its_photon_flux_log_uniformly() -> None:
+    """``photon_flux_range``: every episode its own flux, log-uniform over the range; the
+    readings are normalised by it, so their mean does not move with it while their noise does."""
+    venv = PistonVectorEnv(num_envs=400, max_episode_steps=5, scenario="static", sensor=SENSOR,
+                           photon_flux_range=(1e3, 1e7))
+    assert venv.photon_flux == pytest.approx(1e5) and venv.config.photon_flux_range == (1e3, 1e7)
+    obs, _ = venv.reset(seed=0)
+    flux = venv.kernel.photon_flux.copy()
+    assert flux.min() >= 1e3 and flux.max() <= 1e7
+    decades = np.log10(flux) - 3
+    assert np.histogram(decades, bins=4, range=(0, 4))[0].min() > 70  # 100 expected per decade
+    for _ in range(6):  # every env truncates at step 5 and resets at the next: new fluxes
+        venv.step(np.zeros((400, 1), dtype=np.float32))
+    assert not np.any(venv.kernel.photon_flux == flux)
+    fixed = PistonVectorEnv(num_envs=3, sensor=SENSOR, scenario="static", photon_flux_range=(1e3, 1e7))
+    fixed.reset(seed=0, options={"photon_flux": 2e4})  # a reset option fixes it
+    assert np.all(fixed.kernel.photon_flux == 2e4)
+
+
+def test_single_and_vector_agree_with_a_flux_range() -> None:
+    from .test_determinism import run_single_and_vector
+
+    actions = np.random.default_rng(9).uniform(-1, 1, (100, 3, 1)).astype(np.float32)
+    run_single_and_vector(3, 100, 30, 41, actions, scenario="drift", photon_flux_range=(3e2, 1e6))
+
+
+def test_a_flux_range_comes_alone_and_replace_swaps_it() -> None:
+    from phasing_env.config import EnvConfig
+
+    cfg = EnvConfig(sensor=SENSOR, photon_flux_range=(1e4, 1e6))
+    assert cfg.photon_flux == pytest.approx(1e5)
+    assert cfg.replace(frame_rate_hz=2000.0).photon_flux_range == (1e4, 1e6)
+    fixed = cfg.replace(photon_flux=3e3)
+    assert fixed.photon_flux == 3e3 and fixed.photon_flux_range is None
+    assert cfg.replace(photon_rate_per_s=1e7).photon_flux == 1e4
+    assert EnvConfig(photon_flux=2e3).replace(photon_flux_range=(1e2, 1e4)).photon_flux == pytest.approx(1e3)
+    with pytest.raises(ValueError, match="photon_flux_range must come alone"):
+        EnvConfig(photon_flux=1e3, photon_flux_range=(1e2, 1e4))
+    with pytest.raises(ValueError, match=r"photon_flux_range must have low <= high, got \(10000\.0, 100\.0\)"):
+        EnvConfig(photon_flux_range=(1e4, 1e2))
+    with pytest.raises(ValueError, match=r"photon_flux_range\[0\] must be > 0 photons per frame"):
+        EnvConfig(photon_flux_range=(0.0, 1e2))
+    with pytest.raises(ValueError, match="photon_flux_range must be a \\(low, high\\) pair"):
+        EnvConfig(photon_flux_range=1e3)
