@@ -10,12 +10,13 @@ print one line and exit with status 2.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import shlex
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from odnn import __version__
 from odnn.checks import UserError, check_finite, check_output, check_seed
@@ -44,6 +45,14 @@ def _command_line(args: argparse.Namespace) -> str:
 
 def _csv(text: str) -> list[str]:
     return [t.strip() for t in text.split(",") if t.strip()]
+
+
+def _boolean(flag: str, text: str) -> bool:
+    if text.lower() in ("true", "1", "yes"):
+        return True
+    if text.lower() in ("false", "0", "no"):
+        return False
+    raise argparse.ArgumentTypeError(f"{flag} takes true or false, got {text!r}")
 
 
 def _no_repeats(flag: str, names: list[str]) -> None:
@@ -102,15 +111,16 @@ def add_compare_command(sub: argparse._SubParsersAction) -> None:
     from phasing_env.config import EnvConfig
 
     from .comparison import CALIBRATION_SEED_OFFSET, CALIBRATIONS, DEFAULT_EPISODES
-    from .registry import controller_names
+    from .registry import CONTROLLER_NAMES, controller_names
 
     p = sub.add_parser(
         "compare", help="compare controllers over disturbance scenarios (the main job)",
         description="Run controllers over scenarios and seeded episodes of Piston-v0 and report, per controller "
                     "and scenario, residual RMS (waves and nm), mean Strehl proxy, time to lock (|r| < lambda/20), "
                     "fraction of time locked, loss-of-lock events and compute time per step.")
-    p.add_argument("--controllers", type=_csv, default=list(controller_names()),
-                   help=f"comma-separated names (default: all: {','.join(controller_names())})")
+    p.add_argument("--controllers", type=_csv, default=list(CONTROLLER_NAMES),
+                   help=f"comma-separated names of {','.join(controller_names())} (default: "
+                        f"{','.join(CONTROLLER_NAMES)}; sac needs --policy)")
     p.add_argument("--scenarios", type=_csv, default=list(PRESETS),
                    help=f"comma-separated presets (default: all: {','.join(PRESETS)})")
     p.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="episodes per controller and scenario")
@@ -123,7 +133,8 @@ def add_compare_command(sub: argparse._SubParsersAction) -> None:
                                                                        "1000 frames")
     p.add_argument("--sensor", type=Path, default=None,
                    help="sensor file or shipped name (robust, paper-model); default: robust")
-    p.add_argument("--policy", type=Path, default=None, help="policy for 'ppo' (default: the shipped policy)")
+    p.add_argument("--policy", type=Path, default=None,
+                   help="policy file or run directory for 'ppo' or 'sac' (default: the shipped PPO policy)")
     p.add_argument("--sensor-errors", metavar="JSON", default=None,
                    help="hardware errors of the true sensor of every environment, a JSON object of SensorErrors "
                         "fields (layer_shifts_neurons, gap_errors_m, phase_error_rms_rad, wavelength_offset_m, "
@@ -204,6 +215,40 @@ def run_compare(args: argparse.Namespace) -> None:
         print(f"wrote {args.rerun}")
 
 
+#: ``piston train-rl`` flags that set a field of :class:`agents.rl.TrainRLConfig`: flag, field, type, help.
+_TRAIN_FLAGS: tuple[tuple[str, str, Any, str], ...] = (
+    ("--algo", "algo", str, "ppo or sac"),
+    ("--timesteps", "timesteps", int, "environment steps of training (all environments together)"),
+    ("--n-envs", "n_envs", int, "environments stepped together in one batched kernel"),
+    ("--seed", "seed", int, "seed of the run"),
+    ("--scenarios", "scenarios", _csv, "training disturbances: randomised (domain randomisation) or presets"),
+    ("--flux", "photon_flux", float, "photons per frame of every training episode (instead of --flux-range)"),
+    ("--eval-scenarios", "eval_scenarios", _csv, "presets of the periodic and final evaluations"),
+    ("--eval-flux", "eval_flux", float, "photons per frame of the evaluations"),
+    ("--history-frames", "history_frames", int, "frames of readout history in the features"),
+    ("--action-frames", "action_frames", int, "past actions in the features"),
+    ("--telemetry-frames", "telemetry_frames", int, "time constant of the features' telemetry statistics (0: none)"),
+    ("--reward", "reward", str, "log (shaped) or strehl"),
+    ("--normalize-reward", "normalize_reward", lambda t: _boolean("--normalize-reward", t),
+     "scale the reward by the running spread of the return: true or false"),
+    ("--lr", "learning_rate", float, "learning rate (PPO: decays linearly)"),
+    ("--gamma", "gamma", float, "discount"),
+    ("--net-arch", "net_arch", lambda t: [int(x) for x in _csv(t)], "hidden layers, e.g. 64,64"),
+    ("--eval-every", "eval_every", int, "steps between evaluations (0: end only)"),
+    ("--eval-episodes", "eval_episodes", int, "episodes per preset and evaluation"),
+    ("--checkpoint-every", "checkpoint_every", int, "steps between checkpoints (0: none)"),
+    ("--ppo-n-steps", "ppo_n_steps", int, "PPO rollout length per environment"),
+    ("--ppo-batch-size", "ppo_batch_size", int, "PPO minibatch"),
+    ("--ppo-epochs", "ppo_epochs", int, "PPO passes over each rollout"),
+    ("--gae-lambda", "gae_lambda", float, "PPO's GAE parameter"),
+    ("--log-std-init", "log_std_init", float, "PPO's initial log standard deviation"),
+    ("--sac-buffer-size", "sac_buffer_size", int, "SAC replay buffer"),
+    ("--sac-batch-size", "sac_batch_size", int, "SAC minibatch"),
+    ("--sac-learning-starts", "sac_learning_starts", int, "SAC random steps before learning"),
+    ("--sac-gradient-steps", "sac_gradient_steps", int, "SAC gradient steps per batch step (-1: one per transition)"),
+)
+
+
 def add_train_rl_command(sub: argparse._SubParsersAction) -> None:
     """Register ``piston train-rl``."""
     from .rl import TrainRLConfig
@@ -211,61 +256,97 @@ def add_train_rl_command(sub: argparse._SubParsersAction) -> None:
     d = TrainRLConfig()
     p = sub.add_parser(
         "train-rl", help="train a PPO or SAC agent on Piston-v0",
-        description="Train a stable-baselines3 agent on vectorised Piston-v0 environments with periodic "
-                    "evaluation and checkpoints; writes policy.zip and policy.json (config and evaluation) "
-                    "atomically into --out.")
-    p.add_argument("--algo", choices=("ppo", "sac"), default=d.algo)
-    p.add_argument("--timesteps", type=int, default=d.timesteps, help="environment steps of training")
-    p.add_argument("--out", type=Path, default=Path("runs/rl"), help="run directory")
-    p.add_argument("--n-envs", type=int, default=d.n_envs, help="environments stepped together")
-    p.add_argument("--seed", type=int, default=d.seed)
-    p.add_argument("--scenarios", type=_csv, default=list(d.scenarios), help="presets drawn at every reset")
-    p.add_argument("--flux", type=float, default=d.photon_flux, help="photons per frame entering the network")
+        description="Train a stable-baselines3 agent on batched Piston-v0 loops (domain-randomised disturbances "
+                    "and light by default) with periodic evaluation and checkpoints; writes policy.zip and "
+                    "policy.json (config and evaluation), and a sidecar beside every checkpoint, atomically into "
+                    "--out. Settings come from the defaults, then --config FILE, then the flags.")
+    for flag, name, kind, text in _TRAIN_FLAGS:
+        default = getattr(d, name)
+        shown = ",".join(map(str, default)) if isinstance(default, tuple) else default
+        p.add_argument(flag, dest=name, type=kind, default=argparse.SUPPRESS, help=f"{text} (default: {shown})")
+    p.add_argument("--flux-range", dest="photon_flux_range", type=float, nargs=2, metavar=("LOW", "HIGH"),
+                   default=argparse.SUPPRESS, help="photons per frame, each training episode's drawn log-uniformly "
+                                                   f"(default: {d.photon_flux_range[0]:g} {d.photon_flux_range[1]:g})")
     p.add_argument("--sensor", type=Path, default=None,
                    help="sensor file or shipped name (robust, paper-model); default: robust")
-    p.add_argument("--lr", type=float, default=d.learning_rate, help="initial learning rate (decays linearly)")
-    p.add_argument("--gamma", type=float, default=d.gamma)
-    p.add_argument("--history-frames", type=int, default=d.history_frames)
-    p.add_argument("--scenario-context", action=argparse.BooleanOptionalAction, default=d.scenario_context,
-                   help="give the policy the disturbance's statistics, as the Kalman filter has them")
-    p.add_argument("--reward", choices=("log", "strehl"), default=d.reward)
-    p.add_argument("--eval-every", type=int, default=d.eval_every, help="steps between evaluations (0: end only)")
-    p.add_argument("--eval-episodes", type=int, default=d.eval_episodes, help="episodes per scenario and evaluation")
-    p.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every, help="steps between checkpoints")
+    p.add_argument("--config", type=Path, default=None,
+                   help="JSON or TOML file of settings (the fields of agents.rl.TrainRLConfig; 'extra' holds further "
+                        "keyword arguments of the SB3 algorithm)")
+    p.add_argument("--out", type=Path, default=Path("runs/rl"), help="run directory")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in --out from its newest checkpoint (its recorded settings; only "
+                        "--timesteps may change)")
+    p.add_argument("--tensorboard", type=Path, default=None, help="also log to TensorBoard under this directory")
+    p.add_argument("--verbose", action="store_true", help="print the algorithm's loss tables")
     p.add_argument("--ship", action="store_true",
                    help="also install the selected policy as the package's shipped policy (agents/data)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run_train_rl)
 
 
+def _settings_file(path: Path) -> dict:
+    """The settings of ``--config FILE`` (JSON or TOML)."""
+    import tomllib
+
+    if not path.is_file():
+        raise UserError(f"--config {path} does not exist; pass a JSON or TOML file of train-rl settings")
+    text = path.read_text()
+    try:
+        data = tomllib.loads(text) if path.suffix == ".toml" else json.loads(text)
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
+        raise UserError(f"--config {path} does not parse ({exc}); fix the file (JSON, or TOML for a .toml name)") \
+            from None
+    if not isinstance(data, dict):
+        raise UserError(f"--config {path} must hold a table of settings, got {type(data).__name__}")
+    return data
+
+
 def run_train_rl(args: argparse.Namespace) -> None:
     """``piston train-rl``."""
-    import json
+    from .rl import TrainRLConfig, check_tensorboard, make_training_env, train_rl
 
-    from .rl import TrainRLConfig, make_training_env, train_rl
-
-    if args.timesteps < 1:
-        raise UserError(f"--timesteps must be >= 1, got {args.timesteps}")
-    check_seed("--seed", args.seed, MAX_RL_SEED)
-    check_finite("--lr", args.lr, 0.0, low_open=True, fix="pass the initial learning rate, e.g. 3e-4")
-    _no_repeats("--scenarios", args.scenarios)
-    check_output("--out", args.out, directory=True)
+    flags = {name: getattr(args, name) for _, name, _, _ in _TRAIN_FLAGS if hasattr(args, name)}
+    if hasattr(args, "photon_flux_range"):
+        flags["photon_flux_range"] = tuple(args.photon_flux_range)
+        flags.setdefault("photon_flux", None)
+    elif "photon_flux" in flags:
+        flags["photon_flux_range"] = None
     if args.sensor is not None:
         args.sensor = resolve_sensor(args.sensor)
         if not args.sensor.exists():
             raise UserError(f"--sensor {args.sensor} does not exist; pass a sensor file or a shipped name "
                             "(robust, paper-model)")
-    config = TrainRLConfig(
-        algo=args.algo, timesteps=args.timesteps, n_envs=args.n_envs, seed=args.seed,
-        scenarios=tuple(args.scenarios), photon_flux=args.flux,
-        sensor=str(args.sensor) if args.sensor is not None else None, history_frames=args.history_frames,
-        scenario_context=args.scenario_context,
-        reward=args.reward, learning_rate=args.lr, gamma=args.gamma, eval_every=args.eval_every,
-        eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every)
+        flags["sensor"] = str(args.sensor)
+    if "seed" in flags:
+        check_seed("--seed", flags["seed"], MAX_RL_SEED)
+    if "learning_rate" in flags:
+        check_finite("--lr", flags["learning_rate"], 0.0, low_open=True,
+                     fix="pass the initial learning rate, e.g. 3e-4")
+    for flag, name in (("--scenarios", "scenarios"), ("--eval-scenarios", "eval_scenarios")):
+        if name in flags:
+            _no_repeats(flag, flags[name])
+    check_output("--out", args.out, directory=True)
+    if args.tensorboard is not None:
+        check_output("--tensorboard", args.tensorboard, directory=True)
+        try:
+            check_tensorboard()
+        except ImportError as exc:
+            raise UserError(str(exc)) from None
+    if args.resume:
+        if args.config is not None:
+            raise UserError("--resume continues with the run's recorded settings; drop --config")
+        run_file = args.out / "run.json"
+        if not run_file.is_file():
+            raise UserError(f"--resume: {run_file} does not exist; --out must be the directory of an earlier "
+                            "train-rl run")
+        base = json.loads(run_file.read_text())["config"]
+    else:
+        base = _settings_file(args.config) if args.config is not None else {}
+    config = TrainRLConfig.from_dict({**base, **flags})
     # A bad flux or sensor file fails here, before the run directory is created (the sensor stays cached).
-    make_training_env(config).close()
+    make_training_env(dataclasses.replace(config, n_envs=1)).close()
     result = train_rl(config, args.out, command=_command_line(args), progress=not args.no_progress,
-                      ship=args.ship)
+                      ship=args.ship, resume=args.resume, tensorboard=args.tensorboard, verbose=args.verbose)
     summary = {"policy": str(result.policy_path), "seconds": round(result.seconds, 1),
                "selected_step": result.metadata["selected_step"],
                "residual_rms_waves": {s: round(r["residual_rms_waves"], 5)

@@ -15,56 +15,48 @@ one sensor drives any calibrated sensor. Per frame ``t``:
   and noise);
 * ``cos`` and ``sin`` of the current phase (the loop's state on the circle, for acquisition);
 * the last ``action_frames`` actions (the commands still in flight);
-* with ``scenario_context``, the disturbance's statistics (:func:`scenario_context`): what the
-  scenario-aware Kalman filter knows, as seven numbers of order one, so that one policy can
-  learn a control law per kind of disturbance.
+* with ``telemetry_frames`` > 0, three statistics of the episode's own telemetry over that many
+  frames (exponentially weighted, bias-corrected at the episode's start as Adam's moments are):
+  the RMS of the pseudo-open-loop piston about its mean (scaled by ``SPREAD_SCALE_WAVES``), of its
+  increments and of its second differences (by ``INCREMENT_SCALE_WAVES``): how far, how fast and
+  how jerkily this episode's disturbance moves, photon noise included. A window of sixteen frames
+  cannot tell a static offset from a slow drift, or the photon noise of dim light from motion;
+  these can, as the identified Kalman filters' telemetry does, from the readings alone.
 
-Features are clipped to ``[-FEATURE_LIMIT, FEATURE_LIMIT]``. The same class serves training (the
-:class:`agents.rl.FeatureObservation` wrapper) and inference (:class:`agents.policy.PolicyController`),
-so the two can never disagree.
+Nothing else: the features are what a user of the telescope has (the readings, the policy's own
+commands, the actuator's data sheet and the sensor's calibration), never the simulator's
+disturbance settings; a policy learns the disturbance from the history, as the identified Kalman
+filters do from their telemetry.
+
+Features are clipped to ``[-FEATURE_LIMIT, FEATURE_LIMIT]``. One class computes them for a batch of
+loops (:class:`PolicyFeatures`): the training wrapper (:class:`agents.rl.FeatureVecEnv`) steps
+many, the controller (:class:`agents.policy.PolicyController`) one, so the two can never disagree.
 """
 
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
 from odnn.checks import require_int
-from phasing_env.config import NOISE_BLOCK_FRAMES
-from phasing_env.disturbances import DisturbanceConfig, frame_parameters
 
-from .plant import ActuatorReplica, PlantModel
+from .plant import PlantModel
 from .readout import PhaseReadout
 
 #: Version of the feature layout, recorded in policy sidecars: a policy trained on another
 #: version would receive numbers with other meanings.
-FEATURES_VERSION = 2
+FEATURES_VERSION = 3
 #: Largest |feature| (ten full steps: one wave for the default actuator).
 FEATURE_LIMIT = 10.0
 #: Scale of the frame-to-frame increments of the piston history, waves (the fastest preset moves
 #: about 0.012 waves per frame).
 INCREMENT_SCALE_WAVES = 0.01
-#: Length of :func:`scenario_context`.
-CONTEXT_SIZE = 7
-
-
-def scenario_context(config: DisturbanceConfig, frame_rate_hz: float, wavelength_m: float) -> np.ndarray:
-    """The disturbance's statistics per frame, in waves, scaled by the presets' sizes to order one:
-    static range / 0.4, walk start / 0.2, walk step / 5e-3, atmospheric RMS (turbulence or seeing) / 0.1,
-    and of the vibration lines the RMS position / 0.04, velocity / 7e-3 and acceleration / 2e-3 per frame."""
-    fp = frame_parameters(config, frame_rate_hz, NOISE_BLOCK_FRAMES)
-    w = 1.0 / wavelength_m
-    amp = np.asarray(fp.vib_amp_m, dtype=np.float64) * w
-    rate = np.asarray(fp.vib_rad_per_frame, dtype=np.float64)
-    return np.array([
-        fp.static_range_m * w / 0.4, fp.start_range_m * w / 0.2, fp.walk_step_m * w / 5e-3,
-        math.hypot(fp.turb_rms_m, fp.seeing_rms_m) * w / 0.1,
-        math.sqrt(np.sum(amp**2) / 2) / 0.04, math.sqrt(np.sum((amp * rate) ** 2) / 2) / 7e-3,
-        math.sqrt(np.sum((amp * rate**2) ** 2) / 2) / 2e-3,
-    ])
+#: Scale of the piston's spread about its running mean, waves (the presets' open-loop RMS is 0.04-0.23).
+SPREAD_SCALE_WAVES = 0.05
+#: Number of telemetry statistics.
+TELEMETRY_SIZE = 3
 
 
 @dataclass(frozen=True)
@@ -74,22 +66,23 @@ class FeatureConfig:
     Attributes:
         history_frames: Frames of pseudo-open-loop piston.
         action_frames: Past actions.
-        scenario_context: Append the disturbance's statistics.
+        telemetry_frames: Time constant of the telemetry statistics, frames (0: none).
     """
 
     history_frames: int = 16
     action_frames: int = 2
-    scenario_context: bool = True
+    telemetry_frames: int = 200
 
     def __post_init__(self) -> None:
         for name, low in (("history_frames", 1), ("action_frames", 0)):
             value = getattr(self, name)
             require_int(name, value, low, 64, "the policy needs at least the current frame" if low else "")
+        require_int("telemetry_frames", self.telemetry_frames, 0, 10**6, "pass a time constant in frames (0: none)")
 
     @property
     def size(self) -> int:
         """Length of the feature vector."""
-        return self.history_frames + 2 + self.action_frames + (CONTEXT_SIZE if self.scenario_context else 0)
+        return self.history_frames + 2 + self.action_frames + (TELEMETRY_SIZE if self.telemetry_frames else 0)
 
     def to_dict(self) -> dict:
         """Plain values for JSON."""
@@ -97,60 +90,92 @@ class FeatureConfig:
 
 
 class PolicyFeatures:
-    """The feature history of one loop.
+    """The feature histories of ``n`` loops.
 
     Args:
         plant: The plant (calibration and actuator scale).
-        actuator: The replica that follows the actions actually applied (the caller advances it).
         config: The layout.
+        n: Number of loops.
     """
 
-    def __init__(self, plant: PlantModel, actuator: ActuatorReplica, config: FeatureConfig | None = None) -> None:
+    def __init__(self, plant: PlantModel, config: FeatureConfig | None = None, n: int = 1) -> None:
         self.config = config or FeatureConfig()
-        self.plant = plant
-        self.actuator = actuator
+        self.n = n
         self.readout = PhaseReadout(plant)
         self._inv_step = 1.0 / plant.max_step_waves
-        self.set_scenario(plant.scenario)
-        self.reset()
+        h, na = self.config.history_frames, self.config.action_frames
+        self._pistons = np.zeros((n, h))  # newest first
+        self._actions = np.zeros((n, na))
+        self._started = np.zeros(n, dtype=bool)
+        #: ``(n,)`` the calibrated phase of the last frame, waves (NaN before the first).
+        self.phase_waves = np.full(n, math.nan)
+        tau = self.config.telemetry_frames
+        self._alpha = 1.0 / tau if tau else 0.0
+        self._moments = np.zeros((n, 4))  # running means of p, p^2, (dp)^2, (d2p)^2
+        self._weights = np.zeros((n, 4))  # their bias corrections, 1 - (1 - alpha)^frames
+        self._origin = np.zeros(n)  # the episode's first piston
+        self._frames = np.zeros(n, dtype=np.int64)
 
-    def set_scenario(self, config: DisturbanceConfig) -> None:
-        """The disturbance of the coming episodes (for ``scenario_context``)."""
-        p = self.plant
-        self._context = scenario_context(config, p.frame_rate_hz, p.wavelength_m)
+    def reset(self, idx: np.ndarray | None = None) -> None:
+        """Forget the episodes of loops ``idx`` (None: all): their next frame is the first."""
+        sel = slice(None) if idx is None else idx
+        self._actions[sel] = 0.0
+        self._started[sel] = False
+        self.phase_waves[sel] = math.nan
+        self._moments[sel] = 0.0
+        self._weights[sel] = 0.0
+        self._frames[sel] = 0
 
-    def reset(self) -> None:
-        """Forget the episode (the next frame is the first)."""
-        self._pistons: deque[float] = deque(maxlen=self.config.history_frames)
-        self._actions: deque[float] = deque([0.0] * self.config.action_frames, maxlen=max(self.config.action_frames, 1))
-        self.phase_waves = math.nan
-
-    def record_action(self, action: float) -> None:
-        """Remember the action applied after the last observation."""
+    def record_action(self, actions: np.ndarray) -> None:
+        """Remember the actions ``(n,)`` applied after the last observation."""
         if self.config.action_frames:
-            self._actions.appendleft(action)
+            self._actions[:, 1:] = self._actions[:, :-1]
+            self._actions[:, 0] = actions
 
-    def observe(self, readings: np.ndarray) -> np.ndarray:
-        """Features ``(size,)`` float32 after the frame ``readings`` ``(K,)`` was read."""
-        phase = float(self.readout.phase_waves(readings))
+    def observe(self, readings: np.ndarray, mirror_mid_waves: np.ndarray, command_waves: np.ndarray) -> np.ndarray:
+        """Features ``(n, size)`` float32 after the frames ``readings`` ``(n, K)`` were read, with
+        the actuator replica's mirror at mid-frame and its command ``(n,)`` (waves)."""
+        phase = self.readout.phase_waves(readings)
         self.phase_waves = phase
-        a = self.actuator
-        piston = phase + 0.5 * (a.previous_mirror_waves + a.mirror_waves)
-        if not self._pistons:
-            self._pistons.extend([piston] * self.config.history_frames)  # the first frame held
-        else:
-            self._pistons.appendleft(piston)
-        out = np.empty(self.config.size, dtype=np.float64)
-        h = self.config.history_frames
-        history = np.fromiter(self._pistons, dtype=np.float64, count=h)  # newest first
-        out[0] = (history[0] - a.command_waves) * self._inv_step
-        out[1:h] = (history[:-1] - history[1:]) * (1.0 / INCREMENT_SCALE_WAVES)
-        out[h] = math.cos(2 * math.pi * phase)
-        out[h + 1] = math.sin(2 * math.pi * phase)
-        n_act = self.config.action_frames
-        if n_act:
-            out[h + 2:h + 2 + n_act] = np.fromiter(self._actions, dtype=np.float64, count=n_act)
-        if self.config.scenario_context:
-            out[h + 2 + n_act:] = self._context
+        piston = phase + mirror_mid_waves
+        hist = self._pistons
+        fresh = ~self._started
+        hist[:, 1:] = hist[:, :-1]
+        hist[:, 0] = piston
+        if fresh.any():  # an episode's first frame is held over the whole history
+            hist[fresh] = piston[fresh, None]
+            self._started[fresh] = True
+        h, na = self.config.history_frames, self.config.action_frames
+        out = np.empty((self.n, self.config.size))
+        out[:, 0] = (hist[:, 0] - command_waves) * self._inv_step
+        out[:, 1:h] = (hist[:, :-1] - hist[:, 1:]) * (1.0 / INCREMENT_SCALE_WAVES)
+        out[:, h] = np.cos(2 * math.pi * phase)
+        out[:, h + 1] = np.sin(2 * math.pi * phase)
+        out[:, h + 2:h + 2 + na] = self._actions
+        if self._alpha:
+            out[:, h + 2 + na:] = self._telemetry(hist)
         np.clip(out, -FEATURE_LIMIT, FEATURE_LIMIT, out=out)
         return out.astype(np.float32)
+
+    def _telemetry(self, hist: np.ndarray) -> np.ndarray:
+        """``(n, 3)`` the telemetry statistics after this frame (the history ``hist``, newest first,
+        holds the first frame repeated until the episode has more: those differences are not
+        counted). Basic IEEE arithmetic only, so that a loop's numbers do not depend on the batch."""
+        frames = self._frames = self._frames + 1
+        first = frames == 1
+        self._origin[first] = hist[first, 0]
+        p = hist[:, 0] - self._origin  # about the first frame: no cancellation in the spread
+        zero = np.zeros(self.n)
+        d1 = hist[:, 0] - hist[:, 1] if hist.shape[1] > 1 else zero
+        d2 = hist[:, 0] - 2 * hist[:, 1] + hist[:, 2] if hist.shape[1] > 2 else zero
+        a, m, w = self._alpha, self._moments, self._weights
+        for j, (x, start) in enumerate(((p, 1), (p * p, 1), (d1 * d1, 2), (d2 * d2, 3))):
+            live = frames >= start  # a difference counts from the frame that has its predecessors
+            m[live, j] += a * (x[live] - m[live, j])
+            w[live, j] += a * (1.0 - w[live, j])
+        mean = np.divide(m, w, out=np.zeros_like(m), where=w > 0)
+        out = np.empty((self.n, TELEMETRY_SIZE))
+        out[:, 0] = np.sqrt(np.maximum(mean[:, 1] - mean[:, 0] * mean[:, 0], 0.0)) / SPREAD_SCALE_WAVES
+        out[:, 1] = np.sqrt(mean[:, 2]) / INCREMENT_SCALE_WAVES
+        out[:, 2] = np.sqrt(mean[:, 3]) / INCREMENT_SCALE_WAVES
+        return out

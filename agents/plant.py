@@ -131,3 +131,44 @@ class ActuatorReplica:
             mirror = k.lag(mirror, queue[i] if i < len(queue) else hold)
             out.append(mirror)
         return out
+
+
+class ActuatorBatch:
+    """:class:`ActuatorReplica` for ``n`` loops at once, on arrays (waves): the replica of a
+    training batch.
+
+    Args:
+        plant: The plant.
+        n: Number of loops.
+
+    Attributes:
+        command_waves: ``(n,)`` commanded positions after the stroke clip.
+        mirror_waves: ``(n,)`` mirror positions at the end of the last frame.
+        previous_mirror_waves: ``(n,)`` the same a frame earlier.
+    """
+
+    def __init__(self, plant: PlantModel, n: int) -> None:
+        self._k = plant.actuator.constants(plant.frame_rate_hz, unit_m=plant.wavelength_m)
+        self.n = n
+        self.command_waves = np.zeros(n)
+        self.mirror_waves = np.zeros(n)
+        self.previous_mirror_waves = np.zeros(n)
+        self._queue = np.zeros((n, self._k.latency))
+        self._slot = 0
+
+    def reset(self) -> None:
+        """Every actuator at rest at 0, as every episode starts (the loops of a batch start together)."""
+        for a in (self.command_waves, self.mirror_waves, self.previous_mirror_waves, self._queue):
+            a[...] = 0.0
+        self._slot = 0
+
+    def step(self, actions: np.ndarray) -> None:
+        """Advance one frame with ``actions`` ``(n,)`` in [-1, 1]."""
+        self.previous_mirror_waves = self.mirror_waves
+        self.command_waves, self.mirror_waves, self._slot = advance(
+            self._k, self.command_waves, self.mirror_waves, self._queue, self._slot, actions)
+
+    @property
+    def mirror_mid_waves(self) -> np.ndarray:
+        """``(n,)`` the mirror at mid-frame of the last frame (the mean of its two ends)."""
+        return 0.5 * (self.previous_mirror_waves + self.mirror_waves)

@@ -108,37 +108,27 @@ def load_policy(path: str | os.PathLike[str] | None = None) -> TrainedPolicy:
     try:
         metadata = json.loads(side.read_text())
         algo = metadata["algo"]
-        FeatureConfig(**metadata["features"])
         version = metadata.get("features_version", FEATURES_VERSION)
-    except (json.JSONDecodeError, KeyError, TypeError) as exc:
+        if version == FEATURES_VERSION:
+            FeatureConfig(**metadata["features"])
+    except (json.JSONDecodeError, KeyError, TypeError, AttributeError) as exc:
         raise PolicyFileError(f"policy sidecar {side} is unreadable ({exc}); rewrite it with "
                               "`piston train-rl`") from None
     if version != FEATURES_VERSION:
         raise PolicyFileError(f"policy {p} was trained on feature layout {version}, this code computes layout "
                               f"{FEATURES_VERSION}; retrain it with `piston train-rl`")
+    if algo not in ALGORITHMS:
+        raise PolicyFileError(f"policy sidecar {side} names algorithm {algo!r}; allowed {list(ALGORITHMS)}")
     model = algorithm_class(algo).load(p, device="cpu")
     return TrainedPolicy(model, metadata, p)
 
 
-def numpy_actor(model: Any) -> Any:
-    """The deterministic action of a PPO ``MlpPolicy`` as a numpy function of one observation,
-    or None for any other policy (they go through ``model.predict``).
-
-    SB3's ``predict`` costs a few hundred microseconds per call in tensor conversions; the network
-    itself is two small matrix products. The function computes ``action_net(policy_net(obs))``
-    in float64 from the same weights (SB3 then clips to the action space, as the controller does).
-    """
+def _numpy_layers(modules: Any) -> list[tuple[str, np.ndarray | None, np.ndarray | None]] | None:
+    """The Linear/Tanh/ReLU stack ``modules`` as float64 numpy layers (None for anything else)."""
     import torch
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.torch_layers import FlattenExtractor
 
-    if not isinstance(model, PPO):
-        return None
-    policy = model.policy
-    if not isinstance(policy.pi_features_extractor, FlattenExtractor) or getattr(policy, "squash_output", False):
-        return None
-    layers = []
-    for module in policy.mlp_extractor.policy_net:
+    layers: list[tuple[str, np.ndarray | None, np.ndarray | None]] = []
+    for module in modules:
         if isinstance(module, torch.nn.Linear):
             layers.append(("linear", module.weight.detach().double().numpy(), module.bias.detach().double().numpy()))
         elif isinstance(module, torch.nn.Tanh):
@@ -147,8 +137,40 @@ def numpy_actor(model: Any) -> Any:
             layers.append(("relu", None, None))
         else:
             return None
-    head = policy.action_net
-    layers.append(("linear", head.weight.detach().double().numpy(), head.bias.detach().double().numpy()))
+    return layers
+
+
+def numpy_actor(model: Any) -> Any:
+    """The deterministic action of a PPO or SAC ``MlpPolicy`` as a numpy function of one
+    observation, or None for any other policy (they go through ``model.predict``).
+
+    SB3's ``predict`` costs a few hundred microseconds per call in tensor conversions; the network
+    itself is two small matrix products. The function computes, in float64 from the same weights,
+    PPO's ``action_net(policy_net(obs))`` (SB3 then clips to the action space, as the controller
+    does) or SAC's ``tanh(mu(latent_pi(obs)))`` (its actions squashed into the action space's
+    ``[-1, 1]``).
+    """
+    from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.torch_layers import FlattenExtractor
+
+    if isinstance(model, PPO):
+        policy = model.policy
+        if not isinstance(policy.pi_features_extractor, FlattenExtractor) or getattr(policy, "squash_output", False):
+            return None
+        layers = _numpy_layers([*policy.mlp_extractor.policy_net, policy.action_net])
+        squash = False
+    elif isinstance(model, SAC):
+        actor = model.actor
+        low, high = model.action_space.low, model.action_space.high
+        if (not isinstance(actor.features_extractor, FlattenExtractor) or getattr(actor, "use_sde", False)
+                or not (np.all(low == -1.0) and np.all(high == 1.0))):
+            return None
+        layers = _numpy_layers([*actor.latent_pi, actor.mu])
+        squash = True
+    else:
+        return None
+    if layers is None:
+        return None
 
     def act(obs: np.ndarray) -> np.ndarray:
         x = np.asarray(obs, dtype=np.float64)
@@ -159,14 +181,14 @@ def numpy_actor(model: Any) -> Any:
                 x = np.tanh(x)
             else:
                 x = np.maximum(x, 0.0)
-        return x
+        return np.tanh(x) if squash else x
 
     return act
 
 
 class PolicyController(Controller):
     """An SB3 model acting on :class:`~agents.features.PolicyFeatures` of the observations (a PPO
-    ``MlpPolicy`` through :func:`numpy_actor`, others through ``model.predict``).
+    or SAC ``MlpPolicy`` through :func:`numpy_actor`, others through ``model.predict``).
 
     Args:
         env: The environment.
@@ -185,7 +207,7 @@ class PolicyController(Controller):
         super().__init__(env, calibration)
 
     def _setup(self) -> None:
-        self.features = PolicyFeatures(self.plant, self.actuator, self.feature_config)
+        self.features = PolicyFeatures(self.plant, self.feature_config)
         self._actor = numpy_actor(self.model)
         expected = self.model.observation_space.shape
         if expected != (self.feature_config.size,):
@@ -200,15 +222,17 @@ class PolicyController(Controller):
             self.features.reset()
 
     def _act(self, readings: np.ndarray) -> float:
-        obs = self.features.observe(readings)
-        self.estimate_waves = self.features.phase_waves
+        a = self.actuator
+        obs = self.features.observe(readings[None], np.array([0.5 * (a.previous_mirror_waves + a.mirror_waves)]),
+                                    np.array([a.command_waves]))[0]
+        self.estimate_waves = float(self.features.phase_waves[0])
         if self._actor is not None:
             action = self._actor(obs)
         else:
             action, _ = self.model.predict(obs, deterministic=True)
-        a = float(np.clip(np.asarray(action).reshape(-1)[0], -1.0, 1.0))
-        self.features.record_action(float(np.float32(a)))
-        return a
+        action = float(np.clip(np.asarray(action).reshape(-1)[0], -1.0, 1.0))
+        self.features.record_action(np.array([np.float32(action)]))
+        return action
 
     def __repr__(self) -> str:
         return f"PolicyController({type(self.model).__name__}, {self.feature_config})"

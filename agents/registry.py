@@ -55,26 +55,41 @@ def _classical(cls: type) -> Entry:
     return Entry(cls.name, prepare)
 
 
-def _trained_policy(policy: str | os.PathLike[str] | None, **kwargs: Any) -> Factory:
-    from .policy import load_policy
+def _trained(algo: str) -> Entry:
+    """The entry of policies trained with ``algo``: ``policy=`` names the file (``ppo``: the
+    shipped policy by default); a file trained with another algorithm is refused, so a table
+    never shows a policy under another algorithm's name."""
 
-    calibration = kwargs.pop("calibration", None)
-    if kwargs:
-        raise ValueError(f"a trained policy's arguments must be calibration= only, got {sorted(kwargs)}; remove the "
-                         "others")
-    trained = load_policy(policy)
-    return lambda env: trained.controller(env, calibration)
+    def prepare(policy: str | os.PathLike[str] | None, **kwargs: Any) -> Factory:
+        from .policy import load_policy, policy_path, shipped_policy_path
+
+        calibration = kwargs.pop("calibration", None)
+        if kwargs:
+            raise ValueError(f"a trained policy's arguments must be calibration= only, got {sorted(kwargs)}; remove "
+                             "the others")
+        if policy is None and load_policy().algo != algo:
+            raise ValueError(f"controller {algo!r} needs policy= (--policy FILE): the shipped policy "
+                             f"{shipped_policy_path()} is not a {algo} policy")
+        trained = load_policy(policy)
+        if trained.algo != algo:
+            raise ValueError(f"policy {policy_path(policy)} was trained with {trained.algo}, not {algo}; name it as "
+                             f"controller {trained.algo!r}")
+        return lambda env: trained.controller(env, calibration)
+
+    return Entry(algo, prepare, learned=True)
 
 
 for _cls in (BangBang, Integrator, KalmanController, EKFController, UKFController, EKFOracle, UKFOracle):
     register(_classical(_cls))
-register(Entry("ppo", _trained_policy, learned=True))  # the shipped policy by default
+register(_trained("ppo"))  # the shipped policy by default
 
 #: The built-in controllers, in the order comparisons list them (:func:`controller_names` adds any
 #: registered since).
 CONTROLLER_NAMES: tuple[str, ...] = tuple(_REGISTRY)
 #: The built-in classical (non-learned) controllers.
 CLASSICAL_NAMES: tuple[str, ...] = tuple(n for n, e in _REGISTRY.items() if not e.learned)
+# SAC policies: registered, but not among the defaults (no SAC policy is shipped: it needs policy=).
+register(_trained("sac"))
 
 
 def controller_names() -> tuple[str, ...]:
@@ -98,7 +113,8 @@ def builder(name: str, policy: str | os.PathLike[str] | None = None, **kwargs: A
             filter on the bin centre), ``ekf`` / ``ukf`` (non-linear filters on the calibrated
             readings, their disturbance model identified from telemetry), ``ekf-oracle`` /
             ``ukf-oracle`` (the same on the simulator's disturbance settings: an upper bound),
-            ``ppo`` (a trained policy, by default the shipped one).
+            ``ppo`` / ``sac`` (a policy trained with that algorithm: ``policy=``, by default
+            the shipped PPO policy).
         policy: For a learned controller: a policy file or run directory (default: the shipped policy).
         **kwargs: Arguments of the controller's class (e.g. ``ki=0.4`` for the integrator);
             every controller takes ``calibration=``, a response measured on the telescope

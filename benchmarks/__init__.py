@@ -22,7 +22,7 @@ import torch
 from .timing import Record
 
 #: The sections, in the order they run.
-SECTIONS: tuple[str, ...] = ("env", "optics", "training", "controllers")
+SECTIONS: tuple[str, ...] = ("env", "optics", "training", "controllers", "rl")
 
 
 @dataclass(frozen=True)
@@ -38,15 +38,18 @@ class Plan:
     env_repeats: int
     controller_steps: int
     controller_repeats: int
+    rl_timesteps: int
+    rl_repeats: int
 
 
 #: The full run (its duration is in the report's ``duration_s``; docs/PERFORMANCE.md for the last one).
 FULL = Plan(optics_grids=(200, 400, 800), optics_repeats=5, training_grids=(200, 400, 800), training_batch=64,
             training_repeats=3, env_counts=(1, 64, 1024, 8192), env_repeats=7, controller_steps=1000,
-            controller_repeats=3)
+            controller_repeats=3, rl_timesteps=20_480, rl_repeats=3)
 #: ``--quick``: the same figures at the smallest sizes.
 QUICK = Plan(optics_grids=(200,), optics_repeats=3, training_grids=(200,), training_batch=64, training_repeats=2,
-             env_counts=(1, 64, 1024), env_repeats=3, controller_steps=300, controller_repeats=1)
+             env_counts=(1, 64, 1024), env_repeats=3, controller_steps=300, controller_repeats=1, rl_timesteps=4096,
+             rl_repeats=1)
 
 
 def run(sections: Sequence[str] = SECTIONS, quick: bool = False, sensor: Path | None = None,
@@ -64,7 +67,7 @@ def run(sections: Sequence[str] = SECTIONS, quick: bool = False, sensor: Path | 
     """
     from odnn.training import pick_device
 
-    from . import controllers, env, optics, training
+    from . import controllers, env, optics, rl, training
     from .report import machine
 
     unknown = [s for s in sections if s not in SECTIONS]
@@ -86,8 +89,10 @@ def run(sections: Sequence[str] = SECTIONS, quick: bool = False, sensor: Path | 
             records += optics.run(plan.optics_grids, plan.optics_repeats, device, log)
         elif section == "training":
             records += training.run(plan.training_grids, plan.training_batch, plan.training_repeats, device, log)
-        else:
+        elif section == "controllers":
             records += controllers.run(sensor, plan.controller_steps, plan.controller_repeats, log)
+        else:
+            records += rl.run(sensor, plan.rl_timesteps, plan.rl_repeats, log)
     return {
         "format": "piston-bench/1",
         "command": command,

@@ -105,7 +105,7 @@ def markdown(report: dict[str, Any]) -> str:
     """``docs/PERFORMANCE.md`` from a report."""
     m = report["machine"]
     recs = report["records"]
-    by = {s: [r for r in recs if r["section"] == s] for s in ("env", "optics", "training", "controllers")}
+    by = {s: [r for r in recs if r["section"] == s] for s in ("env", "optics", "training", "controllers", "rl")}
     versions = ", ".join(f"{k} {v}" for k, v in m["versions"].items())
     out = [
         "# Performance",
@@ -181,6 +181,17 @@ def markdown(report: dict[str, Any]) -> str:
         for r in by["controllers"]:
             out.append(f"| {r['name'].removesuffix(' predict')} | {_value(r)} | {_f(r['baseline_value'])} | "
                        f"{_ratio(r)} |")
+    if by["rl"]:
+        out += ["", "## RL training: SB3 PPO on the batched kernel against DummyVecEnv", "",
+                "The same PPO (`piston train-rl`'s settings: 256 steps per rollout and env, minibatch 512, 10 "
+                "epochs, (64, 64) networks, torch on one thread) on the raw observations of `mixed`: through "
+                "`phasing_env.sb3.make_vec_env` and through SB3's `DummyVecEnv` over single `Piston-v0`.", "",
+                "| figure | envs | steps | value | unit | baseline | baseline value | ratio | ratio means |",
+                "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+        for r in by["rl"]:
+            out.append(f"| {r['name']} | {r['params']['envs']} | {r['params']['timesteps']} | {_value(r)} | "
+                       f"{r['unit']} | {r['baseline']} | {_f(r['baseline_value'])} | {_ratio(r)} | "
+                       f"{r['ratio_meaning']} |")
     out += _scaling(by)
     return "\n".join(out) + "\n"
 

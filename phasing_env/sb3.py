@@ -30,7 +30,7 @@ indices (a subset raises ``ValueError``).
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
 import numpy as np
@@ -52,6 +52,9 @@ class PistonSB3VecEnv(VecEnv):
 
     Attributes:
         venv: The vector environment.
+        episode_options: None, or a function called before every reset (the first, and each one
+            that starts the next episodes) that returns reset options for all the environments
+            (e.g. a scenario drawn per batch of episodes); options from ``set_options`` go on top.
         last_info: The vector env's batched ``info`` of the last step or reset (arrays over the
             environments; a wrapper that needs a column reads it here instead of the dicts).
     """
@@ -68,6 +71,7 @@ class PistonSB3VecEnv(VecEnv):
         self.venv = venv
         super().__init__(venv.num_envs, venv.single_observation_space, venv.single_action_space)
         self._actions: np.ndarray | None = None
+        self.episode_options: Callable[[], dict[str, Any]] | None = None
         self.last_info: dict[str, Any] = {}
 
     # -------------------------------------------------------------- stepping
@@ -83,12 +87,11 @@ class PistonSB3VecEnv(VecEnv):
     def _merged_options(self) -> dict[str, Any] | None:
         """The one options dict of the vector env's reset (SB3 keeps one per environment)."""
         opts = [o or {} for o in self._options]
-        if all(not o for o in opts):
-            return None
         if any(o != opts[0] for o in opts[1:]):
             raise ValueError("set_options must give every environment the same options, got different ones: the "
                              "environments share one kernel and reset together; pass one dict")
-        return dict(opts[0])
+        merged = {**(self.episode_options() if self.episode_options is not None else {}), **opts[0]}
+        return merged or None
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = np.asarray(actions).reshape(self.num_envs, -1)

@@ -44,15 +44,17 @@ def test_per_sample_and_torchoptics_compute_the_paper_network_like_the_float64_r
 
 def test_bench_writes_json_and_markdown_and_regenerates_the_markdown(tmp_path: Path) -> None:
     js, md, md2 = tmp_path / "bench.json", tmp_path / "PERFORMANCE.md", tmp_path / "again.md"
-    assert main(["bench", "--quick", "--sections", "controllers", "--json", str(js), "--markdown", str(md)]) == 0
+    assert main(["bench", "--quick", "--sections", "controllers,rl", "--json", str(js), "--markdown", str(md)]) == 0
     report = read_json(js)
-    assert report["sections"] == ["controllers"] and report["quick"]
-    assert [r["name"] for r in report["records"]] == [f"{n} predict" for n in CONTROLLER_NAMES]
-    for r in report["records"]:
+    assert report["sections"] == ["controllers", "rl"] and report["quick"]
+    names = [r["name"] for r in report["records"]]
+    assert names == [f"{n} predict" for n in CONTROLLER_NAMES] + ["SB3 PPO training, phasing_env.sb3 adapter"]
+    assert report["records"][-1]["ratio"] > 0 and report["records"][-1]["params"] == {"envs": 8, "timesteps": 4096}
+    for r in report["records"][:-1]:
         assert r["value"] > 0 and r["spread"][0] <= r["value"] <= r["spread"][1]
         assert r["ratio"] > 0 and r["baseline"] == "Piston-v0 step"
     text = md.read_text()
-    assert "## Controllers" in text and report["machine"]["cpu"] in text
+    assert "## Controllers" in text and "## RL training" in text and report["machine"]["cpu"] in text
     assert all(f"| {n} |" in text for n in CONTROLLER_NAMES)
     assert main(["bench", "--from-json", str(js), "--markdown", str(md2)]) == 0
     assert md2.read_text() == text
@@ -85,7 +87,10 @@ def test_markdown_tables_scale_with_grid_and_env_count() -> None:
     records += [_record("env", "PistonVectorEnv step", 0.1 * n, envs=n) for n in (1, 64)]
     # The square-pixel step has a table of its own and stays out of the linearity theorem's rows.
     records.append(_record("training", "training step, square pixels (m = 2)", 7.0, grid=400, batch=64, subpixels=2))
+    records.append(_record("rl", "SB3 PPO training, phasing_env.sb3 adapter", 3.0, envs=8, timesteps=4096))
     text = markdown(_report([r.to_json() for r in records]))
+    assert "| SB3 PPO training, phasing_env.sb3 adapter | 8 | 4096 | 3 [2.7..3.3] | u | b | 1.5 | 2 [1.8..2.2] | m |" \
+        in text
     assert "| odnn, batch 1, forward (ms/pass) | 2000 | 4000 |" in text
     assert "| training ratio | 2 | 2 |" in text
     assert "| training, linearity theorem (samples/s) | 0.5 | 0.25 |" in text

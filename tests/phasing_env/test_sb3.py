@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
+import phasing_env
 from phasing_env.sb3 import PistonSB3VecEnv, make_vec_env
 
 from . import SENSOR
@@ -59,6 +60,22 @@ def test_options_and_shared_attributes() -> None:
         venv.set_attr("max_episode_steps", 5, indices=[0])
     venv.set_attr("max_episode_steps", 5)
     assert venv.venv.max_episode_steps == 5
+
+
+def test_episode_options_start_every_batch_of_episodes() -> None:
+    """``episode_options`` is asked at the first reset and at each end of the episodes; options
+    from ``set_options`` go on top."""
+    venv = make_vec_env(2, max_episode_steps=3, scenario="static", sensor=SENSOR)
+    drawn = iter(["drift", "vibration", "turbulence"])
+    venv.episode_options = lambda: {"scenario": next(drawn)}
+    venv.reset()
+    assert venv.venv.kernel.episode_scenario(0) == phasing_env.PRESETS["drift"]
+    for _ in range(3):
+        venv.step(np.zeros((2, 1), dtype=np.float32))
+    assert venv.venv.kernel.episode_scenario(1) == phasing_env.PRESETS["vibration"]
+    venv.set_options({"scenario": "mixed"})
+    venv.reset()
+    assert venv.venv.kernel.episode_scenario(0) == phasing_env.PRESETS["mixed"]
 
 
 def test_termination_and_a_foreign_env_are_refused() -> None:
