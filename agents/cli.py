@@ -122,7 +122,8 @@ def add_compare_command(sub: argparse._SubParsersAction) -> None:
                    help=f"comma-separated names of {','.join(controller_names())} (default: "
                         f"{','.join(CONTROLLER_NAMES)}; sac needs --policy)")
     p.add_argument("--scenarios", type=_csv, default=list(PRESETS),
-                   help=f"comma-separated presets (default: all: {','.join(PRESETS)})")
+                   help=f"comma-separated presets, or randomised (the domain-randomised episodes of train-rl) "
+                        f"(default: all presets: {','.join(PRESETS)})")
     p.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="episodes per controller and scenario")
     p.add_argument("--seed", type=int, default=0, help="seed of the first episode (episodes use seed, seed+1, ...)")
     p.add_argument("--flux", type=float, default=None, help="photons per frame entering the network (default 1e5)")

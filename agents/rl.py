@@ -11,7 +11,7 @@ The algorithm box of a run (:func:`train_rl`):
    reward is flat near zero: ``1 - (pi r)^2`` differs by 1e-3 between a residual of 0.01 and 0
    waves, too little for a policy gradient to find the last factor of ten.
 2. Domain randomisation: by default every episode draws its disturbance from
-   :data:`RANDOMISED` (static offset, drift, two vibration lines anywhere in 5-200 Hz, atmospheric
+   :data:`phasing_env.RANDOMISED` (static offset, drift, two vibration lines anywhere in 5-200 Hz, atmospheric
    piston of any strength and time scale, each part's size from zero up) and its photon flux
    log-uniformly in ``photon_flux_range`` (1e3-1e7 photons per frame), so one policy meets every
    preset without being told which it faces. ``scenarios`` may instead list presets (one drawn
@@ -57,7 +57,7 @@ from odnn.checks import require_in_range, require_int, require_positive
 from odnn.io import atomic_path, atomic_write_text
 from phasing_env import PRESETS, DisturbanceConfig
 from phasing_env.config import photon_flux_range_value
-from phasing_env.disturbances import PAPER_WAVELENGTH_M, PRESET_FRAME_RATE_HZ
+from phasing_env.disturbances import RANDOMISED_NAME
 from phasing_env.sb3 import PistonSB3VecEnv, make_vec_env
 
 from .evaluation import evaluate
@@ -73,44 +73,14 @@ FINAL_EVAL_SEED = 20_000
 REWARD_SCALE_WAVES = 2e-3
 #: Most environments one training run steps together.
 MAX_TRAIN_ENVS = 8192
-#: Name of the domain-randomised training distribution in ``scenarios``.
-RANDOMISED_NAME = "randomised"
-
-
-def _waves(x: float) -> float:
-    return x * PAPER_WAVELENGTH_M
-
-
-#: The training distribution: every part of the presets at once, each size drawn per episode from
-#: zero to about the largest preset's, the vibration lines scaled to anywhere in 5-200 Hz
-#: (20 and 60 Hz nominal, x 0.25-3.3), the atmospheric piston's 1/e time from 4 ms (the seeing
-#: preset's) to 0.1 s. The seeing preset itself (a von Karman layer) is not trained on: its
-#: statistics at 1 kHz are covered by the generic turbulence's range.
-RANDOMISED = DisturbanceConfig(
-    static_offset_range_m=_waves(0.4), drift_start_range_m=_waves(0.2),
-    drift_rate_m_per_sqrt_s=_waves(0.005) * math.sqrt(PRESET_FRAME_RATE_HZ),
-    vibration_amplitudes_m=(_waves(0.05), _waves(0.02)), vibration_frequencies_hz=(20.0, 60.0),
-    turbulence_rms_m=_waves(0.1), turbulence_coherence_time_s=0.05,
-    ranges={
-        "static_offset_range_m": (0.0, _waves(0.4)),
-        "drift_start_range_m": (0.0, _waves(0.2)),
-        "drift_rate_m_per_sqrt_s": (0.0, _waves(0.006) * math.sqrt(PRESET_FRAME_RATE_HZ)),
-        "vibration_amplitude_scale": (0.0, 1.5),
-        "vibration_frequency_scale": (0.25, 3.3),
-        "turbulence_rms_m": (0.0, _waves(0.1)),
-        "turbulence_coherence_time_s": (0.004, 0.1),
-    },
-)
 
 
 def training_scenario(name: str) -> DisturbanceConfig:
-    """A preset, or :data:`RANDOMISED` for ``"randomised"``."""
-    if name == RANDOMISED_NAME:
-        return RANDOMISED
-    if name not in PRESETS:
+    """A preset, or :data:`phasing_env.RANDOMISED` for ``"randomised"``."""
+    if name != RANDOMISED_NAME and name not in PRESETS:
         raise ValueError(f"scenario {name!r} is neither a preset nor {RANDOMISED_NAME!r}: allowed "
                          f"{[RANDOMISED_NAME, *PRESETS]}")
-    return PRESETS[name]
+    return phasing_env.resolve_scenario(name)
 
 
 def shaped_reward(residual_waves: float | np.ndarray, scale_waves: float = REWARD_SCALE_WAVES) -> float | np.ndarray:
@@ -198,7 +168,7 @@ class TrainRLConfig:
         timesteps: Environment steps of training (all environments together).
         n_envs: Environments stepped together (one batched kernel).
         seed: Seed of the run (environments, network initialisation, exploration).
-        scenarios: Disturbances of the training episodes: ``("randomised",)`` (:data:`RANDOMISED`)
+        scenarios: Disturbances of the training episodes: ``("randomised",)`` (:data:`phasing_env.RANDOMISED`)
             or preset names (one drawn per batch of episodes).
         photon_flux: Photons per frame of every training episode (None: drawn from
             ``photon_flux_range``).

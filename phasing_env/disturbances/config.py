@@ -346,14 +346,42 @@ PRESETS: MappingProxyType[str, DisturbanceConfig] = MappingProxyType({
 })
 
 
+#: Name of :data:`RANDOMISED` as a scenario.
+RANDOMISED_NAME = "randomised"
+
+#: Domain randomisation over the presets: every part of them at once, each size drawn per episode
+#: from zero to about the largest preset's, the two vibration lines scaled to anywhere in 5-200 Hz
+#: (20 and 60 Hz nominal, x 0.25-3.3), the atmospheric piston's 1/e time from 4 ms (the seeing
+#: preset's) to 0.1 s (the seeing's von Karman layer itself is not drawn: at 1 kHz its statistics are
+#: within the generic turbulence's range). ``scenario="randomised"``; what ``piston train-rl``
+#: trains on by default and held-out seeds of it test on. Not a preset: its nominal fields (what an
+#: oracle controller would read) describe no episode.
+RANDOMISED = DisturbanceConfig(
+    static_offset_range_m=_waves(0.4), drift_start_range_m=_waves(0.2), drift_rate_m_per_sqrt_s=_drift_rate(0.005),
+    vibration_amplitudes_m=(_waves(0.05), _waves(0.02)), vibration_frequencies_hz=(20.0, 60.0),
+    turbulence_rms_m=_waves(0.1), turbulence_coherence_time_s=0.05,
+    ranges={
+        "static_offset_range_m": (0.0, _waves(0.4)),
+        "drift_start_range_m": (0.0, _waves(0.2)),
+        "drift_rate_m_per_sqrt_s": (0.0, _drift_rate(0.006)),
+        "vibration_amplitude_scale": (0.0, 1.5),
+        "vibration_frequency_scale": (0.25, 3.3),
+        "turbulence_rms_m": (0.0, _waves(0.1)),
+        "turbulence_coherence_time_s": (0.004, 0.1),
+    },
+)
+
+
 def resolve_scenario(scenario: str | DisturbanceConfig) -> DisturbanceConfig:
-    """A preset by name, or the given config."""
+    """A preset by name, :data:`RANDOMISED` for ``"randomised"``, or the given config."""
     if isinstance(scenario, DisturbanceConfig):
         return scenario
     if isinstance(scenario, str):
+        if scenario == RANDOMISED_NAME:
+            return RANDOMISED
         if scenario not in PRESETS:
             raise ValueError(
-                f"scenario = {scenario!r} is not a preset: allowed {sorted(PRESETS)} or a "
+                f"scenario = {scenario!r} is not a preset: allowed {sorted(PRESETS)}, {RANDOMISED_NAME!r} or a "
                 "DisturbanceConfig; check the spelling or build a DisturbanceConfig"
             )
         return PRESETS[scenario]

@@ -19,7 +19,8 @@ import agents
 import phasing_env
 from agents.features import FEATURES_VERSION, FeatureConfig
 from agents.policy import PolicyController, PolicyFileError, load_policy, shipped_policy_path
-from agents.rl import RANDOMISED, FeatureVecEnv, TrainRLConfig, make_training_env, shaped_reward, train_rl
+from agents.rl import FeatureVecEnv, TrainRLConfig, make_training_env, shaped_reward, train_rl
+from phasing_env import RANDOMISED
 from phasing_env.sb3 import make_vec_env
 
 SENSOR = os.environ.get("PISTON_TEST_SENSOR") or None  # None: the shipped sensor (CI)
