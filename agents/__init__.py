@@ -12,7 +12,8 @@ and ``reset()``), so one evaluation loop runs them all and any SB3 model drops i
   :func:`identify`, :mod:`agents.identification`); :class:`EKFOracle` (``ekf-oracle``) and
   :class:`UKFOracle` (``ukf-oracle``), the same filters on the simulator's disturbance settings:
   an upper bound, not a telescope's controller;
-* :class:`PolicyController` (``ppo``): a policy trained by ``piston train-rl`` (:mod:`agents.rl`);
+* :class:`PolicyController` (``ppo``, ``sac``): a policy trained by ``piston train-rl``
+  (:mod:`agents.rl`) that sees only the readings and its own actions (:mod:`agents.features`);
   :func:`load_policy` loads the shipped one.
 
 :func:`make` builds a controller by name from the registry (:mod:`agents.registry`, where

@@ -246,6 +246,16 @@ def test_shipped_policy_beats_bang_bang_on_every_preset() -> None:
         assert rl["residual_rms_waves"] < bb["residual_rms_waves"], scenario
 
 
+def test_shipped_policy_beats_the_integrator_on_held_out_randomised_episodes() -> None:
+    """Episodes of the training distribution on seeds that training and its evaluations never used
+    (its generators start at 0..n_envs-1, its evaluations at 10000 and 20000)."""
+    env = gym.make(phasing_env.ENV_ID, scenario="randomised", sensor=SENSOR)
+    rl = agents.evaluate(load_policy().controller(env), env, episodes=4, seed=50_000)
+    integrator = agents.evaluate(agents.make("integrator", env), env, episodes=4, seed=50_000)
+    assert rl["loss_of_lock_events"] == 0
+    assert rl["residual_rms_waves"] < integrator["residual_rms_waves"]
+
+
 def test_numpy_actor_equals_sb3_predict() -> None:
     from agents.policy import numpy_actor
 
