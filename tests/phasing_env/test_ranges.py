@@ -82,7 +82,7 @@ def test_each_episode_draws_its_photon_flux_log_uniformly() -> None:
     venv = PistonVectorEnv(num_envs=400, max_episode_steps=5, scenario="static", sensor=SENSOR,
                            photon_flux_range=(1e3, 1e7))
     assert venv.photon_flux == pytest.approx(1e5) and venv.config.photon_flux_range == (1e3, 1e7)
-    obs, _ = venv.reset(seed=0)
+    venv.reset(seed=0)
     flux = venv.kernel.photon_flux.copy()
     assert flux.min() >= 1e3 and flux.max() <= 1e7
     decades = np.log10(flux) - 3
