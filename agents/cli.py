@@ -218,7 +218,7 @@ def run_compare(args: argparse.Namespace) -> None:
 
 #: ``piston train-rl`` flags that set a field of :class:`agents.rl.TrainRLConfig`: flag, field, type, help.
 _TRAIN_FLAGS: tuple[tuple[str, str, Any, str], ...] = (
-    ("--algo", "algo", str, "ppo or sac"),
+    ("--algo", "algo", str, "the algorithm"),
     ("--timesteps", "timesteps", int, "environment steps of training (all environments together)"),
     ("--n-envs", "n_envs", int, "environments stepped together in one batched kernel"),
     ("--seed", "seed", int, "seed of the run"),
@@ -229,7 +229,7 @@ _TRAIN_FLAGS: tuple[tuple[str, str, Any, str], ...] = (
     ("--history-frames", "history_frames", int, "frames of readout history in the features"),
     ("--action-frames", "action_frames", int, "past actions in the features"),
     ("--telemetry-frames", "telemetry_frames", int, "time constant of the features' telemetry statistics (0: none)"),
-    ("--reward", "reward", str, "log (shaped) or strehl"),
+    ("--reward", "reward", str, "log (shaped) or strehl (the environment's)"),
     ("--normalize-reward", "normalize_reward", lambda t: _boolean("--normalize-reward", t),
      "scale the reward by the running spread of the return: true or false"),
     ("--lr", "learning_rate", float, "learning rate (PPO: decays linearly)"),
@@ -252,6 +252,7 @@ _TRAIN_FLAGS: tuple[tuple[str, str, Any, str], ...] = (
 
 def add_train_rl_command(sub: argparse._SubParsersAction) -> None:
     """Register ``piston train-rl``."""
+    from .policy import ALGORITHMS
     from .rl import TrainRLConfig
 
     d = TrainRLConfig()
@@ -261,10 +262,12 @@ def add_train_rl_command(sub: argparse._SubParsersAction) -> None:
                     "and light by default) with periodic evaluation and checkpoints; writes policy.zip and "
                     "policy.json (config and evaluation), and a sidecar beside every checkpoint, atomically into "
                     "--out. Settings come from the defaults, then --config FILE, then the flags.")
+    choices = {"algo": ALGORITHMS, "reward": ("log", "strehl")}
     for flag, name, kind, text in _TRAIN_FLAGS:
         default = getattr(d, name)
         shown = ",".join(map(str, default)) if isinstance(default, tuple) else default
-        p.add_argument(flag, dest=name, type=kind, default=argparse.SUPPRESS, help=f"{text} (default: {shown})")
+        p.add_argument(flag, dest=name, type=kind, default=argparse.SUPPRESS, choices=choices.get(name),
+                       help=f"{text} (default: {shown})")
     p.add_argument("--flux-range", dest="photon_flux_range", type=float, nargs=2, metavar=("LOW", "HIGH"),
                    default=argparse.SUPPRESS, help="photons per frame, each training episode's drawn log-uniformly "
                                                    f"(default: {d.photon_flux_range[0]:g} {d.photon_flux_range[1]:g})")
@@ -304,7 +307,7 @@ def _settings_file(path: Path) -> dict:
 
 def run_train_rl(args: argparse.Namespace) -> None:
     """``piston train-rl``."""
-    from .rl import TrainRLConfig, check_tensorboard, make_training_env, train_rl
+    from .rl import TrainRLConfig, check_resume, check_tensorboard, make_training_env, train_rl
 
     flags = {name: getattr(args, name) for _, name, _, _ in _TRAIN_FLAGS if hasattr(args, name)}
     if hasattr(args, "photon_flux_range"):
@@ -344,6 +347,8 @@ def run_train_rl(args: argparse.Namespace) -> None:
     else:
         base = _settings_file(args.config) if args.config is not None else {}
     config = TrainRLConfig.from_dict({**base, **flags})
+    if args.resume:
+        check_resume(args.out, config)  # before the sensor loads
     # A bad flux or sensor file fails here, before the run directory is created (the sensor stays cached).
     make_training_env(dataclasses.replace(config, n_envs=1)).close()
     result = train_rl(config, args.out, command=_command_line(args), progress=not args.no_progress,

@@ -242,14 +242,14 @@ class TrainRLConfig:
         require_int("n_envs", self.n_envs, 1, MAX_TRAIN_ENVS)
         for name in ("eval_every", "checkpoint_every", "eval_episodes", "ppo_n_steps", "ppo_batch_size",
                      "ppo_epochs", "sac_buffer_size", "sac_batch_size", "sac_learning_starts"):
-            require_int(name, getattr(self, name), 0 if name in ("eval_every", "checkpoint_every",
-                                                                "sac_learning_starts") else 1)
+            low = 0 if name in ("eval_every", "checkpoint_every", "eval_episodes", "sac_learning_starts") else 1
+            require_int(name, getattr(self, name), low)
         require_int("sac_gradient_steps", self.sac_gradient_steps, -1)
         for name in ("scenarios", "eval_scenarios", "net_arch"):
             put(self, name, tuple(getattr(self, name)))
-        if not self.scenarios or not self.eval_scenarios:
-            raise ValueError("scenarios and eval_scenarios must name at least one scenario, e.g. ('randomised',) "
-                             "and ('drift',)")
+        for name, example in (("scenarios", "('randomised',)"), ("eval_scenarios", "('drift',)")):
+            if not getattr(self, name):
+                raise ValueError(f"{name} is empty: name at least one scenario, e.g. {example}")
         for s in self.scenarios:
             training_scenario(s)
         for s in self.eval_scenarios:
@@ -409,6 +409,32 @@ def latest_checkpoint(out: Path) -> tuple[int, Path] | None:
     return max(found) if found else None
 
 
+def check_resume(out: Path, config: TrainRLConfig) -> tuple[dict, tuple[int, Path]]:
+    """The recorded run and the newest checkpoint that ``--resume`` continues in ``out``.
+
+    Raises:
+        ValueError: No run there, settings other than ``timesteps`` that differ from the recorded
+            ones, no checkpoint, or a run already at ``timesteps``.
+    """
+    run_file = Path(out) / "run.json"
+    if not run_file.is_file():
+        raise ValueError(f"--resume: {run_file} does not exist; --out must be the directory of an earlier train-rl "
+                         "run")
+    recorded = json.loads(run_file.read_text())
+    old = {**recorded["config"], "timesteps": config.timesteps}
+    if TrainRLConfig.from_dict(old) != config:
+        diff = sorted(k for k, v in config.to_dict().items() if old.get(k) != v)
+        raise ValueError(f"--resume continues the run in {out} with its own settings; these differ: {diff}. "
+                         "Drop them (only --timesteps may change) or start a new --out")
+    found = latest_checkpoint(Path(out))
+    if found is None:
+        raise ValueError(f"--resume: {out} holds no checkpoint with a sidecar; start the run without --resume")
+    if found[0] >= config.timesteps:
+        raise ValueError(f"--resume: the run in {out} is at step {found[0]} already, not below --timesteps "
+                         f"{config.timesteps}; pass a larger --timesteps to train on")
+    return recorded, found
+
+
 def train_rl(config: TrainRLConfig, out: str | Path, command: str = "agents.rl.train_rl (called from Python)",
              progress: bool = True, ship: bool = False, resume: bool = False,
              tensorboard: str | Path | None = None, verbose: bool = False) -> TrainResult:
@@ -426,10 +452,19 @@ def train_rl(config: TrainRLConfig, out: str | Path, command: str = "agents.rl.t
         tensorboard: Also log to TensorBoard under this directory (``tensorboard --logdir DIR``).
         verbose: Print the algorithm's loss tables.
     """
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # small networks: one thread is fastest and leaves the other core to the envs
+    try:
+        return _train_rl(config, Path(out), command, progress, ship, resume, tensorboard, verbose)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _train_rl(config: TrainRLConfig, out: Path, command: str, progress: bool, ship: bool, resume: bool,
+              tensorboard: str | Path | None, verbose: bool) -> TrainResult:
     from stable_baselines3.common.callbacks import BaseCallback
     from tqdm.auto import tqdm
 
-    out = Path(out)
     if tensorboard is not None:
         check_tensorboard()
     cls = algorithm_class(config.algo)
@@ -437,15 +472,7 @@ def train_rl(config: TrainRLConfig, out: str | Path, command: str = "agents.rl.t
     best = {"score": math.inf, "step": 0}
     start_step, start_seconds = 0, 0.0
     if resume:
-        recorded = json.loads((out / "run.json").read_text())
-        old = {**recorded["config"], "timesteps": config.timesteps}
-        if TrainRLConfig.from_dict(old) != config:
-            diff = sorted(k for k, v in config.to_dict().items() if old.get(k) != v)
-            raise ValueError(f"--resume continues the run in {out} with its own settings; these differ: {diff}. "
-                             "Drop them (only --timesteps may change) or start a new --out")
-        found = latest_checkpoint(out)
-        if found is None:
-            raise ValueError(f"--resume: {out} holds no checkpoint with a sidecar; start the run without --resume")
+        recorded, found = check_resume(out, config)
         history = json.loads((out / "evaluations.json").read_text()) if (out / "evaluations.json").is_file() else []
         for h in history:
             if h["step"] <= found[0] and h["score_rms_waves"] < best["score"]:
@@ -453,12 +480,8 @@ def train_rl(config: TrainRLConfig, out: str | Path, command: str = "agents.rl.t
         history = [h for h in history if h["step"] <= found[0]]
         start_step = found[0]
         start_seconds = float(history[-1]["seconds"]) if history else 0.0
-        if start_step >= config.timesteps:
-            raise ValueError(f"--resume: the run in {out} is at step {start_step} already, not below --timesteps "
-                             f"{config.timesteps}; pass a larger --timesteps to train on")
         command = recorded["command"] + f" && {command}"
     out.mkdir(parents=True, exist_ok=True)
-    torch.set_num_threads(1)  # small networks: one thread is fastest and leaves the other core to the envs
     start = time.perf_counter() - start_seconds
     seed = config.seed + start_step  # a resumed run meets new episodes
     vec_env = make_training_env(dataclasses.replace(config, seed=seed) if resume else config)
@@ -535,8 +558,11 @@ def train_rl(config: TrainRLConfig, out: str | Path, command: str = "agents.rl.t
         def _on_training_end(self) -> None:
             self.bar.close()
 
-    model.learn(total_timesteps=config.timesteps - start_step, callback=Loop(), progress_bar=False,
-                reset_num_timesteps=not resume)
+    try:
+        model.learn(total_timesteps=config.timesteps - start_step, callback=Loop(), progress_bar=False,
+                    reset_num_timesteps=not resume)
+    finally:
+        model.logger.close()  # the CSV and TensorBoard files
     save_buffer()
     save_model(model, out / "last.zip", metadata(model.num_timesteps))
     if not history or history[-1]["step"] != model.num_timesteps:

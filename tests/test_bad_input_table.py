@@ -177,7 +177,7 @@ CLI_CASES: list[tuple[list[str], str]] = [
     (["compare", "--controllers", "ekf", "--scenarios", "static", "--flux", "inf"],
      "photon_flux must be finite, got inf"),
     (["compare", "--controllers", "ekf", "--policy", "AFILE"],
-     "--policy AFILE is only used by a trained controller (ppo)"),
+     "--policy AFILE is only used by a trained controller (ppo, sac)"),
     (["compare", "--controllers", "ppo", "--scenarios", "static", "--policy", "TMP/missing.zip"],
      "policy file TMP/missing.zip does not exist"),
     (["compare", "--controllers", "ppo", "--scenarios", "static", "--policy", "AFILE"], "has no sidecar"),
@@ -191,7 +191,7 @@ CLI_CASES: list[tuple[list[str], str]] = [
     (["compare", "--plot", "OUTDIR.txt"], "--plot must name a .png, .pdf or .svg file"),
     (["compare", "--plot", "UNDERFILE/c.png"], "--plot UNDERFILE/c.png cannot be created: AFILE is a file"),
     # piston train-rl: the other flags
-    (["train-rl", "--timesteps", "-5", "--out", "RUNDIR"], "--timesteps must be >= 1, got -5"),
+    (["train-rl", "--timesteps", "-5", "--out", "RUNDIR"], "timesteps must be >= 1, got -5"),
     (["train-rl", "--n-envs", "-1", "--out", "RUNDIR"], "n_envs must be an integer in [1, 8192], got -1"),
     (["train-rl", "--n-envs", "100000000", "--out", "RUNDIR"], "n_envs must be an integer in [1, 8192], got 100000000"),
     (["train-rl", "--seed", "-1", "--out", "RUNDIR"], "--seed must be an integer in [0, 4294967295], got -1"),
@@ -247,7 +247,7 @@ PARSE_CASES: list[tuple[list[str], str]] = [
     (["train-rl", "--n-envs", "2.5"], "argument --n-envs: invalid int value: '2.5'"),
     (["train-rl", "--gamma", "high"], "argument --gamma: invalid float value: 'high'"),
     (["train-rl", "--ship=yes"], "argument --ship: ignored explicit argument 'yes'"),
-    (["train-rl", "--scenario-context=no"], "ignored explicit argument 'no'"),
+    (["train-rl", "--normalize-reward", "maybe"], "--normalize-reward takes true or false, got 'maybe'"),
 ]
 FILE_FLAGS = [["evaluate-odnn", "--sensor"], ["export-masks", "--out", "OUTDIR", "--sensor"],
               ["compare", "--controllers", "ekf", "--scenarios", "static", "--episodes", "1", "--sensor"],

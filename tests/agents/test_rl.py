@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import os
 import subprocess
-import sys
 from pathlib import Path
 
 import gymnasium as gym
@@ -114,21 +113,26 @@ def test_config_checks_and_round_trip() -> None:
         TrainRLConfig.from_dict({"scenario_context": True})
 
 
-def _train(args: list[str]) -> subprocess.CompletedProcess:
-    cmd = [sys.executable, "-m", "agents.cli", "train-rl", *args, "--no-progress",
-           *(["--sensor", SENSOR] if SENSOR else [])]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=600, check=False)
+def _train(args: list[str], capsys: pytest.CaptureFixture[str]) -> subprocess.CompletedProcess:
+    """``piston train-rl ARGS`` in this process (the sensor's calibration is cached across calls)."""
+    from agents.cli import main
+
+    argv = ["train-rl", *args, "--no-progress", *(["--sensor", SENSOR] if SENSOR else [])]
+    capsys.readouterr()
+    code = main(argv)
+    out = capsys.readouterr()
+    return subprocess.CompletedProcess(argv, code, out.out, out.err)
 
 
 @pytest.mark.slow
-def test_train_rl_writes_loadable_models_logs_and_resumes(tmp_path: Path) -> None:
+def test_train_rl_writes_loadable_models_logs_and_resumes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "run"
     settings = tmp_path / "ppo.toml"
     settings.write_text('n_envs = 2\nppo_n_steps = 64\nppo_batch_size = 64\neval_scenarios = ["static"]\n'
                         'scenarios = ["drift"]\n[extra]\nclip_range = 0.1\n')
     args = ["--algo", "ppo", "--timesteps", "256", "--config", str(settings), "--eval-every", "0",
             "--checkpoint-every", "128", "--out", str(out), "--tensorboard", str(tmp_path / "tb")]
-    done = _train(args)
+    done = _train(args, capsys)
     assert done.returncode == 0, done.stderr[-2000:]
     summary = json.loads(done.stdout.strip().splitlines()[-1])
     assert set(summary["residual_rms_waves"]) == {"static"}
@@ -148,35 +152,42 @@ def test_train_rl_writes_loadable_models_logs_and_resumes(tmp_path: Path) -> Non
         controller = agents.make("ppo", env, policy=out / name)
         assert np.isfinite(agents.evaluate(controller, env, episodes=1, seed=0)["residual_rms_waves"])
     # resume: on from the newest checkpoint to a larger budget, with the recorded settings
-    done = _train(["--timesteps", "512", "--out", str(out), "--resume"])
+    done = _train(["--timesteps", "512", "--out", str(out), "--resume"], capsys)
     assert done.returncode == 0, done.stderr[-2000:]
     meta = json.loads((out / "policy.json").read_text())
     assert meta["timesteps"] >= 512 and (out / "progress_from_256.csv").is_file()
     assert meta["command"].endswith("--timesteps 512 --out " + str(out) + " --resume --no-progress"
                                     + (f" --sensor {SENSOR}" if SENSOR else ""))
-    bad = _train(["--timesteps", "1024", "--out", str(out), "--resume", "--gamma", "0.5"])
+    bad = _train(["--timesteps", "1024", "--out", str(out), "--resume", "--gamma", "0.5"], capsys)
     assert bad.returncode == 2 and "these differ: ['gamma']" in bad.stderr
 
 
 @pytest.mark.parametrize(("args", "message"), [
-    (["--algo", "a2c"], "algo = 'a2c' is not supported"),
+    (["--algo", "a2c"], "argument --algo: invalid choice: 'a2c'"),
     (["--scenarios", "calm"], "neither a preset nor 'randomised'"),
     (["--flux-range", "1e5", "1e3"], "photon_flux_range must have low <= high"),
     (["--resume", "--out", "/nonexistent/run"], "run.json does not exist"),
 ])
-def test_train_rl_bad_input_exits_2_before_any_work(args: list[str], message: str, tmp_path: Path) -> None:
-    done = _train(["--out", str(tmp_path / "r"), *args] if "--out" not in args else args)
+def test_train_rl_bad_input_exits_2_before_any_work(args: list[str], message: str, tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["--out", str(tmp_path / "r"), *args] if "--out" not in args else args
+    if "--algo" in args:  # a choice: argparse exits
+        with pytest.raises(SystemExit) as info:
+            _train(argv, capsys)
+        assert info.value.code == 2 and message in capsys.readouterr().err
+        return
+    done = _train(argv, capsys)
     assert done.returncode == 2 and message in done.stderr, done.stderr[-1000:]
     assert not (tmp_path / "r").exists()
 
 
-def test_train_rl_bad_config_file(tmp_path: Path) -> None:
+def test_train_rl_bad_config_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text("n_envs = [")
-    done = _train(["--config", str(bad), "--out", str(tmp_path / "r")])
+    done = _train(["--config", str(bad), "--out", str(tmp_path / "r")], capsys)
     assert done.returncode == 2 and "does not parse" in done.stderr
     bad.write_text("scenario_context = true\n")
-    done = _train(["--config", str(bad), "--out", str(tmp_path / "r")])
+    done = _train(["--config", str(bad), "--out", str(tmp_path / "r")], capsys)
     assert done.returncode == 2 and "unknown train-rl settings ['scenario_context']" in done.stderr
 
 
