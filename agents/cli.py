@@ -360,6 +360,85 @@ def run_train_rl(args: argparse.Namespace) -> None:
     print(json.dumps(summary))
 
 
+def add_sweep_command(sub: argparse._SubParsersAction) -> None:
+    """Register ``piston sweep compare``."""
+    from .registry import CONTROLLER_NAMES, controller_names
+
+    p = sub.add_parser("sweep", help="studies over a grid of conditions, on Ray or serially",
+                       description="Run a study over a grid: every combination of the swept values is a cell, a "
+                                   "Ray task by default.")
+    kinds = p.add_subparsers(dest="sweep", required=True, metavar="{compare}")
+    c = kinds.add_parser(
+        "compare", help="the comparison over a grid of flux, scenario, disturbance scale and frame rate",
+        description="piston compare over every cell of a grid (each a Ray task, or serially with --no-ray: the same "
+                    "numbers), the same seeded episodes in every cell and for every controller; writes sweep.json "
+                    "and sweep.csv (one row per cell and controller: pooled and per-episode residuals, mean and "
+                    "standard error) into --out as each cell finishes; --resume skips the cells already there.")
+    c.add_argument("--controllers", type=_csv, default=list(CONTROLLER_NAMES),
+                   help=f"comma-separated names of {','.join(controller_names())} (default: "
+                        f"{','.join(CONTROLLER_NAMES)})")
+    c.add_argument("--scenarios", type=_csv, default=["drift"], help="comma-separated presets (or randomised)")
+    c.add_argument("--flux", type=float, nargs="+", default=[1e5], help="photons per frame (several: swept)")
+    c.add_argument("--scale", type=float, nargs="+", default=[1.0], help="factors on the disturbance's sizes")
+    c.add_argument("--frame-rate", type=float, nargs="+", default=[1000.0], help="loop rates, Hz")
+    c.add_argument("--episodes", type=int, default=8, help="seeded episodes per cell and controller")
+    c.add_argument("--seed", type=int, default=0, help="seed of the first episode of every cell")
+    c.add_argument("--sensor", type=Path, default=None, help="sensor file or shipped name; default: robust")
+    c.add_argument("--policy", type=Path, default=None, help="policy file for 'ppo' or 'sac'")
+    c.add_argument("--aberration-pool-size", type=int, default=None,
+                   help="calibrated aberration realisations per environment (default 8; each worker calibrates them)")
+    c.add_argument("--out", type=Path, default=Path("runs/sweep"), help="output directory")
+    c.add_argument("--resume", action="store_true", help="skip the cells already in --out")
+    c.add_argument("--plot", action="store_true", help="also draw sweep.png (steady-state residual against the "
+                                                       "first swept axis, per controller, with standard errors)")
+    c.add_argument("--no-ray", action="store_true", help="run the cells in this process, one after the other")
+    c.add_argument("--address", default=None, help="an existing Ray cluster: auto or ray://host:port (default: a "
+                                                   "local instance with this machine's cores)")
+    c.add_argument("--num-cpus", type=int, default=None, help="CPUs of the local Ray instance (default: all)")
+    c.set_defaults(func=run_sweep_compare)
+
+
+def run_sweep_compare(args: argparse.Namespace) -> None:
+    """``piston sweep compare``."""
+    from .sweep import SweepConfig, check_address, run_sweep, sweep_figure
+
+    for flag, values in (("--controllers", args.controllers), ("--scenarios", args.scenarios),
+                         ("--flux", args.flux), ("--scale", args.scale), ("--frame-rate", args.frame_rate)):
+        if not values:
+            raise UserError(f"{flag} is empty: give at least one value")
+        _no_repeats(flag, list(values))
+    if args.no_ray and (args.address is not None or args.num_cpus is not None):
+        raise UserError("--address and --num-cpus are for Ray; drop them or drop --no-ray")
+    if args.num_cpus is not None and args.num_cpus < 1:
+        raise UserError(f"--num-cpus must be >= 1, got {args.num_cpus}")
+    check_seed("--seed", args.seed)
+    check_output("--out", args.out, directory=True)
+    sensor = None
+    if args.sensor is not None:
+        sensor = resolve_sensor(args.sensor)
+        if not sensor.exists():
+            raise UserError(f"--sensor {args.sensor} does not exist; pass a sensor file or a shipped name")
+    config = SweepConfig(controllers=tuple(args.controllers), scenarios=tuple(args.scenarios), flux=tuple(args.flux),
+                         scale=tuple(args.scale), frame_rate=tuple(args.frame_rate), episodes=args.episodes,
+                         seed=args.seed, sensor=None if sensor is None else str(sensor),
+                         policy=None if args.policy is None else str(args.policy),
+                         aberration_pool_size=args.aberration_pool_size)
+    if args.address is not None:  # an unreachable cluster fails here, before any task
+        try:
+            check_address(args.address)
+        except ConnectionError as exc:
+            raise UserError(f"--address: {exc}") from None
+    result = run_sweep(config, args.out, backend="serial" if args.no_ray else "ray", address=args.address,
+                       num_cpus=args.num_cpus, resume=args.resume, command=_command_line(args),
+                       log=lambda line: print(line, file=sys.stderr, flush=True))
+    if args.plot:
+        from odnn.plotting import save_figure
+
+        save_figure(sweep_figure(result.rows, config), args.out / "sweep.png")
+    print(json.dumps({"out": str(args.out), "cells_run": result.ran, "rows": len(result.rows),
+                      "seconds": round(result.seconds, 1), "backend": result.backend}))
+
+
 def _add_bench_command(sub: argparse._SubParsersAction) -> None:
     """``piston bench`` from the checkout's ``benchmarks`` package (next to ``agents``), or a
     command that says where to find it."""
@@ -397,6 +476,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_reproduce_command(sub)
     add_compare_command(sub)
     add_train_rl_command(sub)
+    add_sweep_command(sub)
     _add_bench_command(sub)
     return parser
 

@@ -286,6 +286,31 @@ class DisturbanceConfig:
         except ValueError as exc:
             raise ValueError(f"ranges: a draw is invalid: {exc}") from None
 
+    def scaled(self, factor: float) -> DisturbanceConfig:
+        """This disturbance with every size multiplied by ``factor`` (> 0): the static offset, the
+        walk's start and rate, the lines' amplitudes, the turbulence's RMS, the steps and gusts, and
+        the ranges of those sizes; the seeing's Fried parameter (and its range) becomes
+        ``r0 factor^(-6/5)``, since its piston RMS goes as ``r0^(-5/6)``. So every part's RMS, and
+        :meth:`open_loop_rms_m`, scale by ``factor``. Frequencies, time scales, event rates,
+        drop-outs and image motion are kept."""
+        f = require_positive("factor", factor, "", "pass the factor on the disturbance's sizes, e.g. 2.0")
+        if f == 1.0:
+            return self
+        sizes = ("static_offset_range_m", "drift_start_range_m", "drift_rate_m_per_sqrt_s", "turbulence_rms_m",
+                 "step_rms_m", "gust_amplitude_m")
+        r0 = f ** (-6 / 5)
+        changes: dict[str, object] = {k: getattr(self, k) * f for k in sizes}
+        changes["vibration_amplitudes_m"] = tuple(a * f for a in self.vibration_amplitudes_m)
+        if self.seeing is not None:
+            changes["seeing"] = dataclasses.replace(self.seeing, r0_m=self.seeing.r0_m * r0)
+        by = {**dict.fromkeys(sizes, f), "seeing_r0_m": r0}
+        changes["ranges"] = tuple((name, (low * by.get(name, 1.0), high * by.get(name, 1.0)))
+                                  for name, (low, high) in self.ranges)
+        try:
+            return dataclasses.replace(self, **changes)
+        except ValueError as exc:
+            raise ValueError(f"scaled({factor!r}): {exc}") from None
+
     @property
     def has_events(self) -> bool:
         """Whether steps, gusts or drop-outs can happen."""

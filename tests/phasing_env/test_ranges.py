@@ -120,3 +120,17 @@ def test_a_flux_range_comes_alone_and_replace_swaps_it() -> None:
         EnvConfig(photon_flux_range=(0.0, 1e2))
     with pytest.raises(ValueError, match="photon_flux_range must be a \\(low, high\\) pair"):
         EnvConfig(photon_flux_range=1e3)
+
+
+@pytest.mark.parametrize("name", [*phasing_env.PRESETS, "randomised"])
+def test_a_scaled_disturbance_scales_every_part(name: str) -> None:
+    base = phasing_env.resolve_scenario(name)
+    double = base.scaled(2.0)
+    assert double.open_loop_rms_m() == pytest.approx(2 * base.open_loop_rms_m(), rel=1e-12)
+    assert double.vibration_frequencies_hz == base.vibration_frequencies_hz
+    assert base.scaled(1.0) is base
+    for (n, (lo, hi)), (n2, (lo2, hi2)) in zip(base.ranges, double.ranges, strict=True):
+        factor = 2.0 ** (-6 / 5) if n == "seeing_r0_m" else 2.0 if n.endswith(("_m", "_sqrt_s")) else 1.0
+        assert n == n2 and (lo2, hi2) == pytest.approx((lo * factor, hi * factor))
+    with pytest.raises(ValueError, match="factor must be > 0"):
+        base.scaled(0.0)

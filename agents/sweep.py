@@ -1,0 +1,396 @@
+"""Studies over a grid of conditions: ``piston sweep compare``, on Ray or serially.
+
+A study is a grid: every combination of the swept axes (:data:`AXES`: photon flux, scenario,
+disturbance scale, frame rate) is one *cell*, and each cell runs every controller on the same
+``episodes`` seeded episodes (seeds ``seed, seed + 1, ...`` in every cell: common random numbers
+across controllers and across cells, as ``piston compare`` keeps them across controllers). A cell
+gives one row per controller (:data:`ROW_KEYS`): the cell's coordinates, the pooled residual RMS and
+steady-state RMS of ``piston compare``, and the per-episode values with their mean and standard
+error.
+
+Where it runs (:func:`run_sweep`): ``backend="ray"`` makes each cell a Ray task, on a local Ray
+instance sized to the machine (``ray.init(num_cpus=os.cpu_count())``) or on an existing cluster
+(``address="auto"`` or ``"ray://host:10001"``); ``backend="serial"`` runs the cells one after the
+other in this process. A cell's numbers depend on nothing but the cell, so both give the same rows
+(tested). All the Ray code is in :func:`_ray_cells`; the tasks call :func:`run_cell`, which calls the
+same controllers and evaluation as ``piston compare``. Every worker process loads the sensor once
+(the shipped one, or ``sensor`` at the same path on every node of a cluster; a policy file likewise).
+
+Output (:func:`write_outputs`): ``sweep.json`` (the settings and the rows) and ``sweep.csv`` (the
+rows, the per-episode values joined by ``;``), rewritten atomically as each cell finishes, so a
+killed sweep loses at most the cells in flight; with ``resume`` the cells already in the output are
+not run again (their settings must match).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import itertools
+import json
+import math
+import os
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+import phasing_env
+from odnn.checks import require_int
+from odnn.io import atomic_write_text
+
+from .evaluation import metrics, rollouts
+from .registry import builder, entry
+
+#: The swept axes, in the order of a cell's coordinates.
+AXES = ("scenario", "flux", "scale", "frame_rate")
+#: Columns of a row.
+ROW_KEYS = ("scenario", "flux", "scale", "frame_rate", "controller", "episodes", "seed", "residual_rms_waves",
+            "steady_rms_waves", "episode_mean_rms_waves", "episode_stderr_rms_waves", "loss_of_lock_events",
+            "fringe_jumps", "episode_rms_waves", "episode_steady_rms_waves", "seconds")
+#: Format of ``sweep.json``.
+FORMAT = "piston-sweep/1"
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One point of the grid.
+
+    Attributes:
+        scenario: A preset name (or ``randomised``).
+        flux: Photons per frame entering the network.
+        scale: Factor on every size of the disturbance (:meth:`~phasing_env.DisturbanceConfig.scaled`).
+        frame_rate: Loop rate, hertz.
+    """
+
+    scenario: str
+    flux: float
+    scale: float
+    frame_rate: float
+
+    @property
+    def key(self) -> tuple[str, float, float, float]:
+        """The cell's coordinates."""
+        return (self.scenario, self.flux, self.scale, self.frame_rate)
+
+
+def _values(name: str, values: Sequence[Any], kind: type, positive: bool = False) -> tuple[Any, ...]:
+    out = tuple(values)
+    if not out:
+        raise ValueError(f"{name} is empty: give at least one value")
+    if len(set(out)) != len(out):
+        repeated = sorted({v for v in out if out.count(v) > 1})
+        raise ValueError(f"{name} names {repeated} more than once; list each value once")
+    for v in out:
+        if kind is float:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or (positive and v <= 0):
+                raise ValueError(f"{name} must hold finite numbers > 0, got {v!r}")
+        elif not isinstance(v, kind):
+            raise TypeError(f"{name} must hold {kind.__name__} values, got {v!r}")
+    return tuple(float(v) for v in out) if kind is float else out
+
+
+@dataclass(frozen=True)
+class SweepConfig:
+    """A study: the grid, the controllers and the episodes of each cell.
+
+    Attributes:
+        controllers: Names for :func:`agents.make`.
+        scenarios: Preset names (or ``randomised``).
+        flux: Photons per frame.
+        scale: Factors on the disturbance's sizes.
+        frame_rate: Loop rates, hertz.
+        episodes: Seeded episodes per cell and controller.
+        seed: Seed of the first episode of every cell.
+        sensor: Sensor file or shipped name (None: the shipped default).
+        policy: Policy file of a learned controller (None: the shipped policy).
+        aberration_pool_size: Calibrated aberration realisations of every environment (None: the
+            environment's default, 8; each worker calibrates them once).
+    """
+
+    controllers: tuple[str, ...]
+    scenarios: tuple[str, ...] = ("drift",)
+    flux: tuple[float, ...] = (1e5,)
+    scale: tuple[float, ...] = (1.0,)
+    frame_rate: tuple[float, ...] = (1000.0,)
+    episodes: int = 8
+    seed: int = 0
+    sensor: str | None = None
+    policy: str | None = None
+    aberration_pool_size: int | None = None
+
+    def __post_init__(self) -> None:
+        put = object.__setattr__
+        put(self, "controllers", _values("controllers", self.controllers, str))
+        for name in self.controllers:
+            entry(name)  # unknown: ValueError naming the registered ones
+        if self.policy is not None and not any(entry(c).learned for c in self.controllers):
+            raise ValueError(f"policy {self.policy} is only read by a trained controller, which controllers "
+                             f"{list(self.controllers)} leave out; add one or drop the policy")
+        put(self, "scenarios", _values("scenarios", self.scenarios, str))
+        for s in self.scenarios:
+            phasing_env.resolve_scenario(s)
+        put(self, "flux", _values("flux", self.flux, float, positive=True))
+        put(self, "scale", _values("scale", self.scale, float, positive=True))
+        put(self, "frame_rate", _values("frame_rate", self.frame_rate, float, positive=True))
+        require_int("episodes", self.episodes, 1, 100_000, "pass the episodes per cell, e.g. 8")
+        require_int("seed", self.seed, 0, 2**62, "pass a non-negative seed")
+        if self.aberration_pool_size is not None:
+            require_int("aberration_pool_size", self.aberration_pool_size, 0, 100_000,
+                        "pass the calibrated realisations (0: fresh every reset)")
+
+    def cells(self) -> list[Cell]:
+        """Every cell of the grid, in the order of :data:`AXES`."""
+        return [Cell(*c) for c in itertools.product(self.scenarios, self.flux, self.scale, self.frame_rate)]
+
+    @property
+    def swept(self) -> tuple[str, ...]:
+        """The axes with more than one value."""
+        return tuple(a for a in AXES if len(getattr(self, "scenarios" if a == "scenario" else a)) > 1)
+
+    def settings(self) -> dict[str, Any]:
+        """What decides a cell's rows beside its coordinates (compared on ``resume``)."""
+        return {"episodes": self.episodes, "seed": self.seed, "sensor": self.sensor, "policy": self.policy,
+                "aberration_pool_size": self.aberration_pool_size}
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain values for JSON."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+
+def run_cell(cell: Cell, config: SweepConfig) -> list[dict[str, Any]]:
+    """The rows of one cell: every controller on the cell's ``episodes`` seeded episodes."""
+    import torch
+
+    torch.set_num_threads(1)  # one task per core
+    scenario = phasing_env.resolve_scenario(cell.scenario).scaled(cell.scale)
+    pool = {} if config.aberration_pool_size is None else {"aberration_pool_size": config.aberration_pool_size}
+    env = gym.make(phasing_env.ENV_ID, scenario=scenario, photon_flux=cell.flux, frame_rate_hz=cell.frame_rate,
+                   sensor=config.sensor, **pool)
+    rows = []
+    for name in config.controllers:
+        start = time.perf_counter()
+        controller = builder(name, config.policy if entry(name).learned else None)(env)
+        episodes = rollouts(controller, env, config.episodes, config.seed)
+        pooled = metrics(episodes)
+        each = [metrics([e]) for e in episodes]
+        rms = [m["residual_rms_waves"] for m in each]
+        steady = [m["steady_rms_waves"] for m in each]
+        rows.append({
+            "scenario": cell.scenario, "flux": cell.flux, "scale": cell.scale, "frame_rate": cell.frame_rate,
+            "controller": name, "episodes": config.episodes, "seed": config.seed,
+            "residual_rms_waves": pooled["residual_rms_waves"], "steady_rms_waves": pooled["steady_rms_waves"],
+            "episode_mean_rms_waves": float(np.mean(rms)),
+            "episode_stderr_rms_waves": float(np.std(rms, ddof=1) / math.sqrt(len(rms))) if len(rms) > 1 else None,
+            "loss_of_lock_events": pooled["loss_of_lock_events"], "fringe_jumps": pooled["fringe_jumps"],
+            "episode_rms_waves": rms, "episode_steady_rms_waves": steady,
+            "seconds": round(time.perf_counter() - start, 3),
+        })
+    env.close()
+    return rows
+
+
+@dataclass
+class SweepResult:
+    """What :func:`run_sweep` produced.
+
+    Attributes:
+        rows: One per cell and controller (:data:`ROW_KEYS`), in grid order.
+        ran: Cells computed by this call (the others came from the output being resumed).
+        seconds: Wall time of this call.
+        backend: ``ray`` or ``serial``.
+    """
+
+    rows: list[dict[str, Any]]
+    ran: int
+    seconds: float
+    backend: str
+
+
+def _cell_key(row: dict[str, Any]) -> tuple[str, float, float, float]:
+    return (row["scenario"], float(row["flux"]), float(row["scale"]), float(row["frame_rate"]))
+
+
+def read_done(out: Path, config: SweepConfig) -> dict[tuple, list[dict[str, Any]]]:
+    """The finished cells of an earlier run in ``out`` (for ``resume``): ``{cell key: rows}``.
+
+    Raises:
+        ValueError: The output was made with other settings or controllers.
+    """
+    path = out / "sweep.json"
+    if not path.is_file():
+        return {}
+    doc = json.loads(path.read_text())
+    if doc.get("format") != FORMAT:
+        raise ValueError(f"{path} is not a sweep's output (format {doc.get('format')!r}); pass another --out")
+    old = doc["settings"]
+    if {k: old.get(k) for k in config.settings()} != config.settings():
+        raise ValueError(f"{path} was made with {({k: old.get(k) for k in config.settings()})}, not "
+                         f"{config.settings()}; resume with the same episodes, seed, sensor and policy, or pass "
+                         "another --out")
+    done: dict[tuple, list[dict[str, Any]]] = {}
+    for row in doc["rows"]:
+        done.setdefault(_cell_key(row), []).append(row)
+    # a cell counts as done when every controller asked for now has its row
+    return {k: rows for k, rows in done.items() if {r["controller"] for r in rows} >= set(config.controllers)}
+
+
+def _csv_text(rows: list[dict[str, Any]]) -> str:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(ROW_KEYS), lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: ";".join("" if v is None else repr(v) for v in r[k]) if isinstance(r[k], list)
+                    else ("" if r[k] is None else r[k]) for k in ROW_KEYS})
+    return buf.getvalue()
+
+
+def write_outputs(out: Path, config: SweepConfig, rows: list[dict[str, Any]], command: str = "") -> None:
+    """``sweep.json`` and ``sweep.csv`` of ``rows``, atomically."""
+    doc = {"format": FORMAT, "command": command, "settings": config.settings(), "config": config.to_dict(),
+           "rows": rows}
+    atomic_write_text(out / "sweep.json", json.dumps(doc, indent=1))
+    atomic_write_text(out / "sweep.csv", _csv_text(rows))
+
+
+def check_address(address: str) -> None:
+    """Raise ``ConnectionError`` at once when nothing listens at a ``ray://host:port`` or
+    ``host:port`` address (Ray itself retries for tens of seconds); ``auto`` is left to Ray."""
+    import socket
+
+    if address == "auto":
+        return
+    hostport = address.removeprefix("ray://")
+    host, sep, port = hostport.rpartition(":")
+    if not sep or not port.isdigit():
+        raise ValueError(f"address must be auto, ray://host:port or host:port, got {address!r}")
+    try:
+        socket.create_connection((host, int(port)), timeout=3).close()
+    except OSError as exc:
+        raise ConnectionError(f"Ray cluster at {address!r} is unreachable ({exc}); start it, pass another address, "
+                              "or run without one (a local instance)") from None
+
+
+def _ray_cells(cells: list[Cell], config: SweepConfig, address: str | None, num_cpus: int | None,
+               done: Callable[[Cell, list[dict[str, Any]]], None]) -> None:
+    """Run ``cells`` as Ray tasks, calling ``done`` as each finishes (the only Ray code)."""
+    import ray
+
+    started = not ray.is_initialized()
+    if started:
+        try:
+            if address is None:
+                ray.init(num_cpus=num_cpus or os.cpu_count(), include_dashboard=False, log_to_driver=False,
+                         configure_logging=False)
+            else:
+                check_address(address)
+                ray.init(address=address, include_dashboard=False, log_to_driver=False, configure_logging=False)
+        except (ConnectionError, RuntimeError, ValueError) as exc:
+            raise ConnectionError(f"Ray cluster at {address!r} is unreachable ({str(exc).splitlines()[0]}); start "
+                                  "it, pass another --address, or run without one (a local instance)") from None
+    try:
+        task = ray.remote(num_cpus=1)(run_cell)
+        config_ref = ray.put(config)
+        pending = {task.remote(cell, config_ref): cell for cell in cells}
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            cell = pending.pop(ready[0])
+            done(cell, ray.get(ready[0]))
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def run_sweep(config: SweepConfig, out: str | os.PathLike[str] | None = None, backend: str = "ray",
+              address: str | None = None, num_cpus: int | None = None, resume: bool = False, command: str = "",
+              log: Callable[[str], None] | None = None) -> SweepResult:
+    """Run the cells of ``config`` and return (and, with ``out``, write) the rows.
+
+    Args:
+        config: The study.
+        out: Directory of ``sweep.json`` and ``sweep.csv`` (None: write nothing).
+        backend: ``ray`` (each cell a Ray task) or ``serial`` (this process): the same rows.
+        address: An existing Ray cluster (``auto``, ``ray://host:port``); None starts a local instance.
+        num_cpus: CPUs of a local instance (None: all of this machine's).
+        resume: Skip the cells already in ``out``.
+        command: The command line recorded in ``sweep.json``.
+        log: Called with a line per finished cell (default: nothing).
+    """
+    if backend not in ("ray", "serial"):
+        raise ValueError(f"backend = {backend!r} is not supported: allowed 'ray' or 'serial'")
+    if address is not None and backend != "ray":
+        raise ValueError("address is for the Ray backend; drop it or use backend='ray'")
+    out = Path(out) if out is not None else None
+    if resume and out is None:
+        raise ValueError("resume needs the output directory of the sweep to resume")
+    start = time.perf_counter()
+    cells = config.cells()
+    finished: dict[tuple, list[dict[str, Any]]] = read_done(out, config) if (resume and out is not None) else {}
+    todo = [c for c in cells if c.key not in finished]
+    order = {c.key: i for i, c in enumerate(cells)}
+
+    def rows_now() -> list[dict[str, Any]]:
+        return [r for k in sorted(finished, key=lambda k: order.get(k, len(order))) for r in finished[k]
+                if r["controller"] in config.controllers]
+
+    def done(cell: Cell, rows: list[dict[str, Any]]) -> None:
+        finished[cell.key] = rows
+        if out is not None:
+            write_outputs(out, config, rows_now(), command)
+        if log is not None:
+            summary = " ".join(f"{r['controller']}={r['residual_rms_waves']:.4f}" for r in rows)
+            log(f"cell {len(finished)}/{len(cells)} {cell.key}: {summary}")
+
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    if todo:
+        if backend == "ray":
+            _ray_cells(todo, config, address, num_cpus, done)
+        else:
+            for cell in todo:
+                done(cell, run_cell(cell, config))
+    rows = rows_now()
+    if out is not None:
+        write_outputs(out, config, rows, command)
+    return SweepResult(rows, len(todo), time.perf_counter() - start, backend)
+
+
+def sweep_figure(rows: Iterable[dict[str, Any]], config: SweepConfig) -> Any:
+    """Steady-state residual against the first swept axis, per controller, with standard errors
+    over the episodes (one panel per value of the other swept axes)."""
+    import matplotlib.pyplot as plt
+
+    rows = list(rows)
+    swept = config.swept or ("flux",)
+    x_axis, others = swept[0], swept[1:]
+    groups = sorted({tuple(r[a] for a in others) for r in rows}, key=str)
+    fig, axes = plt.subplots(1, len(groups), figsize=(5 * len(groups), 3.8), layout="constrained", squeeze=False)
+    for ax, group in zip(axes[0], groups, strict=True):
+        for name in config.controllers:
+            sel = [r for r in rows if r["controller"] == name and tuple(r[a] for a in others) == group]
+            sel.sort(key=lambda r: str(r[x_axis]) if x_axis == "scenario" else r[x_axis])
+            xs = [r[x_axis] for r in sel]
+            ys = [float(np.mean([v for v in r["episode_steady_rms_waves"] if v is not None] or [math.nan]))
+                  for r in sel]
+            errs = []
+            for r in sel:
+                v = [x for x in r["episode_steady_rms_waves"] if x is not None]
+                errs.append(float(np.std(v, ddof=1) / math.sqrt(len(v))) if len(v) > 1 else 0.0)
+            ax.errorbar(xs, ys, yerr=errs, marker="o", capsize=3, label=name)
+        if x_axis in ("flux", "scale", "frame_rate"):
+            ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel({"flux": "photons per frame", "scale": "disturbance scale", "frame_rate": "frame rate (Hz)",
+                       "scenario": "scenario"}[x_axis])
+        ax.set_ylabel("steady-state residual RMS (waves)")
+        ax.set_title(", ".join(f"{a} {v}" for a, v in zip(others, group, strict=True)) or "")
+        ax.legend(fontsize=8)
+    return fig
+
+
+__all__ = ["AXES", "ROW_KEYS", "Cell", "SweepConfig", "SweepResult", "check_address", "read_done", "run_cell",
+           "run_sweep", "sweep_figure", "write_outputs"]
