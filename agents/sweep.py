@@ -8,13 +8,14 @@ gives one row per controller (:data:`ROW_KEYS`): the cell's coordinates, the poo
 steady-state RMS of ``piston compare``, and the per-episode values with their mean and standard
 error.
 
-Where it runs (:func:`run_sweep`): ``backend="ray"`` makes each cell a Ray task, on a local Ray
-instance sized to the machine (``ray.init(num_cpus=os.cpu_count())``) or on an existing cluster
-(``address="auto"`` or ``"ray://host:10001"``); ``backend="serial"`` runs the cells one after the
-other in this process. A cell's numbers depend on nothing but the cell, so both give the same rows
-(tested). All the Ray code is in :func:`_ray_cells`; the tasks call :func:`run_cell`, which calls the
-same controllers and evaluation as ``piston compare``. Every worker process loads the sensor once
-(the shipped one, or ``sensor`` at the same path on every node of a cluster; a policy file likewise).
+Where it runs (:func:`run_sweep`): ``backend="ray"`` runs each controller of each cell as a Ray
+task, on a local Ray instance sized to the machine (``ray.init(num_cpus=os.cpu_count())``) or on an
+existing cluster (``address="auto"`` or ``"ray://host:10001"``); ``backend="serial"`` runs the cells
+one after the other in this process. A row depends on nothing but its cell and controller, so both
+give the same rows (tested). All the Ray code is in :func:`_ray_cells`; the tasks call
+:func:`run_cell`, which calls the same controllers and evaluation as ``piston compare``. Every worker
+process loads the sensor once (the shipped one, or ``sensor`` at the same path on every node of a
+cluster; a policy file likewise).
 
 Output (:func:`write_outputs`): ``sweep.json`` (the settings and the rows) and ``sweep.csv`` (the
 rows, the per-episode values joined by ``;``), rewritten atomically as each cell finishes, so a
@@ -51,7 +52,7 @@ AXES = ("scenario", "flux", "scale", "frame_rate")
 #: Columns of a row.
 ROW_KEYS = ("scenario", "flux", "scale", "frame_rate", "controller", "episodes", "seed", "residual_rms_waves",
             "steady_rms_waves", "episode_mean_rms_waves", "episode_stderr_rms_waves", "loss_of_lock_events",
-            "fringe_jumps", "episode_rms_waves", "episode_steady_rms_waves", "seconds")
+            "fringe_jumps", "saturated_frames", "episode_rms_waves", "episode_steady_rms_waves", "seconds")
 #: Format of ``sweep.json``.
 FORMAT = "piston-sweep/1"
 
@@ -162,8 +163,9 @@ class SweepConfig:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
 
 
-def run_cell(cell: Cell, config: SweepConfig) -> list[dict[str, Any]]:
-    """The rows of one cell: every controller on the cell's ``episodes`` seeded episodes."""
+def run_cell(cell: Cell, config: SweepConfig, controllers: Sequence[str] | None = None) -> list[dict[str, Any]]:
+    """The rows of one cell: every controller (or those of ``controllers``) on the cell's
+    ``episodes`` seeded episodes (a controller's row does not depend on the others)."""
     import torch
 
     torch.set_num_threads(1)  # one task per core
@@ -172,7 +174,7 @@ def run_cell(cell: Cell, config: SweepConfig) -> list[dict[str, Any]]:
     env = gym.make(phasing_env.ENV_ID, scenario=scenario, photon_flux=cell.flux, frame_rate_hz=cell.frame_rate,
                    sensor=config.sensor, **pool)
     rows = []
-    for name in config.controllers:
+    for name in config.controllers if controllers is None else controllers:
         start = time.perf_counter()
         controller = builder(name, config.policy if entry(name).learned else None)(env)
         episodes = rollouts(controller, env, config.episodes, config.seed)
@@ -187,6 +189,7 @@ def run_cell(cell: Cell, config: SweepConfig) -> list[dict[str, Any]]:
             "episode_mean_rms_waves": float(np.mean(rms)),
             "episode_stderr_rms_waves": float(np.std(rms, ddof=1) / math.sqrt(len(rms))) if len(rms) > 1 else None,
             "loss_of_lock_events": pooled["loss_of_lock_events"], "fringe_jumps": pooled["fringe_jumps"],
+            "saturated_frames": pooled["saturated_frames"],
             "episode_rms_waves": rms, "episode_steady_rms_waves": steady,
             "seconds": round(time.perf_counter() - start, 3),
         })
@@ -277,7 +280,9 @@ def check_address(address: str) -> None:
 
 def _ray_cells(cells: list[Cell], config: SweepConfig, address: str | None, num_cpus: int | None,
                done: Callable[[Cell, list[dict[str, Any]]], None]) -> None:
-    """Run ``cells`` as Ray tasks, calling ``done`` as each finishes (the only Ray code)."""
+    """Run ``cells`` on Ray, calling ``done`` as each finishes (the only Ray code). A task is one
+    controller of one cell (the cells' costs differ by controller; finer tasks keep the workers
+    busy to the end); a cell is done when all its controllers are."""
     import ray
 
     started = not ray.is_initialized()
@@ -295,11 +300,15 @@ def _ray_cells(cells: list[Cell], config: SweepConfig, address: str | None, num_
     try:
         task = ray.remote(num_cpus=1)(run_cell)
         config_ref = ray.put(config)
-        pending = {task.remote(cell, config_ref): cell for cell in cells}
+        pending = {task.remote(cell, config_ref, [name]): (cell, name) for cell in cells for name in config.controllers}
+        parts: dict[tuple, dict[str, dict[str, Any]]] = {}
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1)
-            cell = pending.pop(ready[0])
-            done(cell, ray.get(ready[0]))
+            cell, name = pending.pop(ready[0])
+            got = parts.setdefault(cell.key, {})
+            got[name] = ray.get(ready[0])[0]
+            if len(got) == len(config.controllers):
+                done(cell, [got[n] for n in config.controllers])
     finally:
         if started:
             ray.shutdown()
@@ -330,6 +339,9 @@ def run_sweep(config: SweepConfig, out: str | os.PathLike[str] | None = None, ba
     start = time.perf_counter()
     cells = config.cells()
     finished: dict[tuple, list[dict[str, Any]]] = read_done(out, config) if (resume and out is not None) else {}
+    if finished:  # the recorded command stays, with this one after it when it adds cells
+        earlier = json.loads((out / "sweep.json").read_text()).get("command", "")
+        command = earlier if len(finished) == len(cells) else f"{earlier} && {command}"
     todo = [c for c in cells if c.key not in finished]
     order = {c.key: i for i, c in enumerate(cells)}
 
@@ -360,13 +372,14 @@ def run_sweep(config: SweepConfig, out: str | os.PathLike[str] | None = None, ba
 
 
 def sweep_figure(rows: Iterable[dict[str, Any]], config: SweepConfig) -> Any:
-    """Steady-state residual against the first swept axis, per controller, with standard errors
-    over the episodes (one panel per value of the other swept axes)."""
+    """Steady-state residual against the first swept axis (flux, scale, frame rate, then scenario),
+    per controller, with standard errors over the episodes (one panel per value of the other swept
+    axes)."""
     import matplotlib.pyplot as plt
 
     rows = list(rows)
-    swept = config.swept or ("flux",)
-    x_axis, others = swept[0], swept[1:]
+    swept = sorted(config.swept or ("flux",), key=("flux", "scale", "frame_rate", "scenario").index)
+    x_axis, others = swept[0], tuple(swept[1:])  # a numeric axis along x when there is one
     groups = sorted({tuple(r[a] for a in others) for r in rows}, key=str)
     fig, axes = plt.subplots(1, len(groups), figsize=(5 * len(groups), 3.8), layout="constrained", squeeze=False)
     for ax, group in zip(axes[0], groups, strict=True):
