@@ -266,6 +266,8 @@ def add_train_rl_command(sub: argparse._SubParsersAction) -> None:
     for flag, name, kind, text in _TRAIN_FLAGS:
         default = getattr(d, name)
         shown = ",".join(map(str, default)) if isinstance(default, tuple) else default
+        if default is None:
+            shown = "none: each episode's drawn from --flux-range"
         p.add_argument(flag, dest=name, type=kind, default=argparse.SUPPRESS, choices=choices.get(name),
                        help=f"{text} (default: {shown})")
     p.add_argument("--flux-range", dest="photon_flux_range", type=float, nargs=2, metavar=("LOW", "HIGH"),

@@ -222,7 +222,7 @@ def read_done(out: Path, config: SweepConfig) -> dict[tuple, list[dict[str, Any]
     """The finished cells of an earlier run in ``out`` (for ``resume``): ``{cell key: rows}``.
 
     Raises:
-        ValueError: The output was made with other settings or controllers.
+        ValueError: The output is not a sweep's or was made with other settings.
     """
     path = out / "sweep.json"
     if not path.is_file():
@@ -233,8 +233,8 @@ def read_done(out: Path, config: SweepConfig) -> dict[tuple, list[dict[str, Any]
     old = doc["settings"]
     if {k: old.get(k) for k in config.settings()} != config.settings():
         raise ValueError(f"{path} was made with {({k: old.get(k) for k in config.settings()})}, not "
-                         f"{config.settings()}; resume with the same episodes, seed, sensor and policy, or pass "
-                         "another --out")
+                         f"{config.settings()}; resume with the same episodes, seed, sensor, policy and aberration "
+                         "pool, or pass another --out")
     done: dict[tuple, list[dict[str, Any]]] = {}
     for row in doc["rows"]:
         done.setdefault(_cell_key(row), []).append(row)
@@ -325,7 +325,8 @@ def run_sweep(config: SweepConfig, out: str | os.PathLike[str] | None = None, ba
         backend: ``ray`` (each cell a Ray task) or ``serial`` (this process): the same rows.
         address: An existing Ray cluster (``auto``, ``ray://host:port``); None starts a local instance.
         num_cpus: CPUs of a local instance (None: all of this machine's).
-        resume: Skip the cells already in ``out``.
+        resume: Skip the cells already in ``out`` (a cell missing one of ``controllers`` runs again;
+            rows of cells outside this grid stay in the output, after the grid's).
         command: The command line recorded in ``sweep.json``.
         log: Called with a line per finished cell (default: nothing).
     """
