@@ -402,13 +402,8 @@ def add_sweep_command(sub: argparse._SubParsersAction) -> None:
 
 def run_sweep_compare(args: argparse.Namespace) -> None:
     """``piston sweep compare``."""
-    from .sweep import SweepConfig, check_address, run_sweep, sweep_figure
+    from .sweep import SweepConfig, run_sweep, sweep_figure
 
-    for flag, values in (("--controllers", args.controllers), ("--scenarios", args.scenarios),
-                         ("--flux", args.flux), ("--scale", args.scale), ("--frame-rate", args.frame_rate)):
-        if not values:
-            raise UserError(f"{flag} is empty: give at least one value")
-        _no_repeats(flag, list(values))
     if args.no_ray and (args.address is not None or args.num_cpus is not None):
         raise UserError("--address and --num-cpus are for Ray; drop them or drop --no-ray")
     if args.num_cpus is not None and args.num_cpus < 1:
@@ -425,11 +420,6 @@ def run_sweep_compare(args: argparse.Namespace) -> None:
                          seed=args.seed, sensor=None if sensor is None else str(sensor),
                          policy=None if args.policy is None else str(args.policy),
                          aberration_pool_size=args.aberration_pool_size)
-    if args.address is not None:  # an unreachable cluster fails here, before any task
-        try:
-            check_address(args.address)
-        except ConnectionError as exc:
-            raise UserError(f"--address: {exc}") from None
     result = run_sweep(config, args.out, backend="serial" if args.no_ray else "ray", address=args.address,
                        num_cpus=args.num_cpus, resume=args.resume, command=_command_line(args),
                        log=lambda line: print(line, file=sys.stderr, flush=True))

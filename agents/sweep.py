@@ -168,13 +168,21 @@ def run_cell(cell: Cell, config: SweepConfig, controllers: Sequence[str] | None 
     ``episodes`` seeded episodes (a controller's row does not depend on the others)."""
     import torch
 
+    threads = torch.get_num_threads()
     torch.set_num_threads(1)  # one task per core
+    try:
+        return _cell_rows(cell, config, config.controllers if controllers is None else controllers)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _cell_rows(cell: Cell, config: SweepConfig, controllers: Sequence[str]) -> list[dict[str, Any]]:
     scenario = phasing_env.resolve_scenario(cell.scenario).scaled(cell.scale)
     pool = {} if config.aberration_pool_size is None else {"aberration_pool_size": config.aberration_pool_size}
     env = gym.make(phasing_env.ENV_ID, scenario=scenario, photon_flux=cell.flux, frame_rate_hz=cell.frame_rate,
                    sensor=config.sensor, **pool)
     rows = []
-    for name in config.controllers if controllers is None else controllers:
+    for name in controllers:
         start = time.perf_counter()
         controller = builder(name, config.policy if entry(name).learned else None)(env)
         episodes = rollouts(controller, env, config.episodes, config.seed)
@@ -218,15 +226,16 @@ def _cell_key(row: dict[str, Any]) -> tuple[str, float, float, float]:
     return (row["scenario"], float(row["flux"]), float(row["scale"]), float(row["frame_rate"]))
 
 
-def read_done(out: Path, config: SweepConfig) -> dict[tuple, list[dict[str, Any]]]:
-    """The finished cells of an earlier run in ``out`` (for ``resume``): ``{cell key: rows}``.
+def read_done(out: Path, config: SweepConfig) -> tuple[dict[tuple, list[dict[str, Any]]], str]:
+    """The finished cells of an earlier run in ``out`` (for ``resume``), ``{cell key: rows}``, and
+    the command recorded there.
 
     Raises:
         ValueError: The output is not a sweep's or was made with other settings.
     """
     path = out / "sweep.json"
     if not path.is_file():
-        return {}
+        return {}, ""
     doc = json.loads(path.read_text())
     if doc.get("format") != FORMAT:
         raise ValueError(f"{path} is not a sweep's output (format {doc.get('format')!r}); pass another --out")
@@ -239,7 +248,8 @@ def read_done(out: Path, config: SweepConfig) -> dict[tuple, list[dict[str, Any]
     for row in doc["rows"]:
         done.setdefault(_cell_key(row), []).append(row)
     # a cell counts as done when every controller asked for now has its row
-    return {k: rows for k, rows in done.items() if {r["controller"] for r in rows} >= set(config.controllers)}
+    finished = {k: rows for k, rows in done.items() if {r["controller"] for r in rows} >= set(config.controllers)}
+    return finished, doc.get("command", "")
 
 
 def _csv_text(rows: list[dict[str, Any]]) -> str:
@@ -292,7 +302,6 @@ def _ray_cells(cells: list[Cell], config: SweepConfig, address: str | None, num_
                 ray.init(num_cpus=num_cpus or os.cpu_count(), include_dashboard=False, log_to_driver=False,
                          configure_logging=False)
             else:
-                check_address(address)
                 ray.init(address=address, include_dashboard=False, log_to_driver=False, configure_logging=False)
         except (ConnectionError, RuntimeError, ValueError) as exc:
             raise ConnectionError(f"Ray cluster at {address!r} is unreachable ({str(exc).splitlines()[0]}); start "
@@ -334,14 +343,15 @@ def run_sweep(config: SweepConfig, out: str | os.PathLike[str] | None = None, ba
         raise ValueError(f"backend = {backend!r} is not supported: allowed 'ray' or 'serial'")
     if address is not None and backend != "ray":
         raise ValueError("address is for the Ray backend; drop it or use backend='ray'")
+    if address is not None:
+        check_address(address)  # before anything is written or started
     out = Path(out) if out is not None else None
     if resume and out is None:
         raise ValueError("resume needs the output directory of the sweep to resume")
     start = time.perf_counter()
     cells = config.cells()
-    finished: dict[tuple, list[dict[str, Any]]] = read_done(out, config) if (resume and out is not None) else {}
+    finished, earlier = read_done(out, config) if (resume and out is not None) else ({}, "")
     if finished:  # the recorded command stays, with this one after it when it adds cells
-        earlier = json.loads((out / "sweep.json").read_text()).get("command", "")
         command = earlier if len(finished) == len(cells) else f"{earlier} && {command}"
     todo = [c for c in cells if c.key not in finished]
     order = {c.key: i for i, c in enumerate(cells)}

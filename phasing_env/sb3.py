@@ -30,7 +30,7 @@ indices (a subset raises ``ValueError``).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -146,11 +146,6 @@ class PistonSB3VecEnv(VecEnv):
     def get_images(self) -> Sequence[np.ndarray | None]:
         frames = self.venv.render()
         return [None] * self.num_envs if frames is None else list(frames)
-
-    def _get_indices(self, indices: VecEnvIndices) -> Iterable[int]:
-        if indices is None:
-            return range(self.num_envs)
-        return [indices] if isinstance(indices, (int, np.integer)) else indices
 
 
 def make_vec_env(num_envs: int = 1, max_episode_steps: int = MAX_EPISODE_STEPS, render_mode: str | None = None,
