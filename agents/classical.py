@@ -14,11 +14,10 @@ import gymnasium as gym
 import numpy as np
 
 from odnn.checks import require_in_range, require_non_negative, require_positive
-from odnn.data import bin_center_waves
 
 from .base import Controller
 from .calibration import InSituCalibration
-from .readout import PhaseReadout, bin_index
+from .readout import PhaseReadout, bin_estimate_waves
 
 
 class BangBang(Controller):
@@ -43,7 +42,7 @@ class BangBang(Controller):
         super().__init__(env, calibration)
 
     def _act(self, readings: np.ndarray) -> float:
-        est = float(bin_center_waves(bin_index(readings), self.plant.n_regions))
+        est = bin_estimate_waves(readings, self.plant)
         self.estimate_waves = est
         if abs(est) <= self.dead_band_waves + 1e-12:
             return 0.0
@@ -87,7 +86,7 @@ class Integrator(Controller):
     def _estimate(self, readings: np.ndarray) -> float:
         if self._fit is not None:
             return float(self._fit.phase_waves(readings))
-        return float(bin_center_waves(bin_index(readings), self.plant.n_regions))
+        return bin_estimate_waves(readings, self.plant)
 
     def _start(self, readings: np.ndarray) -> float:
         self._previous = self._estimate(readings)

@@ -57,14 +57,13 @@ from filterpy.kalman import ExtendedKalmanFilter, KalmanFilter, MerweScaledSigma
 from filterpy.kalman import update as kalman_update
 
 from odnn.checks import require_int
-from odnn.data import bin_center_waves
 from phasing_env.exposure import phase_and_contrast
 
 from .base import Controller
 from .calibration import InSituCalibration
 from .disturbance_model import DisturbanceModel, LoopModel, loop_model, piston_rate_model, scenario_model
 from .identification import MIN_FRAMES, WALK_STATES, IdentifiedDisturbance, identify
-from .readout import PhaseReadout, bin_index
+from .readout import PhaseReadout, bin_estimate_waves
 
 #: Prior RMS of the flux scale (aberrations of 0.05 waves RMS cost a few per cent of throughput).
 SCALE_PRIOR_SIGMA = 0.05
@@ -177,7 +176,7 @@ class KalmanController(_LoopFilterController):
 
     def _initial_state(self, readings: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         m = self.model
-        z = float(bin_center_waves(bin_index(readings), self.plant.n_regions))
+        z = bin_estimate_waves(readings, self.plant)
         return kalman_update(m.x0.reshape(-1, 1).copy(), m.P0.copy(), np.array([[z]]), self.kf.R,
                              m.disturbance_row.reshape(1, -1))
 
@@ -186,7 +185,7 @@ class KalmanController(_LoopFilterController):
         m0, m1 = self._mirror_ends()
         mirror_mid = 0.5 * (m0 + m1)
         predicted = (self.kf.H @ self.kf.x).item()
-        measured = float(bin_center_waves(bin_index(readings), self.plant.n_regions)) + mirror_mid
+        measured = bin_estimate_waves(readings, self.plant) + mirror_mid
         self.kf.update(np.array([[predicted + _wrap(measured - predicted)]]))  # unwrap around the prediction
         return self._control()
 

@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING
 import gymnasium as gym
 import numpy as np
 
+from odnn.readout import fit_region_gains
 from phasing_env import PlantSpec
 from phasing_env.actuator import advance, queued_drives
 
@@ -41,7 +42,8 @@ class PlantModel(PlantSpec):
     @classmethod
     def from_env(cls, env: gym.Env, calibration: InSituCalibration | None = None) -> PlantModel:
         """Read the plant record of a ``Piston-v0`` environment (wrapped or not), with a measured
-        ``calibration`` (:func:`agents.calibrate`) in place of the design's when given."""
+        ``calibration`` (:func:`agents.calibrate`) in place of the design's when given, and the
+        photodiode gains set again on it (:func:`odnn.readout.fit_region_gains`)."""
         spec = getattr(env.unwrapped, "plant", None)
         if not isinstance(spec, PlantSpec):
             raise TypeError(
@@ -57,7 +59,9 @@ class PlantModel(PlantSpec):
             raise TypeError(f"calibration must be an agents InSituCalibration (from agents.calibrate) or None, got "
                             f"{type(calibration).__name__}")
         calibration.check_for(plant)
-        return dataclasses.replace(plant, calibration=calibration.response)
+        # the photodiode gains are set again on the measured response, as on the bench
+        gains = np.asarray(fit_region_gains(calibration.response), dtype=np.float64)
+        return dataclasses.replace(plant, calibration=calibration.response, region_gains=gains)
 
     @functools.cached_property  # read every frame
     def max_step_waves(self) -> float:

@@ -21,14 +21,24 @@ import math
 
 import numpy as np
 
+from odnn.data import bin_center_waves
 from odnn.readout import readout_matrix
 
 from .plant import PlantModel
 
 
-def bin_index(readings: np.ndarray) -> np.ndarray | int:
-    """Index of the brightest region (the paper's subrange label)."""
-    return np.argmax(readings, axis=-1)
+def bin_index(readings: np.ndarray, gains: np.ndarray | None = None, dark: float = 0.0) -> np.ndarray | int:
+    """Index of the brightest region (the paper's subrange label) of readings ``(..., K)``: the largest
+    ``g_k (e_k - dark)`` with the photodiode gains ``g`` (``PlantSpec.region_gains``; None: equal gains)."""
+    if gains is None:
+        return np.argmax(readings, axis=-1)
+    return np.argmax((np.asarray(readings, dtype=np.float64) - dark) * gains, axis=-1)
+
+
+def bin_estimate_waves(readings: np.ndarray, plant: PlantModel) -> float:
+    """The paper's estimate of one frame: the centre of the subrange of its brightest region, read
+    through the plant's photodiode gains above its dark signal (:func:`bin_index`), in waves."""
+    return float(bin_center_waves(bin_index(readings, plant.region_gains, plant.dark_signal), plant.n_regions))
 
 
 class PhaseReadout:

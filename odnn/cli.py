@@ -74,7 +74,7 @@ def run_psf(args: argparse.Namespace) -> None:
 
 
 def add_sensor_commands(sub: argparse._SubParsersAction) -> None:
-    """Register ``piston train-odnn``, ``piston evaluate-odnn`` and ``piston export-masks``."""
+    """Register ``piston train-odnn``, ``piston evaluate-odnn``, ``piston fit-gains`` and ``piston export-masks``."""
     from .training import TrainConfig
 
     d = TrainConfig()  # the command's defaults are the configuration's
@@ -172,6 +172,23 @@ def add_sensor_commands(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--json", type=Path, default=None, help="write the metrics as JSON")
     e.add_argument("--device", default="auto")
     e.set_defaults(func=run_evaluate)
+
+    g = sub.add_parser("fit-gains", help="set a sensor's photodiode gains so each subrange edge falls where "
+                                         "the weighted regions cross",
+                       description="Fit the gains of the brightest-region decision (argmax of g_k E_k) on the "
+                                   "sensor's noise-free design response, write a copy of the sensor file with "
+                                   "them (the layers are unchanged) and its metrics re-evaluated.")
+    g.add_argument("--sensor", default=None,
+                   help="sensor file, or a shipped name (robust, paper-model); default: the shipped sensor")
+    g.add_argument("--out", type=Path, required=True, help="sensor file to write (.pt)")
+    g.add_argument("--eval-samples", type=int, default=2000, help="clean pistons of the stored evaluation (0: none)")
+    g.add_argument("--eval-aberrated-samples", type=int, default=1000,
+                   help="pistons of the stored evaluation with 0.05 waves RMS aberration (0: none)")
+    g.add_argument("--seed", type=int, default=None,
+                   help="evaluations on seeds SEED + 1 (clean) and SEED + 2 (aberrated), as train-odnn; default: "
+                        "the sensor's training seed")
+    g.add_argument("--device", default="auto")
+    g.set_defaults(func=run_fit_gains)
 
     x = sub.add_parser("export-masks", help="export the fabricated masks (level maps, PNG, height maps)")
     x.add_argument("--sensor", type=Path, default=None, help="sensor file (default: the shipped one)")
@@ -375,6 +392,8 @@ def run_evaluate(args: argparse.Namespace) -> None:
           f"(wrapped {m['rmse_wrapped_waves']:.4f})  MAE {m['mae_waves']:.4f} (wrapped {m['mae_wrapped_waves']:.4f})"
           "  waves")
     print(f"piston bias {m['piston_bias_waves']:+.4f} waves; accuracy re-zeroed {m['accuracy_rezeroed']:.4f}")
+    print(f"accuracy with equal photodiode gains {m['accuracy_equal_gains']:.4f}; with gains calibrated in place "
+          f"(re-zeroed) {m['accuracy_in_place']:.4f}")
     print(f"light on the regions {m['light_on_regions'] * 100:.2f} %  modulation {m['modulation_mean']:.3f}  "
           f"crb_ratio {m['crb_ratio']:.2f}")
     print(f"continuous readout RMSE {m['continuous_rmse_waves']:.2e} waves without noise; "
@@ -388,6 +407,65 @@ def run_evaluate(args: argparse.Namespace) -> None:
     if args.json is not None:
         atomic_write_text(args.json, json.dumps(m, indent=2))
         print(f"wrote {args.json}")
+
+
+def run_fit_gains(args: argparse.Namespace) -> None:
+    """``piston fit-gains``."""
+    import json
+    import shlex
+    import time
+
+    from .evaluation import EvalConfig, evaluate
+    from .readout import fit_region_gains, gain_accuracy
+    from .sensor import PistonSensor
+    from .sensor_io import load_network, read_sensor_file, resolve_sensor, save_network
+    from .training import machine_description
+
+    if args.out.suffix != ".pt":
+        raise UserError(f"--out must end in .pt, got {args.out}")
+    check_output("--out", args.out, example="sensor.pt")
+    for flag, value in (("--eval-samples", args.eval_samples),
+                        ("--eval-aberrated-samples", args.eval_aberrated_samples)):
+        if value != 0 and value < 10:
+            raise UserError(f"{flag} must be 0 (no evaluation) or at least 10, got {value}")
+    path = resolve_sensor(args.sensor)
+    payload = read_sensor_file(path)  # a missing, corrupt or unknown sensor fails here
+    if args.out.resolve() == path.resolve():
+        raise UserError(f"--out {args.out} is the sensor being read; write the copy to another file")
+    training = dict(payload.get("training") or {})
+    seed = args.seed if args.seed is not None else int((training.get("train_config") or {}).get("seed", 0))
+    check_seed("--seed", seed)
+    device = parse_device(args.device)
+    start = time.perf_counter()
+    network = load_network(path, device=device)  # in the pixel model it was trained in
+    design = PistonSensor(network).calibrate()
+    gains = fit_region_gains(design)
+    regions = replace(network.config.regions, gains=gains)
+    network = network.clone(replace(network.config, regions=regions))
+    sensor = PistonSensor(network)
+    metrics: dict = {k: v for k, v in (payload.get("metrics") or {}).items() if k == "history"}
+    if args.eval_samples:
+        clean = evaluate(sensor, EvalConfig(samples=args.eval_samples, seed=seed + 1))
+        metrics["evaluation"] = {k: v for k, v in clean.metrics.items() if k != "config"}
+    if args.eval_aberrated_samples:
+        dirty = evaluate(sensor, EvalConfig(samples=args.eval_aberrated_samples, seed=seed + 2, aberration_waves=0.05))
+        metrics["evaluation_aberrated_0.05"] = {k: v for k, v in dirty.metrics.items() if k != "config"}
+    training["region_gains"] = {
+        "command": "piston " + shlex.join(args.argv),
+        "source": {"path": str(path), "sha256": payload["sha256"]},
+        "fitted_on": f"the design's noise-free response ({network.config.describe()}, no aberration)",
+        "grid_accuracy_equal_gains": gain_accuracy(design),
+        "grid_accuracy": gain_accuracy(design, gains),
+        "seconds": time.perf_counter() - start,
+        "machine": machine_description(),
+    }
+    digest = save_network(network, args.out, metrics=metrics, training=training)
+    summary = {"out": str(args.out), "sha256": digest, "gains": [round(g, 4) for g in gains],
+               "grid_accuracy_equal_gains": training["region_gains"]["grid_accuracy_equal_gains"],
+               "grid_accuracy": training["region_gains"]["grid_accuracy"]}
+    if "evaluation" in metrics:
+        summary |= {k: metrics["evaluation"][k] for k in ("accuracy", "accuracy_equal_gains")}
+    print(json.dumps(summary))
 
 
 def run_export(args: argparse.Namespace) -> None:

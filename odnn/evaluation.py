@@ -1,7 +1,10 @@
 """Evaluation of a trained sensor: the paper's metrics and what goes beyond them.
 
 * Classification: accuracy and confusion matrix of the brightest region over a freshly drawn
-  test set (uniform pistons in each subrange), with or without aberration and misalignment.
+  test set (uniform pistons in each subrange), with or without aberration and misalignment. The
+  brightest region is that of the photodiodes' weighted energies ``g_k E_k`` with the sensor's gains
+  (:attr:`odnn.regions.RegionLayout.gains`); the accuracy is also reported with equal gains (the
+  paper's readout) and with gains calibrated in place on the device under test.
 * The paper's estimate (centre of the predicted subrange): RMSE and MAE, plain and wrapped.
   Plain errors treat a P0/P9 confusion as 0.9 wave; wrapped errors take the physical
   distance on the circle (0.1 wave). Even with every label right the bin centre has RMS
@@ -26,7 +29,7 @@ import torch
 from .checks import require_in_range, require_int, require_non_negative, require_real
 from .data import bin_center_waves, label_of, wrap_waves
 from .perturbation import Perturbation
-from .readout import cramer_rao_rms_waves, fit_phase, poisson_weights
+from .readout import cramer_rao_rms_waves, fit_phase, fit_region_gains, poisson_weights
 from .sensor import PistonSensor
 
 BIN_FLOOR_RMSE_WAVES = 0.1 / math.sqrt(12)
@@ -177,11 +180,13 @@ def region_energies_for(sensor: PistonSensor, waves: torch.Tensor, aberration_wa
     return torch.cat(out)
 
 
-def classification_metrics(true_waves: torch.Tensor, energies: torch.Tensor) -> dict:
-    """Accuracy, confusion matrix and bin-centre errors (plain and wrapped), in waves."""
+def classification_metrics(true_waves: torch.Tensor, energies: torch.Tensor,
+                           gains: torch.Tensor | None = None) -> dict:
+    """Accuracy, confusion matrix and bin-centre errors (plain and wrapped), in waves, of the
+    brightest region of ``gains * energies`` (None: equal gains)."""
     k = energies.shape[-1]
     labels = label_of(true_waves, k)
-    predicted = energies.argmax(-1)
+    predicted = (energies if gains is None else energies * gains.to(energies.dtype)).argmax(-1)
     confusion = torch.zeros(k, k, dtype=torch.long)
     confusion.index_put_((labels, predicted), torch.ones_like(labels), accumulate=True)
     estimate = bin_center_waves(predicted, k)
@@ -217,7 +222,11 @@ def evaluate(sensor: PistonSensor, config: EvalConfig | None = None) -> EvalResu
     ``crb_ratio`` (the Cramer-Rao bound of the continuous readout over the ideal two-beam limit
     ``1 / (2 pi sqrt(N))`` waves; independent of N for Poisson light), ``piston_bias_waves`` (the
     zero-point error under the configured bench state, read with the design's calibration) and
-    ``accuracy_rezeroed`` (argmax accuracy against the piston plus that bias).
+    ``accuracy_rezeroed`` (argmax accuracy against the piston plus that bias). Every accuracy uses
+    the sensor's photodiode gains, except ``accuracy_equal_gains`` (the paper's plain argmax) and
+    ``accuracy_in_place`` (gains refit on the device under test's noise-free response, as a piston
+    scan on the bench would measure it, scored against the re-zeroed piston; the gains are
+    ``region_gains_in_place``).
     """
     config = config or EvalConfig()
     gen = torch.Generator().manual_seed(config.seed)
@@ -228,12 +237,20 @@ def evaluate(sensor: PistonSensor, config: EvalConfig | None = None) -> EvalResu
                                    config.pistons_per_aberration)
     bias = 0.0 if device_under_test is sensor else measured_piston_bias_waves(sensor, device_under_test, waves)
     truth = wrap_waves(waves + bias) if config.rezero else waves
-    metrics = classification_metrics(truth, energies)
+    gains = sensor.region_gains
+    predicted = sensor.brightest(energies)
+    rezeroed_labels = label_of(waves + bias, k)
+    metrics = classification_metrics(truth, energies, gains)
     metrics["piston_bias_waves"] = bias
-    metrics["accuracy_rezeroed"] = (energies.argmax(-1) == label_of(waves + bias, k)).double().mean().item()
-    metrics["accuracy_raw"] = (energies.argmax(-1) == label_of(waves, k)).double().mean().item()
+    metrics["accuracy_rezeroed"] = (predicted == rezeroed_labels).double().mean().item()
+    metrics["accuracy_raw"] = (predicted == label_of(waves, k)).double().mean().item()
+    metrics["accuracy_equal_gains"] = (energies.argmax(-1) == label_of(truth, k)).double().mean().item()
     calibration = device_under_test.calibrate()  # calibrated in place: the bias is part of it
     calibration = type(calibration)(calibration.a.cpu(), calibration.b.cpu(), calibration.c.cpu())
+    in_place = torch.tensor(fit_region_gains(calibration, bias), dtype=torch.float64)
+    metrics["accuracy_in_place"] = ((energies * in_place).argmax(-1) == rezeroed_labels).double().mean().item()
+    metrics["region_gains"] = gains.tolist()
+    metrics["region_gains_in_place"] = in_place.tolist()
     phi = fit_phase(energies, calibration)
     cont_err = wrap_waves(phi / (2 * math.pi) - waves)
     metrics["continuous_rmse_waves"] = cont_err.pow(2).mean().sqrt().item()
@@ -249,7 +266,7 @@ def evaluate(sensor: PistonSensor, config: EvalConfig | None = None) -> EvalResu
         err_n = wrap_waves(phi_n / (2 * math.pi) - waves)
         noise.append({
             "photons": photons,
-            "accuracy": (counts.argmax(-1) == label_of(truth, k)).double().mean().item(),
+            "accuracy": (sensor.brightest(counts) == label_of(truth, k)).double().mean().item(),
             "continuous_rmse_waves": err_n.pow(2).mean().sqrt().item(),
             "cramer_rao_rms_waves": cramer_rao_rms_waves(calibration, photons),
         })

@@ -7,6 +7,10 @@ region ``k`` is exactly ``E_k(phi) = a_k + b_k cos(phi) + c_k sin(phi)`` (see
 weighted least-squares solve gives ``phi = atan2(v, u)`` in closed form, with the flux scale
 ``s`` fitted too. Without noise the estimate is exact.
 
+The brightest-region decision (the paper's readout) has one set of knobs of its own: the gains of the
+photodiode channels. :func:`fit_region_gains` sets them so that each subrange edge falls where the
+regions' weighted energies cross (:attr:`odnn.regions.RegionLayout.gains`).
+
 Array layout: energies ``(B, K)``; a response with a batch of 1 is shared by all rows.
 """
 
@@ -16,8 +20,15 @@ import math
 
 import numpy as np
 import torch
+from scipy.optimize import minimize
 
+from .checks import require_int
 from .sensor import SensorResponse
+
+#: Pistons per wave of the grid on which :func:`fit_region_gains` fits and scores the gains.
+GAIN_GRID = 2000
+#: Temperatures of the annealed smooth surrogate of the argmax accuracy (logits ``T (log E_k + log g_k)``).
+GAIN_TEMPERATURES = (30.0, 100.0, 300.0, 1000.0)
 
 
 def readout_matrix(response: SensorResponse, weights: torch.Tensor | np.ndarray | None = None
@@ -87,3 +98,77 @@ def cramer_rao_rms_waves(response: SensorResponse, photons: float, n_phi: int = 
     phi = torch.linspace(-math.pi, math.pi, n_phi + 1, dtype=torch.float64)[:-1]
     variance = 1.0 / fisher_information(response, phi, photons)
     return math.sqrt(variance.mean().item()) / (2 * math.pi)
+
+
+def _gain_grid(response: SensorResponse, bias_waves: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Energies ``(R, n, K)`` on a uniform piston grid per row and their labels ``(R, n)`` (the
+    subrange of the piston plus the row's bias)."""
+    a, b, c = (np.atleast_2d(np.asarray(x.detach().cpu() if isinstance(x, torch.Tensor) else x, dtype=np.float64))
+               for x in (response.a, response.b, response.c))
+    k = a.shape[-1]
+    waves = (np.arange(n) + 0.5) / n - 0.5
+    phi = 2 * np.pi * waves
+    energies = a[:, None] + b[:, None] * np.cos(phi)[None, :, None] + c[:, None] * np.sin(phi)[None, :, None]
+    shifted = np.remainder(waves[None, :] + bias_waves[:, None] + 0.5, 1.0)
+    labels = np.clip(np.floor(shifted * k).astype(np.int64), 0, k - 1)
+    return np.maximum(energies, 1e-300), labels
+
+
+def gain_accuracy(response: SensorResponse, gains: np.ndarray | tuple[float, ...] | None = None,
+                  bias_waves: float | np.ndarray = 0.0, n: int = GAIN_GRID) -> float:
+    """Argmax accuracy of ``argmax_k g_k E_k`` over a uniform grid of ``n`` pistons per wave, averaged over
+    the response's rows (each read against the piston plus its ``bias_waves``); ``None``: equal gains."""
+    rows = np.atleast_2d(np.asarray(response.a)).shape[0]
+    energies, labels = _gain_grid(response, np.broadcast_to(np.asarray(bias_waves, dtype=np.float64), (rows,)), n)
+    g = np.ones(energies.shape[-1]) if gains is None else np.asarray(gains, dtype=np.float64)
+    return float(((energies * g).argmax(-1) == labels).mean())
+
+
+def fit_region_gains(response: SensorResponse, bias_waves: float | np.ndarray = 0.0,
+                     n: int = GAIN_GRID) -> tuple[float, ...]:
+    """Photodiode gains that maximise the brightest-region accuracy of a noise-free response.
+
+    The accuracy of ``argmax_k g_k E_k(phi)`` over a uniform piston grid is a step function of the
+    gains; its surrogate, the cross-entropy of the logits ``T (log E_k + log g_k)``, is minimised for
+    rising temperatures ``T`` (:data:`GAIN_TEMPERATURES`), each from the last, and the best gains on the
+    grid are kept (equal gains when nothing beats them). On the built sensor the response is what a
+    piston scan measures (``agents.calibrate`` in the environment); fitted on the design's response
+    they are the sensor's own (``piston fit-gains``).
+
+    Args:
+        response: ``(K,)`` or ``(R, K)`` rows (bench states or aberration realisations, equally weighted).
+        bias_waves: Zero point of each row (scalar or ``(R,)``): the labels are those of the piston plus
+            it (a re-zeroed bench).
+        n: Grid pistons per wave.
+
+    Returns:
+        ``K`` gains with geometric mean 1.
+    """
+    n = require_int("n", n, minimum=10)
+    rows = np.atleast_2d(np.asarray(response.a)).shape[0]
+    bias = np.broadcast_to(np.asarray(bias_waves, dtype=np.float64), (rows,))
+    energies, labels = _gain_grid(response, bias, n)
+    log_e = np.log(energies).reshape(-1, energies.shape[-1])
+    labels = labels.reshape(-1)
+    k = log_e.shape[-1]
+    onehot = np.eye(k)[labels]
+
+    def surrogate(log_g: np.ndarray, temperature: float) -> tuple[float, np.ndarray]:
+        z = temperature * (log_e + log_g)
+        z -= z.max(-1, keepdims=True)
+        p = np.exp(z)
+        total = p.sum(-1, keepdims=True)
+        loss = float(np.mean(np.log(total[:, 0]) - z[np.arange(z.shape[0]), labels]))
+        return loss, temperature * (p / total - onehot).mean(0)
+
+    def accuracy(log_g: np.ndarray) -> float:
+        return float(((log_e + log_g).argmax(-1) == labels).mean())
+
+    best, best_accuracy = np.zeros(k), accuracy(np.zeros(k))
+    log_g = np.zeros(k)
+    for temperature in GAIN_TEMPERATURES:
+        log_g = minimize(surrogate, log_g, args=(temperature,), jac=True, method="L-BFGS-B").x
+        log_g = log_g - log_g.mean()
+        if accuracy(log_g) > best_accuracy:
+            best, best_accuracy = log_g, accuracy(log_g)
+    return tuple(float(g) for g in np.exp(best))

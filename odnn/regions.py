@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import torch
 
-from .checks import require_int
+from .checks import require_int, require_positive
 
 
 @dataclass(frozen=True)
@@ -27,16 +27,30 @@ class RegionLayout:
         n_regions: Number of regions (the paper's 10 subranges of 0.1 wave).
         size_px: Side of each square region, neurons (default 24, i.e. 0.36 mm at 15 um).
         radius_px: Distance of region centres from the axis, neurons (default 80, 1.2 mm).
+        gains: Relative gains of the ten photodiode channels in the brightest-region decision (the
+            classification is ``argmax_k g_k E_k``), or ``None`` for equal gains (the paper's
+            readout). Electronic gains set once on the built sensor; they move each subrange edge
+            to where the design wants it (:func:`odnn.readout.fit_region_gains`). The energies,
+            the photon counts and the continuous readout do not depend on them.
     """
 
     n_regions: int = 10
     size_px: int = 24
     radius_px: int = 80
+    gains: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         require_int("n_regions", self.n_regions, minimum=2)
         require_int("size_px", self.size_px, minimum=1)
         require_int("radius_px", self.radius_px, minimum=0)
+        if self.gains is not None:
+            gains = tuple(float(g) for g in self.gains)
+            if len(gains) != self.n_regions:
+                raise ValueError(f"gains must hold one value per region ({self.n_regions}), got {len(gains)}; "
+                                 "give n_regions gains or None for equal gains")
+            for g in gains:
+                require_positive("gains entry", g)
+            object.__setattr__(self, "gains", gains)
         # Neighbouring centres are 2 r sin(pi / n) apart; squares of side s fit if that >= s * sqrt(2).
         chord = 2 * self.radius_px * math.sin(math.pi / self.n_regions)
         if chord < self.size_px * math.sqrt(2):

@@ -48,7 +48,7 @@ def write_evaluation_figures(result: EvalResult, out_dir: str | os.PathLike[str]
     # Fig. 3: one test sample per predicted label (the first found), region fractions.
     k = sensor.n_regions
     fractions = np.full((k, k), np.nan)
-    predicted = result.energies.argmax(-1).numpy()
+    predicted = sensor.brightest(result.energies).numpy()
     frac_all = (result.energies / result.energies.sum(-1, keepdim=True)).numpy()
     for j in range(k):
         hits = np.nonzero(predicted == j)[0]
@@ -127,7 +127,8 @@ def _tolerances(column: Column, samples: int, aberrated_samples: int) -> dict:
                                        pistons_per_aberration=PISTONS_PER_ABERRATION))
     out["aberrated"] = {k: v for k, v in aberrated.metrics.items() if k != "config"}
     out["_aberrated_result"] = aberrated
-    keep = ("accuracy", "accuracy_rezeroed", "piston_bias_waves", "light_on_regions", "modulation_mean")
+    keep = ("accuracy", "accuracy_rezeroed", "accuracy_in_place", "piston_bias_waves", "light_on_regions",
+            "modulation_mean")
     out["shift"] = {f"{layer + 1}{axis}": {k: v for k, v in run(shift_neurons=SHIFT_NEURONS, shift_layer=layer,
                                                                    shift_axis=axis).items() if k in keep}
                     for layer in range(n_layers) for axis in ("x", "y")}
@@ -256,6 +257,8 @@ def _rows(r: dict) -> list[dict]:
         rows.append({"quantity": quantity, "paper": paper, **{k: fmt(r[k]) for k in keys}})
 
     add("accuracy, no aberration", "97 %", lambda c: _pct(c["clean"]["accuracy"]))
+    add("accuracy, no aberration, photodiode gains calibrated in place", "-",
+        lambda c: _pct(c["clean"]["accuracy_in_place"]))
     add("accuracy, 0.05 waves RMS aberration", "97 %", lambda c: _pct(c["aberrated"]["accuracy"]))
     add("bin-centre RMSE, wrapped (plain)", "0.024 waves ('RMSE')",
         lambda c: f"{c['clean']['rmse_wrapped_waves']:.4f} ({c['clean']['rmse_waves']:.4f})")
@@ -279,6 +282,8 @@ def _rows(r: dict) -> list[dict]:
         label = names.get(gap, f"gap after layer {gap}")
         add(f"11 cm spacing, {label} +1.25 mm", "92 % (all gaps)" if gap == "all" else "-",
             lambda c, gap=gap: _pct(c["gap"][gap]["accuracy"]))
+    add("worst one-neuron shift or 1.25 mm gap error, photodiode gains calibrated in place (re-zeroed)", "-",
+        lambda c: _pct(min(case["accuracy_in_place"] for group in ("shift", "gap") for case in c[group].values())))
     add("image motion 1 neuron along x: piston bias; accuracy re-zeroed", "-",
         lambda c: f"{c['image']['x']['piston_bias_waves']:+.3f} waves; {_pct(c['image']['x']['accuracy_rezeroed'])}")
     add("image motion 1 neuron along y", "-", lambda c: _pct(c["image"]["y"]["accuracy"]))
@@ -350,6 +355,9 @@ def _report_markdown(r: dict) -> str:
         "calibrated E_k = a_k + b_k cos(phi) + c_k sin(phi)) over the shot-noise limit of an ideal two-beam "
         "phase measurement with all the light, 1 / (2 pi sqrt(N)) waves; independent of N for Poisson light.",
         "- A shifted layer is the plate moving in its opaque holder; shifts along x are along the baseline.",
+        "- Photodiode gains: every accuracy reads the brightest of g_k E_k with the sensor file's gains (equal "
+        "gains where it has none, as both shipped sensors). 'Calibrated in place' sets them on the misaligned "
+        "device's own noise-free response, as a piston scan on that bench would measure it, and re-zeroes.",
         "",
         "## Figures (robust sensor, physical pixels)",
         "",

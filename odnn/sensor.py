@@ -161,6 +161,18 @@ class PistonSensor:
         return self.network.config.regions.n_regions
 
     @property
+    def region_gains(self) -> torch.Tensor:
+        """``(n_regions,)`` float64 gains of the brightest-region decision (ones: equal gains)."""
+        gains = self.network.config.regions.gains
+        return torch.ones(self.n_regions, dtype=torch.float64) if gains is None else torch.tensor(
+            gains, dtype=torch.float64)
+
+    def brightest(self, energies: torch.Tensor) -> torch.Tensor:
+        """The subrange label the photodiodes read: ``argmax_k g_k E_k`` over the last axis of region
+        energies or photon counts ``(..., n_regions)`` (:attr:`region_gains`)."""
+        return (energies * self.region_gains.to(energies.device, energies.dtype)).argmax(-1)
+
+    @property
     def wavelength_m(self) -> float:
         """Design wavelength in metres."""
         return self.network.telescope.wavelength_m

@@ -299,7 +299,7 @@ def accuracy_no_aberration(sensor: PistonSensor, waves: torch.Tensor, labels: to
     """Argmax accuracy on pistons without aberration (exact, two network passes)."""
     response: SensorResponse = sensor.calibrate()
     energies = response.energies(2 * math.pi * waves.to(sensor.device))
-    return (energies.argmax(-1).cpu() == labels).double().mean().item()
+    return (sensor.brightest(energies).cpu() == labels).double().mean().item()
 
 
 def _save_checkpoint(path: Path, network: DiffractiveNetwork, optimizer: torch.optim.Optimizer,
@@ -456,7 +456,7 @@ def train(
             if scheduler is not None:
                 scheduler.step()
             epoch_loss += loss.item() * idx.numel()
-            epoch_correct += int((energies.argmax(-1) == labels).sum())
+            epoch_correct += int((sensor.brightest(energies) == labels).sum())
             bar.update(1)
         network.eval()
         record = {

@@ -95,6 +95,9 @@ class PlantSpec:
         observe_command: Whether the previous action is the observation's last entry.
         scenario: The default disturbance (the simulator's setting: a controller that uses it is
             an oracle).
+        region_gains: ``(K,)`` gains of the brightest-region decision, ``argmax_k g_k (e_k - dark)``:
+            the sensor's photodiode gains (:attr:`odnn.regions.RegionLayout.gains`; ones for a sensor
+            without them). The readings themselves are not weighted.
     """
 
     wavelength_m: float
@@ -105,6 +108,7 @@ class PlantSpec:
     calibration: SensorResponse
     observe_command: bool
     scenario: DisturbanceConfig
+    region_gains: np.ndarray
 
     @property
     def max_step_m(self) -> float:
@@ -158,7 +162,7 @@ def plant_spec(setup: Setup) -> PlantSpec:
     """The plant record of a loaded configuration."""
     cfg = setup.config
     return PlantSpec(setup.model.wavelength_m, cfg.actuator, cfg.photodiodes, cfg.frame_rate_hz, cfg.photon_flux,
-                     setup.model.nominal, cfg.observe_command, cfg.scenario)
+                     setup.model.nominal, cfg.observe_command, cfg.scenario, setup.model.region_gains)
 
 
 class PlantAttributes:

@@ -99,6 +99,9 @@ class SensorModel:
         self.sensor = sensor
         #: The aberration-free calibration, numpy ``(K,)`` (:meth:`odnn.sensor.SensorResponse.numpy`).
         self.nominal = sensor.calibrate().numpy().row(0)
+        #: The photodiode gains of the brightest-region decision, numpy ``(K,)`` (ones: equal gains).
+        self.region_gains = sensor.region_gains.numpy()
+        self.region_gains.setflags(write=False)
         self._pools: dict[tuple[float, int, int], AberrationPool] = {}
         self._motion: dict[tuple[int, float], ImageMotionResponse] = {}
 

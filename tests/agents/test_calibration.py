@@ -13,6 +13,10 @@ import pytest
 
 import agents
 import phasing_env  # noqa: F401  (registers Piston-v0)
+from agents.plant import PlantModel
+from agents.readout import bin_index
+from odnn.readout import gain_accuracy
+from odnn.sensor_io import load_sensor
 
 SENSOR = os.environ.get("PISTON_TEST_SENSOR") or None  # None: the shipped sensor (CI)
 #: Layer 2 one neuron across the baseline, both gaps between the layers 1.25 mm long.
@@ -38,6 +42,11 @@ def test_scan_recovers_the_true_response_within_photon_noise() -> None:
     assert 0.3 < np.sqrt(np.mean(z**2)) < 2.0  # and the standard errors are the noise's, not loose bounds
     design = env.unwrapped.plant.calibration
     assert np.max(np.abs(design.b - true.b) / cal.standard_error.b) > 20  # the design is far off this bench
+    # the photodiode gains set again on the measured response read this bench's pistons better
+    designed, measured = PlantModel.from_env(env), PlantModel.from_env(env, calibration=cal)
+    np.testing.assert_array_equal(designed.region_gains, load_sensor(SENSOR).region_gains.numpy())
+    on_design, in_place = gain_accuracy(true, designed.region_gains), gain_accuracy(true, measured.region_gains)
+    assert in_place > on_design + 0.02 and in_place > 0.95, (on_design, in_place)
 
 
 @pytest.mark.parametrize(("scenario", "errors", "design_worse"), [
@@ -72,3 +81,12 @@ def test_a_calibration_from_another_sensor_or_of_the_wrong_length_is_refused() -
         agents.calibrate(env, scan_waves=0.5)
     with pytest.raises(ValueError, match="waves per frame"):
         agents.calibrate(env, scan_waves=10.0, frames=50)
+
+
+def test_the_brightest_region_is_read_through_the_gains_above_the_dark_signal() -> None:
+    readings = np.array([[1.02, 1.0, 0.5], [0.2, 0.25, 0.24]])
+    assert list(bin_index(readings)) == [0, 1]
+    gains = np.array([1.0, 1.03, 1.0])
+    assert list(bin_index(readings, gains)) == [1, 1]
+    # above a dark signal of 0.2 the third channel wins the second row once its gain lifts it
+    assert list(bin_index(readings, np.array([1.0, 1.0, 1.3]), dark=0.2)) == [0, 2]

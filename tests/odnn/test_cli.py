@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 from agents.cli import main
 
@@ -35,6 +37,9 @@ def test_psf_writes_a_png(tmp_path: Path) -> None:
     (["train-odnn", "--out", "x.pt", "--grid", "8"], "--grid must be >= 32"),
     (["train-odnn", "--out", "x.pt", "--epochs", "0"], "epochs must be >= 1"),
     (["train-odnn", "--out", "x.pt", "--resume", "--checkpoint", "/nonexistent.ckpt"], "does not exist"),
+    (["fit-gains", "--out", "x.txt"], "--out must end in .pt"),
+    (["fit-gains", "--out", "x.pt", "--eval-samples", "5"], "--eval-samples must be 0 (no evaluation) or at least 10"),
+    (["fit-gains", "--sensor", "/nonexistent/s.pt", "--out", "x.pt"], "does not exist"),
 ])
 def test_user_errors_print_one_line_and_exit_2(argv: list[str], message: str, capsys: pytest.CaptureFixture) -> None:
     assert main(argv) == 2
@@ -67,7 +72,8 @@ def test_train_then_evaluate_then_export(tiny_sensor: Path, tmp_path: Path, caps
     metrics = json.loads(report.read_text())
     for key in ("accuracy", "rmse_waves", "mae_waves", "rmse_wrapped_waves", "continuous_rmse_waves",
                 "confusion_matrix", "light_on_regions", "modulation_mean", "crb_ratio", "piston_bias_waves",
-                "accuracy_rezeroed", "accuracy_raw"):
+                "accuracy_rezeroed", "accuracy_raw", "accuracy_equal_gains", "accuracy_in_place",
+                "region_gains_in_place"):
         assert key in metrics
     assert sum(map(sum, metrics["confusion_matrix"])) == 100
     assert metrics["config"]["pixels"] == "square" and metrics["config"]["subpixels"] == 2  # the file's model
@@ -106,6 +112,35 @@ def test_reproduce_quick_writes_the_report(tmp_path: Path) -> None:
     assert abs(results["paper_point"]["shift"]["1x"]["piston_bias_waves"]) == pytest.approx(0.25, rel=0.2)
     for name in ("confusion.png", "energy_fractions.png", "output_plane.png", "layers.png", "photon_noise.png"):
         assert (out / name).stat().st_size > 0
+
+
+def test_fit_gains_writes_a_sensor_with_its_gains(tiny_sensor: Path, tmp_path: Path,
+                                                 capsys: pytest.CaptureFixture) -> None:
+    from odnn.readout import gain_accuracy
+    from odnn.sensor_io import load_sensor, read_sensor_file, sensor_metadata
+
+    out = tmp_path / "gains.pt"
+    assert main(["fit-gains", "--sensor", str(tiny_sensor), "--out", str(out), "--eval-samples", "200",
+                 "--eval-aberrated-samples", "0", "--device", "cpu"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    original, fitted = load_sensor(tiny_sensor), load_sensor(out)
+    assert original.network.config.regions.gains is None
+    gains = fitted.network.config.regions.gains
+    assert len(gains) == 10 and math.prod(gains) == pytest.approx(1.0)
+    torch.testing.assert_close(fitted.network.phase, original.network.phase)  # the layers are unchanged
+    assert fitted.network.config.pixels == original.network.config.pixels
+    assert summary["grid_accuracy"] >= summary["grid_accuracy_equal_gains"]
+    assert gain_accuracy(fitted.calibrate(), gains) == pytest.approx(summary["grid_accuracy"])
+    meta = sensor_metadata(out)
+    record = meta["training"]["region_gains"]
+    assert record["command"].startswith(f"piston fit-gains --sensor {tiny_sensor}")
+    assert record["source"]["sha256"] == read_sensor_file(tiny_sensor)["sha256"]
+    assert meta["training"]["command"] == sensor_metadata(tiny_sensor)["training"]["command"]
+    evaluation = meta["metrics"]["evaluation"]
+    assert evaluation["region_gains"] == pytest.approx(list(gains))
+    assert "evaluation_aberrated_0.05" not in meta["metrics"]
+    assert main(["fit-gains", "--sensor", str(out), "--out", str(out)]) == 2  # never overwrites its input
+    assert "is the sensor being read" in capsys.readouterr().err
 
 
 def test_training_records_the_command_as_typed(tiny_sensor: Path) -> None:

@@ -9,7 +9,15 @@ import torch
 
 from odnn.data import bin_center_waves, label_of, make_dataset, wrap_waves
 from odnn.evaluation import BIN_FLOOR_RMSE_WAVES, classification_metrics
-from odnn.readout import cramer_rao_rms_waves, fisher_information, fit_phase, poisson_weights
+from odnn.readout import (
+    cramer_rao_rms_waves,
+    fisher_information,
+    fit_phase,
+    fit_region_gains,
+    gain_accuracy,
+    poisson_weights,
+)
+from odnn.regions import RegionLayout
 from odnn.sensor import SensorResponse
 
 
@@ -88,3 +96,43 @@ def test_labels_bins_and_dataset() -> None:
     assert (label_of(d.train_waves) == d.train_labels).all()
     again = make_dataset()
     assert torch.equal(d.train_waves, again.train_waves)
+
+
+def test_region_gains_undo_known_channel_gains() -> None:
+    # The ideal sensor read through channels of unequal gain h: its edges move, and the fitted gains
+    # put them back (g proportional to 1 / h, up to the grid's resolution).
+    ideal = symmetric_response()
+    h = torch.tensor([1.04, 0.97, 1.0, 1.03, 0.95, 1.02, 0.99, 1.05, 0.98, 0.97], dtype=torch.float64)
+    skewed = SensorResponse(ideal.a * h, ideal.b * h, ideal.c * h)
+    assert gain_accuracy(ideal) == 1.0
+    assert gain_accuracy(skewed) < 0.95
+    gains = torch.tensor(fit_region_gains(skewed), dtype=torch.float64)
+    assert gain_accuracy(skewed, gains.numpy()) >= 0.998
+    assert math.prod(gains.tolist()) == pytest.approx(1.0)
+    expected = (1 / h) / (1 / h).log().mean().exp()
+    torch.testing.assert_close(gains, expected, atol=5e-3, rtol=0)
+
+
+def test_gain_accuracy_is_the_argmax_accuracy_of_the_energies() -> None:
+    gen = torch.Generator().manual_seed(3)
+    r = symmetric_response()
+    r = SensorResponse(r.a * (1 + 0.1 * torch.rand(1, 10, generator=gen, dtype=torch.float64)), r.b, r.c)
+    gains = torch.tensor(fit_region_gains(r), dtype=torch.float64)
+    waves = (torch.arange(2000, dtype=torch.float64) + 0.5) / 2000 - 0.5
+    brute = ((r.energies(2 * math.pi * waves) * gains).argmax(-1) == label_of(waves)).double().mean().item()
+    assert gain_accuracy(r, gains.numpy()) == pytest.approx(brute, abs=1e-12)
+    # never worse than equal gains; a quarter-wave zero point (E'(phi) = E(phi - pi / 2): the device reads
+    # the piston minus a quarter wave) fails every piston until the labels carry the bias
+    assert gain_accuracy(r, gains.numpy()) >= gain_accuracy(r)
+    turned = SensorResponse(r.a, -r.c, r.b)
+    assert gain_accuracy(turned, gains.numpy()) < 0.1
+    assert gain_accuracy(turned, gains.numpy(), bias_waves=-0.25) == pytest.approx(
+        gain_accuracy(r, gains.numpy()), abs=1e-12)
+
+
+def test_region_layout_checks_its_gains() -> None:
+    assert RegionLayout(gains=[1.0] * 10).gains == (1.0,) * 10
+    with pytest.raises(ValueError, match="one value per region"):
+        RegionLayout(gains=(1.0, 2.0))
+    with pytest.raises(ValueError, match="gains entry"):
+        RegionLayout(gains=(1.0,) * 9 + (0.0,))

@@ -78,3 +78,29 @@ def test_mismatched_geometry_is_rejected(sensor_file: Path) -> None:
 def test_save_is_atomic_and_leaves_no_temporary_files(sensor_file: Path) -> None:
     leftovers = [p for p in sensor_file.parent.iterdir() if p.name.startswith(".")]
     assert leftovers == []
+
+
+def test_photodiode_gains_travel_with_the_file_under_the_checksum(tmp_path: Path) -> None:
+    from dataclasses import replace
+
+    from odnn.sensor_io import read_sensor_file, shipped_sensor_path
+
+    # a file written before the gains existed reads with equal gains
+    assert "gains" not in read_sensor_file(shipped_sensor_path("paper-model"))["network"]["regions"]
+    assert load_network("paper-model").config.regions.gains is None
+    net = DiffractiveNetwork(SMALL_TEL, SMALL_NET, torch.Generator().manual_seed(0))
+    gains = tuple(1.0 + 0.01 * k for k in range(10))
+    net = net.clone(replace(net.config, regions=replace(net.config.regions, gains=gains)))
+    path = tmp_path / "g.pt"
+    save_network(net, path)
+    sensor = load_sensor(path)
+    assert sensor.network.config.regions.gains == gains
+    assert sensor.network.in_model("square", 2).config.regions.gains == gains  # kept in any pixel model
+    energies = torch.tensor([[1.0] * 9 + [0.995]], dtype=torch.float64)
+    assert int(sensor.brightest(energies)[0]) == 9  # 0.995 * 1.09 beats 1.0 * 1.08
+    assert int(energies.argmax(-1)[0]) == 0
+    payload = torch.load(path, weights_only=True)
+    payload["network"]["regions"]["gains"][0] = 2.0
+    torch.save(payload, path)
+    with pytest.raises(SensorFileError, match="checksum"):
+        load_sensor(path)

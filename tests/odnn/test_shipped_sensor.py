@@ -48,6 +48,8 @@ def test_the_default_is_the_robust_sensor_in_physical_pixels_and_the_paper_model
         assert len(meta["sha256"]) == 64
     assert (robust.network.config.pixels, robust.network.config.subpixels) == ("square", 2)
     assert paper_model.network.config.pixels == "point"  # a version-1 file: the model it was trained in
+    # both read the plain argmax: design gains would cost the aberrated benches the environment models (README)
+    assert paper_model.network.config.regions.gains is None and robust.network.config.regions.gains is None
     assert sensor_metadata()["training"]["init_sensor"]["sha256"]  # its warm start is on record
     with pytest.raises(SensorFileError, match="no shipped sensor is named 'robustest'"):
         shipped_sensor_path("robustest")
@@ -81,21 +83,26 @@ def test_robust_sensor_meets_its_recorded_numbers_on_a_fresh_seed(robust: Piston
 ], ids=["layer 2 across", "layer 3 along", "gaps +1.25 mm"])
 def test_robust_sensor_keeps_its_accuracy_on_a_misaligned_bench(robust: PistonSensor, bench: dict,
                                                                  at_least: str) -> None:
-    """Where the paper-model sensor falls to 20-60 % (docs/reproduction), the vaccinated one holds."""
+    """Where the paper-model sensor falls to 20-60 % (docs/reproduction), the vaccinated one holds, and its
+    photodiode gains set again on the misaligned bench's response recover most of the rest."""
     clean = sensor_metadata()["metrics"]["evaluation"]["accuracy"]
     fresh = evaluate(robust, EvalConfig(samples=1000, seed=2025, photon_counts=(), **bench)).metrics
     assert fresh["accuracy"] >= clean - ROBUST_LOSS[at_least]
+    assert fresh["accuracy_in_place"] >= IN_PLACE_ACCURACY
 
 
 #: Largest accuracy lost to one bench error of the test above, measured plus 3 binomial sigma.
 ROBUST_LOSS = {"shift": 0.10, "gap": 0.10}
+#: The same benches with the gains calibrated in place: 97.75-98.8 % over every one-neuron shift, 1.25 mm gap
+#: error and image motion (`piston evaluate-odnn --seed 11 ...`, 2000 pistons; README).
+IN_PLACE_ACCURACY = 0.95
 
 
 @pytest.mark.slow
 def test_shipped_sensors_with_aberration(robust: PistonSensor, paper_model: PistonSensor) -> None:
     for name, sensor in (("paper-model", paper_model), ("robust", robust)):
         recorded = sensor_metadata(name)["metrics"]["evaluation_aberrated_0.05"]["accuracy"]
-        # 400 pistons, one realisation for every 8 (the physical-pixel passes cost seconds each)
+        # 400 pistons, one realisation for every 20 (the physical-pixel passes cost seconds each)
         fresh = evaluate(sensor, EvalConfig(samples=400, seed=7, aberration_waves=0.05, photon_counts=(),
-                                            pistons_per_aberration=8)).metrics
+                                            pistons_per_aberration=20)).metrics
         assert fresh["accuracy"] >= recorded - _binomial_tolerance(recorded, 400)
