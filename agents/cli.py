@@ -363,13 +363,13 @@ def run_train_rl(args: argparse.Namespace) -> None:
 
 
 def add_sweep_command(sub: argparse._SubParsersAction) -> None:
-    """Register ``piston sweep compare``."""
+    """Register ``piston sweep compare`` and ``piston sweep sensors``."""
     from .registry import CONTROLLER_NAMES, controller_names
 
     p = sub.add_parser("sweep", help="studies over a grid of conditions, on Ray or serially",
                        description="Run a study over a grid: every combination of the swept values is a cell, a "
                                    "Ray task by default.")
-    kinds = p.add_subparsers(dest="sweep", required=True, metavar="{compare}")
+    kinds = p.add_subparsers(dest="sweep", required=True, metavar="{compare,sensors}")
     c = kinds.add_parser(
         "compare", help="the comparison over a grid of flux, scenario, disturbance scale and frame rate",
         description="piston compare over every cell of a grid (each a Ray task, or serially with --no-ray: the same "
@@ -398,6 +398,22 @@ def add_sweep_command(sub: argparse._SubParsersAction) -> None:
                                                    "local instance with this machine's cores)")
     c.add_argument("--num-cpus", type=int, default=None, help="CPUs of the local Ray instance (default: all)")
     c.set_defaults(func=run_sweep_compare)
+    s = kinds.add_parser(
+        "sensors", help="train and evaluate a grid of sensor designs (each a Ray task)",
+        description="Every combination of the [grid] flags of a grid file (TOML, or YAML) with its [base] flags is "
+                    "one piston train-odnn run into OUT/designs/NAME (checkpointed; a killed study resumes), then an "
+                    "evaluation with physical pixels (square, m = 2): accuracy clean, aberrated, with layer 2 shifted "
+                    "and with all gaps 1.25 mm long (plain and with the photodiode gains calibrated in place), light, "
+                    "crb_ratio, training time. Writes designs.json (with the best design's command) and designs.csv.")
+    s.add_argument("--grid", type=Path, required=True, help="grid file: [base], [grid] and optional [evaluate] tables")
+    s.add_argument("--out", type=Path, default=Path("runs/sensors"), help="output directory")
+    s.add_argument("--resume", action="store_true", help="keep the designs already in --out; resume their training")
+    s.add_argument("--no-ray", action="store_true", help="run the designs in this process, one after the other")
+    s.add_argument("--address", default=None, help="an existing Ray cluster: auto or ray://host:port (default: a "
+                                                   "local instance with this machine's cores)")
+    s.add_argument("--num-cpus", type=int, default=None, help="CPUs of the local Ray instance (default: all)")
+    s.add_argument("--device", default="auto", help="auto, cpu or cuda for every design's training and evaluation")
+    s.set_defaults(func=run_sweep_sensors)
 
 
 def run_sweep_compare(args: argparse.Namespace) -> None:
@@ -428,6 +444,24 @@ def run_sweep_compare(args: argparse.Namespace) -> None:
 
         save_figure(sweep_figure(result.rows, config), args.out / "sweep.png")
     print(json.dumps({"out": str(args.out), "cells_run": result.ran, "rows": len(result.rows),
+                      "seconds": round(result.seconds, 1), "backend": result.backend}))
+
+
+def run_sweep_sensors(args: argparse.Namespace) -> None:
+    """``piston sweep sensors``."""
+    from .sensor_sweep import SensorGrid, run_sensor_sweep
+
+    if args.no_ray and (args.address is not None or args.num_cpus is not None):
+        raise UserError("--address and --num-cpus are for Ray; drop them or drop --no-ray")
+    if args.num_cpus is not None and args.num_cpus < 1:
+        raise UserError(f"--num-cpus must be >= 1, got {args.num_cpus}")
+    check_output("--out", args.out, directory=True)
+    grid = SensorGrid.from_file(args.grid, device=args.device)
+    result = run_sensor_sweep(grid, args.out, build_parser(), backend="serial" if args.no_ray else "ray",
+                              address=args.address, num_cpus=args.num_cpus, resume=args.resume,
+                              command=_command_line(args), log=lambda line: print(line, file=sys.stderr, flush=True))
+    print(json.dumps({"out": str(args.out), "designs_run": result.ran, "rows": len(result.rows),
+                      "best": None if result.best is None else result.best["design"],
                       "seconds": round(result.seconds, 1), "backend": result.backend}))
 
 

@@ -12,7 +12,7 @@ Where it runs (:func:`run_sweep`): ``backend="ray"`` runs each controller of eac
 task, on a local Ray instance sized to the machine (``ray.init(num_cpus=os.cpu_count())``) or on an
 existing cluster (``address="auto"`` or ``"ray://host:10001"``); ``backend="serial"`` runs the cells
 one after the other in this process. A row depends on nothing but its cell and controller, so both
-give the same rows (tested). All the Ray code is in :func:`_ray_cells`; the tasks call
+give the same rows (tested). All the Ray code is in :func:`ray_map`; the tasks call
 :func:`run_cell`, which calls the same controllers and evaluation as ``piston compare``. Every worker
 process loads the sensor once (the shipped one, or ``sensor`` at the same path on every node of a
 cluster; a policy file likewise).
@@ -288,11 +288,12 @@ def check_address(address: str) -> None:
                               "or run without one (a local instance)") from None
 
 
-def _ray_cells(cells: list[Cell], config: SweepConfig, address: str | None, num_cpus: int | None,
-               done: Callable[[Cell, list[dict[str, Any]]], None]) -> None:
-    """Run ``cells`` on Ray, calling ``done`` as each finishes (the only Ray code). A task is one
-    controller of one cell (the cells' costs differ by controller; finer tasks keep the workers
-    busy to the end); a cell is done when all its controllers are."""
+def ray_map(fn: Callable[..., Any], calls: Sequence[tuple[Any, ...]], address: str | None, num_cpus: int | None,
+            done: Callable[[int, Any], None]) -> None:
+    """Run ``fn(*calls[i])`` for every ``i`` as a Ray task of one CPU, calling ``done(i, result)`` in this
+    process as each finishes: the package's only Ray code (``piston sweep compare`` and ``piston sweep
+    sensors`` both run through it). A local instance (``num_cpus``, default all of this machine's) is
+    started and stopped here unless Ray is already running or ``address`` names a cluster."""
     import ray
 
     started = not ray.is_initialized()
@@ -307,20 +308,32 @@ def _ray_cells(cells: list[Cell], config: SweepConfig, address: str | None, num_
             raise ConnectionError(f"Ray cluster at {address!r} is unreachable ({str(exc).splitlines()[0]}); start "
                                   "it, pass another --address, or run without one (a local instance)") from None
     try:
-        task = ray.remote(num_cpus=1)(run_cell)
-        config_ref = ray.put(config)
-        pending = {task.remote(cell, config_ref, [name]): (cell, name) for cell in cells for name in config.controllers}
-        parts: dict[tuple, dict[str, dict[str, Any]]] = {}
+        task = ray.remote(num_cpus=1)(fn)
+        pending = {task.remote(*args): i for i, args in enumerate(calls)}
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1)
-            cell, name = pending.pop(ready[0])
-            got = parts.setdefault(cell.key, {})
-            got[name] = ray.get(ready[0])[0]
-            if len(got) == len(config.controllers):
-                done(cell, [got[n] for n in config.controllers])
+            done(pending.pop(ready[0]), ray.get(ready[0]))
     finally:
         if started:
             ray.shutdown()
+
+
+def _ray_cells(cells: list[Cell], config: SweepConfig, address: str | None, num_cpus: int | None,
+               done: Callable[[Cell, list[dict[str, Any]]], None]) -> None:
+    """Run ``cells`` on Ray (:func:`ray_map`), calling ``done`` as each finishes. A task is one
+    controller of one cell (the cells' costs differ by controller; finer tasks keep the workers
+    busy to the end); a cell is done when all its controllers are."""
+    calls = [(cell, config, [name]) for cell in cells for name in config.controllers]
+    parts: dict[tuple, dict[str, dict[str, Any]]] = {}
+
+    def finished(i: int, rows: list[dict[str, Any]]) -> None:
+        cell, _, (name,) = calls[i]
+        got = parts.setdefault(cell.key, {})
+        got[name] = rows[0]
+        if len(got) == len(config.controllers):
+            done(cell, [got[n] for n in config.controllers])
+
+    ray_map(run_cell, calls, address, num_cpus, finished)
 
 
 def run_sweep(config: SweepConfig, out: str | os.PathLike[str] | None = None, backend: str = "ray",
@@ -416,5 +429,5 @@ def sweep_figure(rows: Iterable[dict[str, Any]], config: SweepConfig) -> Any:
     return fig
 
 
-__all__ = ["AXES", "ROW_KEYS", "Cell", "SweepConfig", "SweepResult", "check_address", "read_done", "run_cell",
-           "run_sweep", "sweep_figure", "write_outputs"]
+__all__ = ["AXES", "ROW_KEYS", "Cell", "SweepConfig", "SweepResult", "check_address", "ray_map", "read_done",
+           "run_cell", "run_sweep", "sweep_figure", "write_outputs"]

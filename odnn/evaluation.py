@@ -30,7 +30,7 @@ from .checks import require_in_range, require_int, require_non_negative, require
 from .data import bin_center_waves, label_of, wrap_waves
 from .perturbation import Perturbation
 from .readout import cramer_rao_rms_waves, fit_phase, fit_region_gains, poisson_weights
-from .sensor import PistonSensor
+from .sensor import PistonSensor, brightest_region
 
 BIN_FLOOR_RMSE_WAVES = 0.1 / math.sqrt(12)
 
@@ -186,7 +186,7 @@ def classification_metrics(true_waves: torch.Tensor, energies: torch.Tensor,
     brightest region of ``gains * energies`` (None: equal gains)."""
     k = energies.shape[-1]
     labels = label_of(true_waves, k)
-    predicted = (energies if gains is None else energies * gains.to(energies.dtype)).argmax(-1)
+    predicted = brightest_region(energies, gains)
     confusion = torch.zeros(k, k, dtype=torch.long)
     confusion.index_put_((labels, predicted), torch.ones_like(labels), accumulate=True)
     estimate = bin_center_waves(predicted, k)
@@ -247,8 +247,8 @@ def evaluate(sensor: PistonSensor, config: EvalConfig | None = None) -> EvalResu
     metrics["accuracy_equal_gains"] = (energies.argmax(-1) == label_of(truth, k)).double().mean().item()
     calibration = device_under_test.calibrate()  # calibrated in place: the bias is part of it
     calibration = type(calibration)(calibration.a.cpu(), calibration.b.cpu(), calibration.c.cpu())
-    in_place = torch.tensor(fit_region_gains(calibration, bias), dtype=torch.float64)
-    metrics["accuracy_in_place"] = ((energies * in_place).argmax(-1) == rezeroed_labels).double().mean().item()
+    in_place = torch.tensor(fit_region_gains(calibration, bias), dtype=torch.float64)  # at the design wavelength
+    metrics["accuracy_in_place"] = (brightest_region(energies, in_place) == rezeroed_labels).double().mean().item()
     metrics["region_gains"] = gains.tolist()
     metrics["region_gains_in_place"] = in_place.tolist()
     phi = fit_phase(energies, calibration)

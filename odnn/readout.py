@@ -100,16 +100,17 @@ def cramer_rao_rms_waves(response: SensorResponse, photons: float, n_phi: int = 
     return math.sqrt(variance.mean().item()) / (2 * math.pi)
 
 
-def _gain_grid(response: SensorResponse, bias_waves: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Energies ``(R, n, K)`` on a uniform piston grid per row and their labels ``(R, n)`` (the
-    subrange of the piston plus the row's bias)."""
-    a, b, c = (np.atleast_2d(np.asarray(x.detach().cpu() if isinstance(x, torch.Tensor) else x, dtype=np.float64))
-               for x in (response.a, response.b, response.c))
+def _gain_grid(response: SensorResponse, bias_waves: float | np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Energies ``(R, n, K)`` on a uniform grid of ``n`` pistons per wave for each row of a response (torch
+    on any device, or numpy) and their labels ``(R, n)``: the subrange of the piston plus the row's bias."""
+    r = response.numpy()
+    a, b, c = (np.atleast_2d(x) for x in (r.a, r.b, r.c))
+    bias = np.broadcast_to(np.asarray(bias_waves, dtype=np.float64), (a.shape[0],))
     k = a.shape[-1]
     waves = (np.arange(n) + 0.5) / n - 0.5
     phi = 2 * np.pi * waves
     energies = a[:, None] + b[:, None] * np.cos(phi)[None, :, None] + c[:, None] * np.sin(phi)[None, :, None]
-    shifted = np.remainder(waves[None, :] + bias_waves[:, None] + 0.5, 1.0)
+    shifted = np.remainder(waves[None, :] + bias[:, None] + 0.5, 1.0)
     labels = np.clip(np.floor(shifted * k).astype(np.int64), 0, k - 1)
     return np.maximum(energies, 1e-300), labels
 
@@ -118,8 +119,7 @@ def gain_accuracy(response: SensorResponse, gains: np.ndarray | tuple[float, ...
                   bias_waves: float | np.ndarray = 0.0, n: int = GAIN_GRID) -> float:
     """Argmax accuracy of ``argmax_k g_k E_k`` over a uniform grid of ``n`` pistons per wave, averaged over
     the response's rows (each read against the piston plus its ``bias_waves``); ``None``: equal gains."""
-    rows = np.atleast_2d(np.asarray(response.a)).shape[0]
-    energies, labels = _gain_grid(response, np.broadcast_to(np.asarray(bias_waves, dtype=np.float64), (rows,)), n)
+    energies, labels = _gain_grid(response, bias_waves, n)
     g = np.ones(energies.shape[-1]) if gains is None else np.asarray(gains, dtype=np.float64)
     return float(((energies * g).argmax(-1) == labels).mean())
 
@@ -145,9 +145,7 @@ def fit_region_gains(response: SensorResponse, bias_waves: float | np.ndarray = 
         ``K`` gains with geometric mean 1.
     """
     n = require_int("n", n, minimum=10)
-    rows = np.atleast_2d(np.asarray(response.a)).shape[0]
-    bias = np.broadcast_to(np.asarray(bias_waves, dtype=np.float64), (rows,))
-    energies, labels = _gain_grid(response, bias, n)
+    energies, labels = _gain_grid(response, bias_waves, n)
     log_e = np.log(energies).reshape(-1, energies.shape[-1])
     labels = labels.reshape(-1)
     k = log_e.shape[-1]

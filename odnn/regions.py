@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import torch
 
-from .checks import require_int, require_positive
+from .checks import require_int, require_positive, require_real_tuple
 
 
 @dataclass(frozen=True)
@@ -44,12 +44,12 @@ class RegionLayout:
         require_int("size_px", self.size_px, minimum=1)
         require_int("radius_px", self.radius_px, minimum=0)
         if self.gains is not None:
-            gains = tuple(float(g) for g in self.gains)
+            gains = require_real_tuple("gains", self.gains)
             if len(gains) != self.n_regions:
                 raise ValueError(f"gains must hold one value per region ({self.n_regions}), got {len(gains)}; "
                                  "give n_regions gains or None for equal gains")
-            for g in gains:
-                require_positive("gains entry", g)
+            for i, g in enumerate(gains):
+                require_positive(f"gains[{i}]", g, fix="pass positive gains, or None for equal gains")
             object.__setattr__(self, "gains", gains)
         # Neighbouring centres are 2 r sin(pi / n) apart; squares of side s fit if that >= s * sqrt(2).
         chord = 2 * self.radius_px * math.sin(math.pi / self.n_regions)

@@ -107,6 +107,15 @@ class SensorResponse:
         return SensorResponse(self.a[index], self.b[index], self.c[index])
 
 
+def brightest_region(energies: torch.Tensor, gains: torch.Tensor | None = None) -> torch.Tensor:
+    """``argmax_k g_k E_k`` over the last axis of energies or counts ``(..., K)`` (any device or dtype;
+    integer counts are weighted in floating point); ``None``: equal gains, the plain argmax."""
+    if gains is None:
+        return energies.argmax(-1)
+    dtype = torch.promote_types(energies.dtype, torch.float32)
+    return (energies.to(dtype) * gains.to(energies.device, dtype)).argmax(-1)
+
+
 #: Detuned telescopes a sensor keeps (each holds its pupil and Zernike maps, a few MB; training draws
 #: the detuning on a grid of ``odnn.perturbation.WAVELENGTH_STEP_M``, 17 values over +-2 nm).
 DETUNED_TELESCOPES = 24
@@ -170,7 +179,7 @@ class PistonSensor:
     def brightest(self, energies: torch.Tensor) -> torch.Tensor:
         """The subrange label the photodiodes read: ``argmax_k g_k E_k`` over the last axis of region
         energies or photon counts ``(..., n_regions)`` (:attr:`region_gains`)."""
-        return (energies * self.region_gains.to(energies.device, energies.dtype)).argmax(-1)
+        return brightest_region(energies, self.region_gains)
 
     @property
     def wavelength_m(self) -> float:

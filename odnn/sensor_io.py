@@ -6,7 +6,8 @@ with ``weights_only=True``):
 * ``format`` = ``"odnn-sensor"``, ``format_version`` = 2 (1 is read too);
 * ``telescope`` and ``network``: the full configurations (dicts of SI values), including the
   pixel model the sensor was trained in (``pixels``, ``subpixels``; version-1 files predate them
-  and were all trained in the paper's point model);
+  and were all trained in the paper's point model) and the photodiode gains (``regions.gains``,
+  written only when they are not all equal);
 * ``levels``: ``(M, N, N)`` uint8 fabrication levels (the phases are ``2 pi q / L``);
 * ``amplitude``: ``(M, N, N)`` float32 transmissions, or ``None`` for phase-only networks;
 * ``metrics``, ``training``: what the training command measured and how it was run;
@@ -100,6 +101,8 @@ def save_network(
     """Write a trained network atomically; returns the checksum."""
     telescope = _plain(asdict(network.telescope))
     net_cfg = _plain(asdict(network.config))
+    if net_cfg["regions"].get("gains") is None:  # equal gains: the file reads as before the gains existed
+        net_cfg["regions"].pop("gains", None)
     levels = network.level_maps().cpu()
     amplitude = (torch.sigmoid(network.amplitude_logit.detach()).cpu().float()
                  if network.amplitude_logit is not None else None)

@@ -125,11 +125,12 @@ def test_fit_gains_writes_a_sensor_with_its_gains(tiny_sensor: Path, tmp_path: P
     summary = json.loads(capsys.readouterr().out)
     original, fitted = load_sensor(tiny_sensor), load_sensor(out)
     assert original.network.config.regions.gains is None
+    assert "gains" not in read_sensor_file(tiny_sensor)["network"]["regions"]  # equal gains are not written
     gains = fitted.network.config.regions.gains
     assert len(gains) == 10 and math.prod(gains) == pytest.approx(1.0)
     torch.testing.assert_close(fitted.network.phase, original.network.phase)  # the layers are unchanged
     assert fitted.network.config.pixels == original.network.config.pixels
-    assert summary["grid_accuracy"] >= summary["grid_accuracy_equal_gains"]
+    assert summary["grid_accuracy"] > summary["grid_accuracy_equal_gains"]  # a one-epoch sensor's edges are off
     assert gain_accuracy(fitted.calibrate(), gains) == pytest.approx(summary["grid_accuracy"])
     meta = sensor_metadata(out)
     record = meta["training"]["region_gains"]

@@ -134,5 +134,7 @@ def test_region_layout_checks_its_gains() -> None:
     assert RegionLayout(gains=[1.0] * 10).gains == (1.0,) * 10
     with pytest.raises(ValueError, match="one value per region"):
         RegionLayout(gains=(1.0, 2.0))
-    with pytest.raises(ValueError, match="gains entry"):
+    with pytest.raises(ValueError, match=r"gains\[9\] must be > 0"):
         RegionLayout(gains=(1.0,) * 9 + (0.0,))
+    with pytest.raises(TypeError, match="gains must be a sequence of numbers"):
+        RegionLayout(gains=1.0)
