@@ -22,7 +22,7 @@ import torch
 from .timing import Record
 
 #: The sections, in the order they run.
-SECTIONS: tuple[str, ...] = ("env", "optics", "training", "controllers", "rl")
+SECTIONS: tuple[str, ...] = ("env", "optics", "training", "controllers", "rl", "sweep")
 
 
 @dataclass(frozen=True)
@@ -40,16 +40,19 @@ class Plan:
     controller_repeats: int
     rl_timesteps: int
     rl_repeats: int
+    sweep_cells: int
+    sweep_episodes: int
+    sweep_repeats: int
 
 
 #: The full run (its duration is in the report's ``duration_s``; docs/PERFORMANCE.md for the last one).
 FULL = Plan(optics_grids=(200, 400, 800), optics_repeats=5, training_grids=(200, 400, 800), training_batch=64,
             training_repeats=3, env_counts=(1, 64, 1024, 8192), env_repeats=7, controller_steps=1000,
-            controller_repeats=3, rl_timesteps=20_480, rl_repeats=3)
+            controller_repeats=3, rl_timesteps=20_480, rl_repeats=3, sweep_cells=4, sweep_episodes=8, sweep_repeats=2)
 #: ``--quick``: the same figures at the smallest sizes.
 QUICK = Plan(optics_grids=(200,), optics_repeats=3, training_grids=(200,), training_batch=64, training_repeats=2,
              env_counts=(1, 64, 1024), env_repeats=3, controller_steps=300, controller_repeats=1, rl_timesteps=4096,
-             rl_repeats=1)
+             rl_repeats=1, sweep_cells=0, sweep_episodes=2, sweep_repeats=1)
 
 
 def run(sections: Sequence[str] = SECTIONS, quick: bool = False, sensor: Path | None = None,
@@ -67,7 +70,7 @@ def run(sections: Sequence[str] = SECTIONS, quick: bool = False, sensor: Path | 
     """
     from odnn.training import pick_device
 
-    from . import controllers, env, optics, rl, training
+    from . import controllers, env, optics, rl, sweep, training
     from .report import machine
 
     unknown = [s for s in sections if s not in SECTIONS]
@@ -91,8 +94,10 @@ def run(sections: Sequence[str] = SECTIONS, quick: bool = False, sensor: Path | 
             records += training.run(plan.training_grids, plan.training_batch, plan.training_repeats, device, log)
         elif section == "controllers":
             records += controllers.run(sensor, plan.controller_steps, plan.controller_repeats, log)
-        else:
+        elif section == "rl":
             records += rl.run(sensor, plan.rl_timesteps, plan.rl_repeats, log)
+        else:
+            records += sweep.run(sensor, plan.sweep_cells, plan.sweep_episodes, plan.sweep_repeats, log)
     return {
         "format": "piston-bench/1",
         "command": command,

@@ -24,10 +24,11 @@ def _sections(text: str) -> list[str]:
 def add_bench_command(sub: argparse._SubParsersAction) -> None:
     """Register ``piston bench``."""
     p = sub.add_parser(
-        "bench", help="run the benchmarks (env, optics, training, controllers) against baselines",
+        "bench", help="run the benchmarks (env, optics, training, controllers, rl, sweep) against baselines",
         description="Time the environment against Gymnasium's CartPole, the paper's network against a per-sample "
                     "implementation and torchoptics (with their agreement to a float64 reference), training with "
-                    "the linearity theorem against per-sample propagation, and every controller's compute time; "
+                    "the linearity theorem against per-sample propagation, every controller's compute time, SB3 "
+                    "training on the adapter against DummyVecEnv and a sweep on Ray against its serial run; "
                     "print each figure as it is measured and optionally write JSON and Markdown "
                     "(docs/PERFORMANCE.md is `piston bench --json docs/performance.json --markdown "
                     "docs/PERFORMANCE.md`).")

@@ -13,6 +13,8 @@ import torch
 
 from odnn.io import atomic_write_text
 
+from . import SECTIONS
+
 FORMAT = "piston-bench/1"
 #: Keys every report has (see :func:`benchmarks.run`).
 REPORT_KEYS = ("command", "quick", "sections", "plan", "machine", "started_utc", "duration_s", "records")
@@ -105,7 +107,7 @@ def markdown(report: dict[str, Any]) -> str:
     """``docs/PERFORMANCE.md`` from a report."""
     m = report["machine"]
     recs = report["records"]
-    by = {s: [r for r in recs if r["section"] == s] for s in ("env", "optics", "training", "controllers", "rl")}
+    by = {s: [r for r in recs if r["section"] == s] for s in SECTIONS}
     versions = ", ".join(f"{k} {v}" for k, v in m["versions"].items())
     out = [
         "# Performance",
@@ -192,6 +194,18 @@ def markdown(report: dict[str, Any]) -> str:
             out.append(f"| {r['name']} | {r['params']['envs']} | {r['params']['timesteps']} | {_value(r)} | "
                        f"{r['unit']} | {r['baseline']} | {_f(r['baseline_value'])} | {_ratio(r)} | "
                        f"{r['ratio_meaning']} |")
+    if by["sweep"]:
+        out += ["", "## Studies on Ray: `piston sweep compare` against its serial run", "",
+                "The same sweep (`integrator,ekf` on `drift`, the cells and episodes below) as a user runs it, each "
+                "in a fresh process: `--no-ray`, and a local Ray instance with 1 and 2 workers, in alternating "
+                "rounds. A task is one controller of one cell; every process (and every Ray worker) calibrates "
+                "the sensor once.", "",
+                "| figure | cells | tasks | episodes | value | unit | serial | ratio | ratio means |",
+                "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+        for r in by["sweep"]:
+            p = r["params"]
+            out.append(f"| {r['name']} | {p['cells']} | {p['tasks']} | {p['episodes']} | {_value(r)} | {r['unit']} | "
+                       f"{_f(r['baseline_value'])} | {_ratio(r)} | {r['ratio_meaning']} |")
     out += _scaling(by)
     return "\n".join(out) + "\n"
 

@@ -88,7 +88,11 @@ def test_markdown_tables_scale_with_grid_and_env_count() -> None:
     # The square-pixel step has a table of its own and stays out of the linearity theorem's rows.
     records.append(_record("training", "training step, square pixels (m = 2)", 7.0, grid=400, batch=64, subpixels=2))
     records.append(_record("rl", "SB3 PPO training, phasing_env.sb3 adapter", 3.0, envs=8, timesteps=4096))
+    records.append(_record("sweep", "piston sweep compare on Ray, 2 workers", 0.5, cells=4, tasks=8, episodes=8,
+                           workers=2))
     text = markdown(_report([r.to_json() for r in records]))
+    assert "| piston sweep compare on Ray, 2 workers | 4 | 8 | 8 | 0.5 [0.45..0.55] | u | 0.25 | 2 [1.8..2.2] | m |" \
+        in text
     assert "| SB3 PPO training, phasing_env.sb3 adapter | 8 | 4096 | 3 [2.7..3.3] | u | b | 1.5 | 2 [1.8..2.2] | m |" \
         in text
     assert "| odnn, batch 1, forward (ms/pass) | 2000 | 4000 |" in text
