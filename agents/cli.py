@@ -383,6 +383,9 @@ def add_sweep_command(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--flux", type=float, nargs="+", default=[1e5], help="photons per frame (several: swept)")
     c.add_argument("--scale", type=float, nargs="+", default=[1.0], help="factors on the disturbance's sizes")
     c.add_argument("--frame-rate", type=float, nargs="+", default=[1000.0], help="loop rates, Hz")
+    c.add_argument("--sensor-errors", nargs="+", default=["none"], metavar="JSON",
+                   help="true sensors: JSON objects of SensorErrors fields as for piston compare, or none (the "
+                        f"design's sensor; default), e.g. none '{SENSOR_ERRORS_EXAMPLE}'")
     c.add_argument("--episodes", type=int, default=8, help="seeded episodes per cell and controller")
     c.add_argument("--seed", type=int, default=0, help="seed of the first episode of every cell")
     c.add_argument("--sensor", type=Path, default=None, help="sensor file or shipped name; default: robust")
@@ -431,8 +434,13 @@ def run_sweep_compare(args: argparse.Namespace) -> None:
         sensor = resolve_sensor(args.sensor)
         if not sensor.exists():
             raise UserError(f"--sensor {args.sensor} does not exist; pass a sensor file or a shipped name")
+    errors = tuple("" if text == "none" else text for text in args.sensor_errors)
+    for text in errors:
+        if text:
+            _sensor_errors(text)  # a one-line message for a bad object, before any task
     config = SweepConfig(controllers=tuple(args.controllers), scenarios=tuple(args.scenarios), flux=tuple(args.flux),
-                         scale=tuple(args.scale), frame_rate=tuple(args.frame_rate), episodes=args.episodes,
+                         scale=tuple(args.scale), frame_rate=tuple(args.frame_rate), sensor_errors=errors,
+                         episodes=args.episodes,
                          seed=args.seed, sensor=None if sensor is None else str(sensor),
                          policy=None if args.policy is None else str(args.policy),
                          aberration_pool_size=args.aberration_pool_size)

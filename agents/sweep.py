@@ -1,7 +1,7 @@
 """Studies over a grid of conditions: ``piston sweep compare``, on Ray or serially.
 
 A study is a grid: every combination of the swept axes (:data:`AXES`: photon flux, scenario,
-disturbance scale, frame rate) is one *cell*, and each cell runs every controller on the same
+disturbance scale, frame rate, sensor errors) is one *cell*, and each cell runs every controller on the same
 ``episodes`` seeded episodes (seeds ``seed, seed + 1, ...`` in every cell: common random numbers
 across controllers and across cells, as ``piston compare`` keeps them across controllers). A cell
 gives one row per controller (:data:`ROW_KEYS`): the cell's coordinates, the pooled residual RMS and
@@ -48,11 +48,12 @@ from .evaluation import metrics, rollouts
 from .registry import builder, entry
 
 #: The swept axes, in the order of a cell's coordinates.
-AXES = ("scenario", "flux", "scale", "frame_rate")
+AXES = ("scenario", "flux", "scale", "frame_rate", "sensor_errors")
 #: Columns of a row.
-ROW_KEYS = ("scenario", "flux", "scale", "frame_rate", "controller", "episodes", "seed", "residual_rms_waves",
-            "steady_rms_waves", "episode_mean_rms_waves", "episode_stderr_rms_waves", "loss_of_lock_events",
-            "fringe_jumps", "saturated_frames", "episode_rms_waves", "episode_steady_rms_waves", "seconds")
+ROW_KEYS = ("scenario", "flux", "scale", "frame_rate", "sensor_errors", "controller", "episodes", "seed",
+            "residual_rms_waves", "steady_rms_waves", "episode_mean_rms_waves", "episode_stderr_rms_waves",
+            "loss_of_lock_events", "fringe_jumps", "saturated_frames", "episode_rms_waves", "episode_steady_rms_waves",
+            "seconds")
 #: Format of ``sweep.json``.
 FORMAT = "piston-sweep/1"
 
@@ -66,17 +67,21 @@ class Cell:
         flux: Photons per frame entering the network.
         scale: Factor on every size of the disturbance (:meth:`~phasing_env.DisturbanceConfig.scaled`).
         frame_rate: Loop rate, hertz.
+        sensor_errors: The true sensor's errors, a JSON object of
+            :class:`~phasing_env.sensor_errors.SensorErrors` fields (``""``: the design's sensor);
+            the controllers keep the design's calibration.
     """
 
     scenario: str
     flux: float
     scale: float
     frame_rate: float
+    sensor_errors: str = ""
 
     @property
-    def key(self) -> tuple[str, float, float, float]:
+    def key(self) -> tuple[str, float, float, float, str]:
         """The cell's coordinates."""
-        return (self.scenario, self.flux, self.scale, self.frame_rate)
+        return (self.scenario, self.flux, self.scale, self.frame_rate, self.sensor_errors)
 
 
 def _values(name: str, values: Sequence[Any], kind: type, positive: bool = False) -> tuple[Any, ...]:
@@ -105,6 +110,8 @@ class SweepConfig:
         flux: Photons per frame.
         scale: Factors on the disturbance's sizes.
         frame_rate: Loop rates, hertz.
+        sensor_errors: True sensors, each a JSON object of
+            :class:`~phasing_env.sensor_errors.SensorErrors` fields (``""``: the design's sensor).
         episodes: Seeded episodes per cell and controller.
         seed: Seed of the first episode of every cell.
         sensor: Sensor file or shipped name (None: the shipped default).
@@ -118,6 +125,7 @@ class SweepConfig:
     flux: tuple[float, ...] = (1e5,)
     scale: tuple[float, ...] = (1.0,)
     frame_rate: tuple[float, ...] = (1000.0,)
+    sensor_errors: tuple[str, ...] = ("",)
     episodes: int = 8
     seed: int = 0
     sensor: str | None = None
@@ -138,6 +146,7 @@ class SweepConfig:
         put(self, "flux", _values("flux", self.flux, float, positive=True))
         put(self, "scale", _values("scale", self.scale, float, positive=True))
         put(self, "frame_rate", _values("frame_rate", self.frame_rate, float, positive=True))
+        put(self, "sensor_errors", _values("sensor_errors", tuple(_errors_json(e) for e in self.sensor_errors), str))
         require_int("episodes", self.episodes, 1, 100_000, "pass the episodes per cell, e.g. 8")
         require_int("seed", self.seed, 0, 2**62, "pass a non-negative seed")
         if self.aberration_pool_size is not None:
@@ -146,7 +155,8 @@ class SweepConfig:
 
     def cells(self) -> list[Cell]:
         """Every cell of the grid, in the order of :data:`AXES`."""
-        return [Cell(*c) for c in itertools.product(self.scenarios, self.flux, self.scale, self.frame_rate)]
+        return [Cell(*c) for c in itertools.product(self.scenarios, self.flux, self.scale, self.frame_rate,
+                                                     self.sensor_errors)]
 
     @property
     def swept(self) -> tuple[str, ...]:
@@ -161,6 +171,28 @@ class SweepConfig:
     def to_dict(self) -> dict[str, Any]:
         """Plain values for JSON."""
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+
+def _errors_json(text: Any) -> str:
+    """A sensor-errors coordinate in one canonical form (sorted keys; ``""`` for none), checked."""
+    from phasing_env.sensor_errors import SensorErrors
+
+    if not isinstance(text, str):
+        raise TypeError(f"sensor_errors entries must be JSON strings, got {text!r}")
+    if not text.strip():
+        return ""
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"sensor_errors entry {text!r} is not JSON ({exc.msg}); pass an object of SensorErrors "
+                         "fields, e.g. '{\"gap_errors_m\": [0.00125, 0.00125, 0]}'") from None
+    if not isinstance(value, dict):
+        raise ValueError(f"sensor_errors entry {text!r} is not a JSON object of SensorErrors fields")
+    try:
+        SensorErrors.coerce(value)
+    except TypeError as exc:
+        raise ValueError(str(exc)) from None
+    return json.dumps(value, sort_keys=True)
 
 
 def run_cell(cell: Cell, config: SweepConfig, controllers: Sequence[str] | None = None) -> list[dict[str, Any]]:
@@ -179,6 +211,10 @@ def run_cell(cell: Cell, config: SweepConfig, controllers: Sequence[str] | None 
 def _cell_rows(cell: Cell, config: SweepConfig, controllers: Sequence[str]) -> list[dict[str, Any]]:
     scenario = phasing_env.resolve_scenario(cell.scenario).scaled(cell.scale)
     pool = {} if config.aberration_pool_size is None else {"aberration_pool_size": config.aberration_pool_size}
+    if cell.sensor_errors:
+        from phasing_env.sensor_errors import SensorErrors
+
+        pool["sensor_errors"] = SensorErrors.coerce(json.loads(cell.sensor_errors))
     env = gym.make(phasing_env.ENV_ID, scenario=scenario, photon_flux=cell.flux, frame_rate_hz=cell.frame_rate,
                    sensor=config.sensor, **pool)
     rows = []
@@ -192,7 +228,7 @@ def _cell_rows(cell: Cell, config: SweepConfig, controllers: Sequence[str]) -> l
         steady = [m["steady_rms_waves"] for m in each]
         rows.append({
             "scenario": cell.scenario, "flux": cell.flux, "scale": cell.scale, "frame_rate": cell.frame_rate,
-            "controller": name, "episodes": config.episodes, "seed": config.seed,
+            "sensor_errors": cell.sensor_errors, "controller": name, "episodes": config.episodes, "seed": config.seed,
             "residual_rms_waves": pooled["residual_rms_waves"], "steady_rms_waves": pooled["steady_rms_waves"],
             "episode_mean_rms_waves": float(np.mean(rms)),
             "episode_stderr_rms_waves": float(np.std(rms, ddof=1) / math.sqrt(len(rms))) if len(rms) > 1 else None,
@@ -222,8 +258,9 @@ class SweepResult:
     backend: str
 
 
-def _cell_key(row: dict[str, Any]) -> tuple[str, float, float, float]:
-    return (row["scenario"], float(row["flux"]), float(row["scale"]), float(row["frame_rate"]))
+def _cell_key(row: dict[str, Any]) -> tuple[str, float, float, float, str]:
+    return (row["scenario"], float(row["flux"]), float(row["scale"]), float(row["frame_rate"]),
+            row.get("sensor_errors", ""))  # rows written before the axis existed: the design's sensor
 
 
 def read_done(out: Path, config: SweepConfig) -> tuple[dict[tuple, list[dict[str, Any]]], str]:
@@ -257,6 +294,7 @@ def _csv_text(rows: list[dict[str, Any]]) -> str:
     w = csv.DictWriter(buf, fieldnames=list(ROW_KEYS), lineterminator="\n")
     w.writeheader()
     for r in rows:
+        r = {"sensor_errors": ""} | r  # rows written before the axis existed: the design's sensor
         w.writerow({k: ";".join("" if v is None else repr(v) for v in r[k]) if isinstance(r[k], list)
                     else ("" if r[k] is None else r[k]) for k in ROW_KEYS})
     return buf.getvalue()
@@ -402,15 +440,15 @@ def sweep_figure(rows: Iterable[dict[str, Any]], config: SweepConfig) -> Any:
     import matplotlib.pyplot as plt
 
     rows = list(rows)
-    swept = sorted(config.swept or ("flux",), key=("flux", "scale", "frame_rate", "scenario").index)
+    swept = sorted(config.swept or ("flux",), key=("flux", "scale", "frame_rate", "scenario", "sensor_errors").index)
     x_axis, others = swept[0], tuple(swept[1:])  # a numeric axis along x when there is one
     groups = sorted({tuple(r[a] for a in others) for r in rows}, key=str)
     fig, axes = plt.subplots(1, len(groups), figsize=(5 * len(groups), 3.8), layout="constrained", squeeze=False)
     for ax, group in zip(axes[0], groups, strict=True):
         for name in config.controllers:
             sel = [r for r in rows if r["controller"] == name and tuple(r[a] for a in others) == group]
-            sel.sort(key=lambda r: str(r[x_axis]) if x_axis == "scenario" else r[x_axis])
-            xs = [r[x_axis] for r in sel]
+            sel.sort(key=lambda r: str(r[x_axis]) if x_axis in ("scenario", "sensor_errors") else r[x_axis])
+            xs = [(r[x_axis] or "design") if x_axis == "sensor_errors" else r[x_axis] for r in sel]
             ys = [float(np.mean([v for v in r["episode_steady_rms_waves"] if v is not None] or [math.nan]))
                   for r in sel]
             errs = []
@@ -422,7 +460,7 @@ def sweep_figure(rows: Iterable[dict[str, Any]], config: SweepConfig) -> Any:
             ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_xlabel({"flux": "photons per frame", "scale": "disturbance scale", "frame_rate": "frame rate (Hz)",
-                       "scenario": "scenario"}[x_axis])
+                       "scenario": "scenario", "sensor_errors": "true sensor's errors"}[x_axis])
         ax.set_ylabel("steady-state residual RMS (waves)")
         ax.set_title(", ".join(f"{a} {v}" for a, v in zip(others, group, strict=True)) or "")
         ax.legend(fontsize=8)

@@ -51,6 +51,17 @@ def test_ray_and_serial_give_the_same_rows_and_a_resume_runs_only_what_is_missin
         run_sweep(other, tmp_path / "ray", backend="serial", resume=True)
 
 
+def test_the_true_sensors_errors_are_an_axis(tmp_path: Path) -> None:
+    gaps = '{"gap_errors_m": [0.00125, 0.00125, 0]}'
+    grid = SweepConfig(controllers=("integrator",), scenarios=("static",), sensor_errors=("", gaps), episodes=1,
+                       sensor=SENSOR, aberration_pool_size=1)
+    assert grid.swept == ("sensor_errors",) and grid.sensor_errors == ("", gaps)  # canonical JSON
+    rows = run_sweep(grid, tmp_path, backend="serial").rows
+    assert [r["sensor_errors"] for r in rows] == ["", gaps]
+    assert rows[0]["residual_rms_waves"] != rows[1]["residual_rms_waves"]  # the long gaps change the readings
+    assert (tmp_path / "sweep.csv").read_text().splitlines()[2].startswith('static,100000.0,1.0,1000.0,"{""gap')
+
+
 @pytest.mark.parametrize(("kwargs", "message"), [
     ({"flux": ()}, "flux is empty"),
     ({"flux": (1e3, 1e3)}, r"flux names \[1000.0\] more than once"),
@@ -58,6 +69,9 @@ def test_ray_and_serial_give_the_same_rows_and_a_resume_runs_only_what_is_missin
     ({"scenarios": ("calm",)}, "is not a preset"),
     ({"controllers": ("pid",)}, "unknown controller 'pid'"),
     ({"policy": "p.zip"}, "only read by a trained controller"),
+    ({"sensor_errors": ("{bad",)}, "is not JSON"),
+    ({"sensor_errors": ('{"tilt": 1}',)}, "unexpected keyword argument 'tilt'"),
+    ({"sensor_errors": ("", " ")}, r"sensor_errors names \[''\] more than once"),
 ])
 def test_bad_grids_are_refused(kwargs: dict, message: str) -> None:
     fields = {"controllers": ("integrator",), **kwargs}
@@ -84,6 +98,8 @@ def _sweep(args: list[str], capsys: pytest.CaptureFixture[str]) -> subprocess.Co
     (["--controllers", "integrator", "--flux", "1e3", "1e3"], "more than once"),
     (["--controllers", "integrator", "--axis", "wind"], "unrecognized arguments"),
     (["--controllers", "integrator", "--address", "ray://127.0.0.1:9"], "unreachable"),
+    (["--controllers", "integrator", "--sensor-errors", "none", '{"gap_errors": [0, 0, 0]}'],
+     "--sensor-errors fields must be among"),
 ])
 def test_sweep_bad_input_exits_2_before_any_task(args: list[str], message: str, tmp_path: Path,
                                                  capsys: pytest.CaptureFixture[str]) -> None:
