@@ -371,7 +371,7 @@ def add_sweep_command(sub: argparse._SubParsersAction) -> None:
                                    "Ray task by default.")
     kinds = p.add_subparsers(dest="sweep", required=True, metavar="{compare,sensors}")
     c = kinds.add_parser(
-        "compare", help="the comparison over a grid of flux, scenario, disturbance scale and frame rate",
+        "compare", help="the comparison over a grid of flux, scenario, disturbance scale, frame rate and sensor errors",
         description="piston compare over every cell of a grid (each a Ray task, or serially with --no-ray: the same "
                     "numbers), the same seeded episodes in every cell and for every controller; writes sweep.json "
                     "and sweep.csv (one row per cell and controller: pooled and per-episode residuals, mean and "
@@ -392,14 +392,9 @@ def add_sweep_command(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--policy", type=Path, default=None, help="policy file for 'ppo' or 'sac'")
     c.add_argument("--aberration-pool-size", type=int, default=None,
                    help="calibrated aberration realisations per environment (default 8; each worker calibrates them)")
-    c.add_argument("--out", type=Path, default=Path("runs/sweep"), help="output directory")
-    c.add_argument("--resume", action="store_true", help="skip the cells already in --out")
+    _add_study_arguments(c, "runs/sweep", "skip the cells already in --out", "cells")
     c.add_argument("--plot", action="store_true", help="also draw sweep.png (steady-state residual against the "
                                                        "first swept axis, per controller, with standard errors)")
-    c.add_argument("--no-ray", action="store_true", help="run the cells in this process, one after the other")
-    c.add_argument("--address", default=None, help="an existing Ray cluster: auto or ray://host:port (default: a "
-                                                   "local instance with this machine's cores)")
-    c.add_argument("--num-cpus", type=int, default=None, help="CPUs of the local Ray instance (default: all)")
     c.set_defaults(func=run_sweep_compare)
     s = kinds.add_parser(
         "sensors", help="train and evaluate a grid of sensor designs (each a Ray task)",
@@ -409,26 +404,36 @@ def add_sweep_command(sub: argparse._SubParsersAction) -> None:
                     "and with all gaps 1.25 mm long (plain and with the photodiode gains calibrated in place), light, "
                     "crb_ratio, training time. Writes designs.json (with the best design's command) and designs.csv.")
     s.add_argument("--grid", type=Path, required=True, help="grid file: [base], [grid] and optional [evaluate] tables")
-    s.add_argument("--out", type=Path, default=Path("runs/sensors"), help="output directory")
-    s.add_argument("--resume", action="store_true", help="keep the designs already in --out; resume their training")
-    s.add_argument("--no-ray", action="store_true", help="run the designs in this process, one after the other")
-    s.add_argument("--address", default=None, help="an existing Ray cluster: auto or ray://host:port (default: a "
-                                                   "local instance with this machine's cores)")
-    s.add_argument("--num-cpus", type=int, default=None, help="CPUs of the local Ray instance (default: all)")
+    _add_study_arguments(s, "runs/sensors", "keep the designs already in --out; resume their training", "designs")
     s.add_argument("--device", default="auto", help="auto, cpu or cuda for every design's training and evaluation")
     s.set_defaults(func=run_sweep_sensors)
+
+
+def _add_study_arguments(p: argparse.ArgumentParser, out: str, resume: str, units: str) -> None:
+    """Where a study writes and runs: ``--out``, ``--resume``, ``--no-ray``, ``--address``, ``--num-cpus``."""
+    p.add_argument("--out", type=Path, default=Path(out), help="output directory")
+    p.add_argument("--resume", action="store_true", help=resume)
+    p.add_argument("--no-ray", action="store_true", help=f"run the {units} in this process, one after the other")
+    p.add_argument("--address", default=None, help="an existing Ray cluster: auto or ray://host:port (default: a "
+                                                   "local instance with this machine's cores)")
+    p.add_argument("--num-cpus", type=int, default=None, help="CPUs of the local Ray instance (default: all)")
+
+
+def _check_study_arguments(args: argparse.Namespace) -> None:
+    """The checks of :func:`_add_study_arguments`' flags, before anything runs."""
+    if args.no_ray and (args.address is not None or args.num_cpus is not None):
+        raise UserError("--address and --num-cpus are for Ray; drop them or drop --no-ray")
+    if args.num_cpus is not None and args.num_cpus < 1:
+        raise UserError(f"--num-cpus must be >= 1, got {args.num_cpus}")
+    check_output("--out", args.out, directory=True)
 
 
 def run_sweep_compare(args: argparse.Namespace) -> None:
     """``piston sweep compare``."""
     from .sweep import SweepConfig, run_sweep, sweep_figure
 
-    if args.no_ray and (args.address is not None or args.num_cpus is not None):
-        raise UserError("--address and --num-cpus are for Ray; drop them or drop --no-ray")
-    if args.num_cpus is not None and args.num_cpus < 1:
-        raise UserError(f"--num-cpus must be >= 1, got {args.num_cpus}")
+    _check_study_arguments(args)
     check_seed("--seed", args.seed)
-    check_output("--out", args.out, directory=True)
     sensor = None
     if args.sensor is not None:
         sensor = resolve_sensor(args.sensor)
@@ -459,11 +464,7 @@ def run_sweep_sensors(args: argparse.Namespace) -> None:
     """``piston sweep sensors``."""
     from .sensor_sweep import SensorGrid, run_sensor_sweep
 
-    if args.no_ray and (args.address is not None or args.num_cpus is not None):
-        raise UserError("--address and --num-cpus are for Ray; drop them or drop --no-ray")
-    if args.num_cpus is not None and args.num_cpus < 1:
-        raise UserError(f"--num-cpus must be >= 1, got {args.num_cpus}")
-    check_output("--out", args.out, directory=True)
+    _check_study_arguments(args)
     grid = SensorGrid.from_file(args.grid, device=args.device)
     result = run_sensor_sweep(grid, args.out, build_parser(), backend="serial" if args.no_ray else "ray",
                               address=args.address, num_cpus=args.num_cpus, resume=args.resume,

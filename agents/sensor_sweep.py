@@ -359,16 +359,11 @@ def run_sensor_sweep(grid: SensorGrid, out: str | os.PathLike[str], parser: argp
         command: The command line recorded in ``designs.json``.
         log: Called with a line per finished design.
     """
-    from .sweep import check_address, ray_map
+    from .sweep import check_backend, ray_map
 
-    if backend not in ("ray", "serial"):
-        raise ValueError(f"backend = {backend!r} is not supported: allowed 'ray' or 'serial'")
-    if address is not None and backend != "ray":
-        raise ValueError("address is for the Ray backend; drop it or use backend='ray'")
     out = Path(out)
     grid.check(parser, out)
-    if address is not None:
-        check_address(address)
+    check_backend(backend, address)
     if not resume and (out / "designs.json").is_file():
         raise ValueError(f"{out / 'designs.json'} exists; pass --resume to continue that study or another --out")
     start = time.perf_counter()

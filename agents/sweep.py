@@ -308,6 +308,17 @@ def write_outputs(out: Path, config: SweepConfig, rows: list[dict[str, Any]], co
     atomic_write_text(out / "sweep.csv", _csv_text(rows))
 
 
+def check_backend(backend: str, address: str | None) -> None:
+    """Refuse an unknown backend, an address without Ray, and (:func:`check_address`) an unreachable
+    cluster: what both sweeps check before anything is written or started."""
+    if backend not in ("ray", "serial"):
+        raise ValueError(f"backend = {backend!r} is not supported: allowed 'ray' or 'serial'")
+    if address is not None and backend != "ray":
+        raise ValueError("address is for the Ray backend; drop it or use backend='ray'")
+    if address is not None:
+        check_address(address)
+
+
 def check_address(address: str) -> None:
     """Raise ``ConnectionError`` at once when nothing listens at a ``ray://host:port`` or
     ``host:port`` address (Ray itself retries for tens of seconds); ``auto`` is left to Ray."""
@@ -390,12 +401,7 @@ def run_sweep(config: SweepConfig, out: str | os.PathLike[str] | None = None, ba
         command: The command line recorded in ``sweep.json``.
         log: Called with a line per finished cell (default: nothing).
     """
-    if backend not in ("ray", "serial"):
-        raise ValueError(f"backend = {backend!r} is not supported: allowed 'ray' or 'serial'")
-    if address is not None and backend != "ray":
-        raise ValueError("address is for the Ray backend; drop it or use backend='ray'")
-    if address is not None:
-        check_address(address)  # before anything is written or started
+    check_backend(backend, address)  # before anything is written or started
     out = Path(out) if out is not None else None
     if resume and out is None:
         raise ValueError("resume needs the output directory of the sweep to resume")
@@ -467,5 +473,5 @@ def sweep_figure(rows: Iterable[dict[str, Any]], config: SweepConfig) -> Any:
     return fig
 
 
-__all__ = ["AXES", "ROW_KEYS", "Cell", "SweepConfig", "SweepResult", "check_address", "ray_map", "read_done",
-           "run_cell", "run_sweep", "sweep_figure", "write_outputs"]
+__all__ = ["AXES", "ROW_KEYS", "Cell", "SweepConfig", "SweepResult", "check_address", "check_backend", "ray_map",
+           "read_done", "run_cell", "run_sweep", "sweep_figure", "write_outputs"]
