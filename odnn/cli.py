@@ -127,6 +127,12 @@ def add_sensor_commands(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--pupil-distance-m", type=float, default=None,
                    help="train for sub-apertures this far in front of the lens (0: at the lens; default: the "
                         "paper's front focal plane); the file records it and every later reading uses it")
+    t.add_argument("--material", default=None,
+                   help="the layers' material, for the dispersion of their phases (fused_silica, n-bk7; default: "
+                        "none, phases scale as 1 / lambda)")
+    t.add_argument("--second-wavelength-m", type=float, default=None,
+                   help="train a two-wavelength sensor: the photodiodes also read this band (e.g. 640e-9; needs "
+                        "--material); each band trains on its own piston phase, at twice the cost per step")
     t.add_argument("--grid", type=int, default=400, help="neurons per side (paper: 400)")
     t.add_argument("--layers", type=int, default=3)
     t.add_argument("--layer-spacing-m", type=float, default=0.11)
@@ -251,7 +257,7 @@ def run_train(args: argparse.Namespace) -> None:
     import shlex
 
     from .evaluation import EvalConfig, evaluate
-    from .network import NetworkConfig, window_pad_factor
+    from .network import NetworkConfig, check_bands, window_pad_factor
     from .regions import RegionLayout
     from .sensor import PistonSensor
     from .sensor_io import save_network
@@ -298,11 +304,21 @@ def run_train(args: argparse.Namespace) -> None:
     longest = args.layer_spacing_m + max(args.gap_error_m, 1.5e-3)
     if args.pad_factor is not None:
         pad = check_finite("--pad-factor", args.pad_factor, 1.0, fix="pass the window over the layer width, e.g. 2")
-    else:
+    if args.second_wavelength_m is not None:
+        check_finite("--second-wavelength-m", args.second_wavelength_m, 0.0, low_open=True,
+                     fix="pass the second band's wavelength in metres, e.g. 640e-9")
+    # The window must also hold the steeper light of a longer second band.
+    longer = max(0.0, (args.second_wavelength_m or 0.0) - telescope.wavelength_m)
+    if args.pad_factor is None:
         pad = window_pad_factor(telescope, pixels, subpixels, longest, shift_neurons=args.shift_neurons,
-                                wavelength_error_m=args.wavelength_error_m)
-    net_cfg = NetworkConfig(n_layers=args.layers, layer_spacing_m=args.layer_spacing_m, regions=regions,
-                            pad_factor=pad, pixels=pixels, subpixels=subpixels)
+                                wavelength_error_m=args.wavelength_error_m + longer)
+    try:
+        net_cfg = NetworkConfig(n_layers=args.layers, layer_spacing_m=args.layer_spacing_m, regions=regions,
+                                pad_factor=pad, pixels=pixels, subpixels=subpixels, material=args.material,
+                                second_wavelength_m=args.second_wavelength_m)
+        check_bands(telescope, net_cfg)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
     cfg = TrainConfig(
         epochs=args.epochs, batch_size=args.batch_size, learning_rate=args.lr, cosine_decay=not args.no_cosine,
         loss=args.loss, ce_temperature=args.ce_temperature, edge_weight=args.edge_weight,

@@ -45,6 +45,7 @@ import torch
 from torch import nn
 
 from .checks import require_int, require_positive
+from .dispersion import MATERIALS, check_material, phase_scale, synthetic_wavelength_m
 from .perturbation import NOMINAL, Perturbation
 from .propagation import (
     apply_transfer_function,
@@ -86,6 +87,14 @@ class NetworkConfig:
             sampling, a cross-check); see the module docstring.
         subpixels: Samples per neuron side ``m`` (1 for ``"point"``; the square model is
             converged at 2 in the paper's geometry).
+        material: The layers' material, for the dispersion of their phases
+            (:data:`odnn.dispersion.MATERIALS`, e.g. ``"fused_silica"``), or ``None``: the phases scale
+            as ``1 / lambda`` (dispersion neglected, as for a small detuning).
+        second_wavelength_m: A second band the sensor reads (``None``: one, the telescope's
+            wavelength). A dichroic in front of the photodiodes sends each band to its own copy of
+            the regions, so each band has its ten readings; the same layers see both, their phases
+            scaled by the material's dispersion (docs/PHYSICS.md, "Two wavelengths"). Needs a
+            ``material``.
     """
 
     n_layers: int = 3
@@ -98,6 +107,8 @@ class NetworkConfig:
     regions: RegionLayout = field(default_factory=RegionLayout)
     pixels: str = "square"
     subpixels: int = 2
+    material: str | None = None
+    second_wavelength_m: float | None = None
 
     def __post_init__(self) -> None:
         require_int("n_layers", self.n_layers, minimum=1, maximum=16)
@@ -116,6 +127,12 @@ class NetworkConfig:
         if self.pixels == "point" and self.subpixels != 1:
             raise ValueError(f"the point model samples each neuron once, so subpixels must be 1, got "
                              f"{self.subpixels}; use pixels='square' for physical pixels sampled finer")
+        check_material(self.material)
+        if self.second_wavelength_m is not None:
+            require_positive("second_wavelength_m", self.second_wavelength_m, "m", "e.g. 640e-9 beside 600e-9")
+            if self.material is None:
+                raise ValueError("a second wavelength needs the layers' material for the dispersion of their phases; "
+                                 f"pass material= one of {', '.join(sorted(MATERIALS))}")
 
     @property
     def output_m(self) -> float:
@@ -141,6 +158,23 @@ def window_pad_factor(telescope: TelescopeConfig, pixels: str, subpixels: int, l
     if pixels == "square" and shift_neurons:
         pad = math.ceil((pad + 2 * shift_neurons / telescope.grid_n) * 4) / 4
     return pad
+
+
+def check_bands(telescope: TelescopeConfig, config: NetworkConfig) -> None:
+    """``ValueError`` unless a second band differs from the telescope's wavelength by little enough for
+    a useful range: its synthetic wavelength at least two waves of the first."""
+    second = config.second_wavelength_m
+    if second is None:
+        return
+    first = telescope.wavelength_m
+    if second == first:
+        raise ValueError(f"second_wavelength_m equals the telescope's wavelength ({first} m); the two bands would "
+                         "see the same phase: choose another, e.g. 640e-9 beside 600e-9")
+    waves = synthetic_wavelength_m(first, second) / first
+    if waves < 2:
+        raise ValueError(f"bands of {first * 1e9:g} and {second * 1e9:g} nm have a synthetic wavelength of only "
+                         f"{waves:.2f} waves (under 2: no range beyond one wave); bring the second wavelength "
+                         "closer to the first")
 
 
 #: Padded field per chunk of a gradient-free CPU pass: 6, 2 and 1 complex64 samples at grids of 200,
@@ -216,7 +250,9 @@ class DiffractiveNetwork(nn.Module):
         self.amplitude_logit = nn.Parameter(torch.full((m, n, n), 4.0)) if self.config.amplitude else None
         self.quantized = True
         self.perturbation = NOMINAL
-        self._check_window(self.gaps_m)
+        check_bands(self.telescope, self.config)
+        for wavelength in self.wavelengths_m:
+            self._check_window(self.gaps_m, wavelength)
         self.register_buffer("region_masks", self._output_region_masks(), persistent=False)
         if self.config.pixels == "square":
             k = torch.fft.fftfreq(self.product_n, dtype=torch.float64) * self.product_n  # signed index, FFT order
@@ -225,6 +261,13 @@ class DiffractiveNetwork(nn.Module):
         h = self._transfer_functions(self.gaps_m, self.telescope.wavelength_m, cached=True)
         self.register_buffer("transfer", h.to(torch.complex64), persistent=False)
         self.register_buffer("transfer_double", h, persistent=False)
+
+    # ------------------------------------------------------------------ bands
+    @property
+    def wavelengths_m(self) -> tuple[float, ...]:
+        """The bands the photodiodes read: the design wavelength, and the second one if any."""
+        second = self.config.second_wavelength_m
+        return (self.telescope.wavelength_m,) if second is None else (self.telescope.wavelength_m, second)
 
     # ------------------------------------------------------------------ grids
     @property
@@ -362,8 +405,8 @@ class DiffractiveNetwork(nn.Module):
         phase = straight_through_quantize(self.phase, self.config.phase_levels) if self.quantized else self.phase
         scale = torch.tensor([p.scale(i) for i in range(self.config.n_layers)], dtype=phase.dtype,
                              device=phase.device)
-        if p.wavelength_m is not None:  # etched depth fixed: phase ~ 1 / lambda (dispersion neglected)
-            scale = scale * (self.telescope.wavelength_m / p.wavelength_m)
+        if p.wavelength_m is not None:  # etched depth fixed: phase ~ (n(lambda) - 1) / lambda
+            scale = scale * phase_scale(self.config.material, p.wavelength_m, self.telescope.wavelength_m)
         if bool((scale != 1).any()):
             phase = phase * scale[:, None, None]
         if p.phase_noise_rad:
@@ -511,7 +554,7 @@ class DiffractiveNetwork(nn.Module):
         tel, cfg = self.telescope, self.config
         longest = max(cfg.layer_spacing_m, cfg.output_m) + margin_m
         pad = max(cfg.pad_factor, minimum_pad_factor(subpixels * tel.grid_n, tel.focal_pitch_m / subpixels,
-                                                     tel.wavelength_m, longest, at_least=1.0))
+                                                     max(self.wavelengths_m), longest, at_least=1.0))
         return self.clone(replace(cfg, pixels=pixels, subpixels=subpixels, pad_factor=pad))
 
     def clone(self, config: NetworkConfig | None = None, telescope: TelescopeConfig | None = None

@@ -50,7 +50,8 @@ class Perturbation:
         phase_noise_rad: RMS of an independent Gaussian phase error per neuron (etch roughness).
         phase_noise_seed: Seed of that per-neuron error (the same seed gives the same plate).
         wavelength_m: Wavelength of the light, or ``None`` for the design wavelength. The etched
-            phases scale as ``lambda_design / lambda`` (material dispersion neglected).
+            phases scale with the network's material (:func:`odnn.dispersion.phase_scale`;
+            ``lambda_design / lambda`` when it names none).
         subaperture_tilts_neurons: ``(dy, dx)`` image motion of each sub-aperture about its own
             centre (its tip/tilt: the envelope moves, the fringes stay; :mod:`odnn.image_motion`),
             one pair per sub-aperture, or ``()`` for none.

@@ -170,3 +170,36 @@ def fit_region_gains(response: SensorResponse, bias_waves: float | np.ndarray = 
         if accuracy(log_g) > best_accuracy:
             best, best_accuracy = log_g, accuracy(log_g)
     return tuple(float(g) for g in np.exp(best))
+
+
+def unwrap_two_wavelength(phi_first: torch.Tensor | np.ndarray, phi_second: torch.Tensor | np.ndarray,
+                          first_m: float, second_m: float
+                          ) -> tuple[torch.Tensor | np.ndarray, torch.Tensor | np.ndarray, torch.Tensor | np.ndarray]:
+    """Piston from the wrapped phases of two bands (two-wavelength interferometry).
+
+    The phases ``phi_i = 2 pi p / lambda_i`` (mod 2 pi) differ by ``2 pi p / Lambda`` with the signed
+    synthetic wavelength ``Lambda = l1 l2 / (l2 - l1)``: their wrapped difference gives a coarse piston,
+    unambiguous over ``|p| < |Lambda| / 2``; it picks the fringe order ``n`` of the first band, whose fine
+    phase gives the piston ``l1 (phi_1 / 2 pi + n)``. The order is right while the error of the phase
+    difference stays below half a wave over ``|Lambda| / l1`` (``l1 / (2 |Lambda|)`` waves: 0.036 for 600
+    and 560 nm).
+
+    Args:
+        phi_first: Phases (radians, any shape) of the first band (``first_m``).
+        phi_second: Phases of the second band, the same shape.
+        first_m: Wavelength of the first band, metres.
+        second_m: Wavelength of the second band, metres (different from the first).
+
+    Returns:
+        ``(piston_m, order, coarse_m)``: the unwrapped piston, the first band's fringe order (integers,
+        ``p`` in ``l1 (order + [-0.5, 0.5))``) and the coarse piston, in the input's array type.
+    """
+    from .dispersion import synthetic_wavelength_m
+
+    signed = synthetic_wavelength_m(first_m, second_m) * (1.0 if second_m > first_m else -1.0)
+    xp = torch if isinstance(phi_first, torch.Tensor) else np
+    difference = xp.remainder(phi_first - phi_second + math.pi, 2 * math.pi) - math.pi
+    coarse = signed * difference / (2 * math.pi)
+    fine = first_m * (xp.remainder(phi_first + math.pi, 2 * math.pi) - math.pi) / (2 * math.pi)
+    order = xp.round((coarse - fine) / first_m)
+    return fine + order * first_m, order, coarse

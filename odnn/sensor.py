@@ -186,6 +186,35 @@ class PistonSensor:
         """Design wavelength in metres."""
         return self.network.telescope.wavelength_m
 
+    @property
+    def wavelengths_m(self) -> tuple[float, ...]:
+        """The bands the photodiodes read (the design wavelength first; two for a two-wavelength sensor)."""
+        return self.network.wavelengths_m
+
+    def band_perturbation(self, band: int, perturbation: Perturbation | Sequence[Perturbation] | None = None
+                          ) -> Perturbation | list[Perturbation]:
+        """The bench state ``perturbation`` (default: the network's; or one per realisation) seen by the
+        light of band ``band``: its wavelength is the band's, detuned as the bench's is."""
+        bands = self.wavelengths_m
+        if not 0 <= band < len(bands):
+            raise ValueError(f"band {band} does not exist; this sensor reads {len(bands)} band(s), 0..{len(bands) - 1}")
+        if perturbation is not None and not isinstance(perturbation, Perturbation):
+            return [self.band_perturbation(band, p) for p in perturbation]
+        p = self.network.perturbation if perturbation is None else perturbation
+        if band == 0:
+            return p
+        detune = 0.0 if p.wavelength_m is None else p.wavelength_m - self.wavelength_m
+        return replace(p, wavelength_m=bands[band] + detune)
+
+    @torch.no_grad()
+    def calibrate_bands(self, aberrations_m: torch.Tensor | None = None,
+                        perturbation: Perturbation | Sequence[Perturbation] | None = None
+                        ) -> tuple[SensorResponse, ...]:
+        """:meth:`calibrate` in each band (:attr:`wavelengths_m`): one response per band, each to
+        the piston phase ``2 pi p / lambda_band``."""
+        return tuple(self.calibrate(aberrations_m, self.band_perturbation(b, perturbation))
+                     for b in range(len(self.wavelengths_m)))
+
     def wavelength_of(self, perturbation: Perturbation | None = None) -> float:
         """Wavelength of the light under ``perturbation`` (default: the network's)."""
         p = self.network.perturbation if perturbation is None else perturbation

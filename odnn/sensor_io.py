@@ -103,6 +103,9 @@ def save_network(
     net_cfg = _plain(asdict(network.config))
     if net_cfg["regions"].get("gains") is None:  # equal gains: the file reads as before the gains existed
         net_cfg["regions"].pop("gains", None)
+    for key in ("material", "second_wavelength_m"):  # likewise one band without a material
+        if net_cfg.get(key) is None:
+            net_cfg.pop(key, None)
     levels = network.level_maps().cpu()
     amplitude = (torch.sigmoid(network.amplitude_logit.detach()).cpu().float()
                  if network.amplitude_logit is not None else None)

@@ -32,7 +32,7 @@ import platform
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import torch
@@ -279,6 +279,26 @@ def vaccinated_targets(draws: list[Perturbation], telescope: TelescopeConfig, wa
     return labels, phi, edges
 
 
+def band_loss(sensor: PistonSensor, band: int, aberrations_m: torch.Tensor | None, draws: list[Perturbation] | None,
+              waves: torch.Tensor, group: torch.Tensor, config: TrainConfig, progress: float) -> torch.Tensor:
+    """The loss of a further band of a two-wavelength sensor on the step's aberrations and bench states.
+
+    Each band classifies its own piston phase, so the band trains on the batch's pistons read as
+    waves of its own wavelength (the labels, edges and vaccinated targets of that band; the
+    linearity theorem makes every phase exact): two more network passes per aberration group.
+    """
+    network, telescope = sensor.network, sensor.network.telescope
+    wavelength = sensor.wavelengths_m[band]
+    count = 1 if aberrations_m is None and draws is None else int(group.max()) + 1
+    benches = sensor.band_perturbation(band, list(draws) if draws is not None else [network.perturbation] * count)
+    labels, phi, edges = vaccinated_targets(benches, replace(telescope, wavelength_m=wavelength), waves, group,
+                                            network.config.regions.n_regions)
+    outputs = network(sensor.subaperture_fields(aberrations_m, benches), benches)
+    dev = outputs.device
+    loss, _ = batch_loss(sensor, outputs, phi.to(dev), labels.to(dev), group.to(dev), config, progress, edges.to(dev))
+    return loss
+
+
 def initial_phases(path: str, network: DiffractiveNetwork) -> torch.Tensor:
     """The design phases of a sensor file, for a warm start of ``network`` (same grid and layers)."""
     from .sensor_io import load_network
@@ -295,9 +315,10 @@ def initial_phases(path: str, network: DiffractiveNetwork) -> torch.Tensor:
 
 
 @torch.no_grad()
-def accuracy_no_aberration(sensor: PistonSensor, waves: torch.Tensor, labels: torch.Tensor) -> float:
-    """Argmax accuracy on pistons without aberration (exact, two network passes)."""
-    response: SensorResponse = sensor.calibrate()
+def accuracy_no_aberration(sensor: PistonSensor, waves: torch.Tensor, labels: torch.Tensor, band: int = 0) -> float:
+    """Argmax accuracy on pistons (waves of the band's wavelength) without aberration (exact, two network
+    passes)."""
+    response: SensorResponse = sensor.calibrate(perturbation=sensor.band_perturbation(band))
     energies = response.energies(2 * math.pi * waves.to(sensor.device))
     return (sensor.brightest(energies).cpu() == labels).double().mean().item()
 
@@ -420,6 +441,7 @@ def train(
                          f"pass at least {step_size / 2:g}, or use pixels='square'")
     fixed_fields = sensor.subaperture_fields() if config.aberration_waves == 0 and not vaccinated else None
     k = net_config.regions.n_regions
+    bands = network.wavelengths_m
     for epoch in range(start_epoch, config.epochs):
         # Per-epoch generators: resuming at an epoch reproduces the same batches and aberrations.
         gen = torch.Generator().manual_seed(config.seed * 100_003 + epoch)
@@ -432,6 +454,7 @@ def train(
             labels = data.train_labels[idx].to(dev)
             phi = 2 * math.pi * waves
             edges = None
+            progress_fraction = (epoch * steps_per_epoch + step) / total_steps
             if fixed_fields is None:
                 groups = min(config.aberration_groups, idx.numel())
                 aberr = (sensor.telescope.random_aberrations(groups, config.aberration_waves, gen)
@@ -443,13 +466,14 @@ def train(
                     labels, phi, edges = vaccinated_targets(draws, telescope, waves, group, k)
                     labels = labels.to(dev)
                 outputs = network(sensor.subaperture_fields(aberr, draws), draws)
-                group = group.to(dev)
             else:
+                aberr, draws = None, None
                 outputs = network(fixed_fields)
-                group = torch.zeros(idx.numel(), dtype=torch.long, device=dev)
-            progress_fraction = (epoch * steps_per_epoch + step) / total_steps
-            loss, energies = batch_loss(sensor, outputs, phi.to(dev), labels, group, config, progress_fraction,
-                                        None if edges is None else edges.to(dev))
+                group = torch.zeros(idx.numel(), dtype=torch.long)
+            loss, energies = batch_loss(sensor, outputs, phi.to(dev), labels, group.to(dev), config,
+                                        progress_fraction, None if edges is None else edges.to(dev))
+            for band in range(1, len(bands)):
+                loss = loss + band_loss(sensor, band, aberr, draws, waves, group, config, progress_fraction)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
@@ -464,6 +488,9 @@ def train(
             "loss": epoch_loss / n_train,
             "train_accuracy": epoch_correct / n_train,
             "test_accuracy_no_aberration": accuracy_no_aberration(sensor, data.test_waves, data.test_labels),
+            **({"test_accuracy_no_aberration_bands": [
+                accuracy_no_aberration(sensor, data.test_waves, data.test_labels, b) for b in range(len(bands))]}
+               if len(bands) > 1 else {}),
             "learning_rate": optimizer.param_groups[0]["lr"],
             "seconds": seconds_before + time.perf_counter() - t0,
         }
