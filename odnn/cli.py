@@ -174,6 +174,14 @@ def add_sensor_commands(sub: argparse._SubParsersAction) -> None:
                         "front focal plane (adds the lens's quadratic phase)")
     e.add_argument("--rezero", action="store_true",
                    help="score the argmax against the piston plus the measured piston bias")
+    f = e.add_argument_group("two-wavelength sensors (the fringe order over many waves; defaults in brackets)")
+    f.add_argument("--fringe-samples", type=int, default=None,
+                   help="pistons of the fringe-order evaluation [10000]; 0 skips it")
+    f.add_argument("--fringe-range-waves", type=float, default=None, help="pistons uniform in +- this many waves [5]")
+    f.add_argument("--fringe-photons", type=float, default=None,
+                   help="photons entering the telescope per reading in each band [1e5]; 0: noise-free")
+    f.add_argument("--fringe-aberration-waves", type=float, default=None,
+                   help="RMS aberration per sub-aperture, one realisation per 50 pistons [0.05]")
     e.add_argument("--figures", type=Path, default=None, help="directory for the figures")
     e.add_argument("--json", type=Path, default=None, help="write the metrics as JSON")
     e.add_argument("--device", default="auto")
@@ -370,7 +378,7 @@ def run_evaluate(args: argparse.Namespace) -> None:
     """``piston evaluate-odnn``."""
     import json
 
-    from .evaluation import EvalConfig, evaluate
+    from .evaluation import EvalConfig, configure_misalignment, evaluate
     from .io import atomic_write_text
     from .report import write_evaluation_figures
     from .sensor import PistonSensor
@@ -396,6 +404,23 @@ def run_evaluate(args: argparse.Namespace) -> None:
                         axial_shift_m=args.axial_shift_m, axial_gap=args.axial_gap,
                         tilt_neurons=tuple(args.tilt_neurons), rezero=args.rezero,
                         pistons_per_aberration=args.pistons_per_aberration)
+    fringe_flags = {"samples": args.fringe_samples, "range_waves": args.fringe_range_waves,
+                    "photons": args.fringe_photons, "aberration_waves": args.fringe_aberration_waves}
+    two_bands = stored.get("second_wavelength_m") is not None
+    if not two_bands and any(v is not None for v in fringe_flags.values()):
+        raise UserError(f"{path} reads one band; the --fringe-* options evaluate two-wavelength sensors (trained "
+                        "with --second-wavelength-m, e.g. --sensor dual): drop them")
+    fringe = None
+    if two_bands and args.fringe_samples != 0:
+        from .two_wavelength import FringeEvalConfig
+
+        for flag in ("range_waves", "photons", "aberration_waves"):
+            if fringe_flags[flag] is not None:
+                check_finite(f"--fringe-{flag.replace('_', '-')}", fringe_flags[flag], 0.0)
+        try:
+            fringe = FringeEvalConfig(seed=args.seed, **{k: v for k, v in fringe_flags.items() if v is not None})
+        except ValueError as exc:
+            raise UserError(f"--fringe-*: {exc}") from None
     sensor = load_sensor(path, device=device, pixels=pixels, subpixels=subpixels)
     if args.pupil_distance_m is not None:
         telescope = replace(sensor.network.telescope, pupil_distance_m=args.pupil_distance_m)
@@ -417,6 +442,24 @@ def run_evaluate(args: argparse.Namespace) -> None:
     for row in m["photon_noise"]:
         print(f"  {row['photons']:>9.0f} photons: continuous RMSE {row['continuous_rmse_waves']:.2e}  "
               f"Cramer-Rao {row['cramer_rao_rms_waves']:.2e}  accuracy {row['accuracy']:.4f}")
+    if fringe is not None:
+        from .two_wavelength import evaluate_two_wavelength
+
+        two = evaluate_two_wavelength(configure_misalignment(sensor, config), fringe)
+        m["two_wavelength"] = two
+        bands = " and ".join(f"{w * 1e9:g}" for w in two["wavelengths_m"])
+        low, high = two["fringe_order_error_rate_95"]
+        print(f"two wavelengths, {bands} nm ({two['material']}): synthetic wavelength "
+              f"{two['synthetic_wavelength_m'] * 1e6:.2f} um, unambiguous over +-{two['unambiguous_range_waves']:.1f} "
+              f"waves; over +-{fringe.range_waves:g} waves at {fringe.photons:.0e} photons per band and "
+              f"{fringe.aberration_waves:g} waves of aberration: fringe-order errors {two['fringe_order_errors']} of "
+              f"{fringe.samples} ({two['fringe_order_error_rate'] * 100:.3f} %, 95 % interval {low * 100:.3f}-"
+              f"{high * 100:.3f} %), piston RMSE {two['piston_rmse_waves']:.4f} waves on the right order")
+        for band in two["bands"]:
+            print(f"  {band['wavelength_m'] * 1e9:g} nm: accuracy {band['accuracy']:.4f} (gains in place "
+                  f"{band['accuracy_in_place']:.4f}), phase RMSE {band['phase_rmse_waves']:.4f} waves, light "
+                  f"{band['light_on_regions'] * 100:.2f} %, modulation {band['modulation_mean']:.3f}, crb_ratio "
+                  f"{band['crb_ratio']:.2f}")
     if args.figures is not None:
         for path in write_evaluation_figures(result, args.figures):
             print(f"wrote {path}")

@@ -6,8 +6,9 @@ with ``weights_only=True``):
 * ``format`` = ``"odnn-sensor"``, ``format_version`` = 2 (1 is read too);
 * ``telescope`` and ``network``: the full configurations (dicts of SI values), including the
   pixel model the sensor was trained in (``pixels``, ``subpixels``; version-1 files predate them
-  and were all trained in the paper's point model) and the photodiode gains (``regions.gains``,
-  written only when they are not all equal);
+  and were all trained in the paper's point model), the photodiode gains (``regions.gains``,
+  written only when they are not all equal) and the layers' material and second band (``material``,
+  ``second_wavelength_m``, written only when set);
 * ``levels``: ``(M, N, N)`` uint8 fabrication levels (the phases are ``2 pi q / L``);
 * ``amplitude``: ``(M, N, N)`` float32 transmissions, or ``None`` for phase-only networks;
 * ``metrics``, ``training``: what the training command measured and how it was run;
@@ -45,8 +46,9 @@ class SensorFileError(ValueError):
 #: The sensors shipped with the package, by name. ``robust`` was trained with square pixels and random
 #: bench errors (vaccination) and is read with square pixels at m = 2; ``paper-model`` is the first-round
 #: sensor, trained in the paper's point model (one sample per neuron, perfect alignment), which the
-#: reproduction reads.
-SHIPPED_SENSORS = {"robust": "sensor_robust.pt", "paper-model": "sensor_paper.pt"}
+#: reproduction reads; ``dual`` is the robust sensor fine-tuned to read a second band (560 nm beside
+#: 600 nm, fused silica) for the fringe order over many waves (:mod:`odnn.two_wavelength`).
+SHIPPED_SENSORS = {"robust": "sensor_robust.pt", "paper-model": "sensor_paper.pt", "dual": "sensor_dual.pt"}
 #: The name :func:`load_sensor` and the environment use when given no sensor.
 DEFAULT_SENSOR = "robust"
 

@@ -16,6 +16,9 @@ reset instead (seeded from the environment's generator; slow).
 Caching: a sensor file is loaded once per process per (path, modification time, size, expected
 geometry); a network or :class:`~odnn.sensor.PistonSensor` object once per object. The nominal
 calibration and each pool are computed once per loaded sensor. :func:`clear_cache` empties both.
+A sensor file's nominal calibration, pools and image-motion tables are also kept on disk for the next
+process (:mod:`phasing_env.calibration_cache`: keyed by the file's checksum, the model, the settings and
+the code; ``PISTON_CACHE_DIR=off`` turns it off).
 
 Sensor errors (:class:`~phasing_env.sensor_errors.SensorErrors`): a pool or a fresh draw may be
 calibrated for the true sensor instead of the design; each realisation then carries its bench
@@ -45,9 +48,10 @@ from odnn.image_motion import ImageMotionResponse, tilt_series
 from odnn.network import DiffractiveNetwork
 from odnn.perturbation import Perturbation
 from odnn.sensor import PistonSensor, SensorResponse
-from odnn.sensor_io import SensorFileError, load_sensor, resolve_sensor
+from odnn.sensor_io import SensorFileError, load_sensor, read_sensor_file, resolve_sensor
 from odnn.telescope import TelescopeConfig
 
+from . import calibration_cache
 from .sensor_errors import SensorErrors
 
 #: Realisations calibrated per network call when building a pool (bounds memory).
@@ -95,15 +99,31 @@ class SensorModel:
         sensor: The loaded sensor.
     """
 
-    def __init__(self, sensor: PistonSensor) -> None:
+    def __init__(self, sensor: PistonSensor, cache_key: dict | None = None) -> None:
         self.sensor = sensor
+        #: What names this sensor in the calibration cache on disk (:mod:`phasing_env.calibration_cache`),
+        #: or None (not cached: a sensor object in memory).
+        self.cache_key = cache_key
         #: The aberration-free calibration, numpy ``(K,)`` (:meth:`odnn.sensor.SensorResponse.numpy`).
-        self.nominal = sensor.calibrate().numpy().row(0)
+        stored = self._cached({"what": "nominal"})
+        if stored is None:
+            self.nominal = sensor.calibrate().numpy().row(0)
+            self._store({"what": "nominal"}, {"a": self.nominal.a, "b": self.nominal.b, "c": self.nominal.c})
+        else:
+            self.nominal = SensorResponse(stored["a"], stored["b"], stored["c"])
         #: The photodiode gains of the brightest-region decision, numpy ``(K,)`` (ones: equal gains).
         self.region_gains = sensor.region_gains.numpy()
         self.region_gains.setflags(write=False)
         self._pools: dict[tuple[float, int, int], AberrationPool] = {}
+        self._pool_keys: dict[int, dict] = {}  # id of a cached pool -> its key on disk
         self._motion: dict[tuple[int, float], ImageMotionResponse] = {}
+
+    def _cached(self, what: dict) -> dict[str, np.ndarray] | None:
+        return None if self.cache_key is None else calibration_cache.load({**self.cache_key, **what})
+
+    def _store(self, what: dict, arrays: dict[str, np.ndarray]) -> None:
+        if self.cache_key is not None:
+            calibration_cache.store({**self.cache_key, **what}, arrays)
 
     @property
     def wavelength_m(self) -> float:
@@ -146,11 +166,16 @@ class SensorModel:
             parts.append(self.sensor.response_from_outputs(outputs))
             seconds.append(self._second_share(outputs))
         response = SensorResponse(*(torch.cat([getattr(p, k) for p in parts]) for k in ("a", "b", "c")))
+        return self._pool(aberrations_m, perturbations, response.numpy(), np.concatenate(seconds))
+
+    def _pool(self, aberrations_m: torch.Tensor | None, perturbations: list[Perturbation] | None,
+              response: SensorResponse, a_second: np.ndarray) -> AberrationPool:
+        """The pool record of calibrated realisations (numpy response)."""
         scale = None
         if perturbations is not None and any(p.wavelength_m is not None for p in perturbations):
             scale = np.array([self.wavelength_m / self.sensor.wavelength_of(p) for p in perturbations])
-        return AberrationPool(aberrations_m, response.numpy(), None if perturbations is None else tuple(perturbations),
-                              scale, np.concatenate(seconds))
+        return AberrationPool(aberrations_m, response, None if perturbations is None else tuple(perturbations),
+                              scale, a_second)
 
     def image_motion(self, pool: AberrationPool, radius_neurons: float) -> ImageMotionResponse:
         """The responses of a pool's realisations (a pool this model made and keeps) at every image
@@ -159,8 +184,16 @@ class SensorModel:
         key = (id(pool), float(radius_neurons))
         if key not in self._motion:
             series = tilt_series(radius_neurons, self.sensor.telescope)
-            self._motion[key] = self.sensor.image_motion_response(  # realisation by realisation inside
-                series, pool.aberrations_m, None if pool.perturbations is None else list(pool.perturbations))
+            disk = self._pool_keys.get(id(pool))
+            disk = None if disk is None else {**disk, "what": "image_motion", "radius_neurons": float(radius_neurons)}
+            stored = None if disk is None else self._cached(disk)
+            if stored is not None:
+                self._motion[key] = ImageMotionResponse.stack(series, stored["tables"])
+            else:
+                self._motion[key] = self.sensor.image_motion_response(  # realisation by realisation inside
+                    series, pool.aberrations_m, None if pool.perturbations is None else list(pool.perturbations))
+                if disk is not None:
+                    self._store(disk, {"tables": self._motion[key].tables})
         return self._motion[key]
 
     def moved(self, bench: Perturbation | None, positions_neurons: np.ndarray) -> Perturbation:
@@ -178,8 +211,13 @@ class SensorModel:
     @functools.cached_property
     def nominal_second(self) -> np.ndarray:
         """``(K,)`` the second sub-aperture's part of the nominal ``a`` (two network passes, once)."""
+        stored = self._cached({"what": "nominal_second"})
+        if stored is not None:
+            return stored["a_second"]
         with torch.no_grad():
-            return self._second_share(self.sensor.subaperture_outputs())[0]
+            share = self._second_share(self.sensor.subaperture_outputs())[0]
+        self._store({"what": "nominal_second"}, {"a_second": share})
+        return share
 
     @property
     def shift_step(self) -> float | None:
@@ -209,12 +247,23 @@ class SensorModel:
                                                  for i in range(size)])
             if rms_waves == 0 and states is None:
                 self._pools[key] = self._nominal_rows(1)
-            elif rms_waves == 0:
-                self._pools[key] = self.calibrate(None, states)
-            else:
+                return self._pools[key]
+            aberrations = None
+            if rms_waves:
                 gen = torch.Generator().manual_seed(int(seed))
-                self._pools[key] = self.calibrate(self.sensor.telescope.random_aberrations(size, rms_waves, gen),
-                                                  states)
+                aberrations = self.sensor.telescope.random_aberrations(size, rms_waves, gen)
+            disk = {"what": "pool", "rms_waves": float(rms_waves), "size": int(size), "seed": int(seed),
+                    "errors": repr(errors)}
+            stored = self._cached(disk)
+            if stored is not None:
+                response = SensorResponse(stored["a"], stored["b"], stored["c"])
+                self._pools[key] = self._pool(aberrations, states, response, stored["a_second"])
+            else:
+                self._pools[key] = self.calibrate(aberrations, states)
+                pool = self._pools[key]
+                self._store(disk, {"a": pool.response.a, "b": pool.response.b, "c": pool.response.c,
+                                   "a_second": pool.a_second})
+            self._pool_keys[id(self._pools[key])] = disk
         return self._pools[key]
 
     def fresh(self, rms_waves: float, seeds: list[int], errors: SensorErrors | None = None) -> AberrationPool:
@@ -325,5 +374,10 @@ def get_sensor_model(sensor: SensorLike, expect_telescope: TelescopeConfig) -> S
         # Building a network draws its (then overwritten) initial phases from torch's global
         # generator; fork it so that making an environment leaves global random state untouched.
         with torch.random.fork_rng(devices=[]):
-            _FILE_CACHE[key] = SensorModel(load_sensor(path, expect_telescope=expect_telescope))
+            sensor = load_sensor(path, expect_telescope=expect_telescope)
+            cache_key = {"sensor_sha256": read_sensor_file(path)["sha256"],
+                         "telescope": dataclasses.asdict(sensor.network.telescope),
+                         "network": dataclasses.asdict(sensor.network.config), "dtype": str(sensor.dtype),
+                         "device": str(sensor.device)}
+            _FILE_CACHE[key] = SensorModel(sensor, cache_key)
     return _FILE_CACHE[key]

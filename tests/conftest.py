@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
+
 import pytest
 import torch
 
@@ -11,3 +15,14 @@ from odnn.telescope import Telescope, TelescopeConfig
 @pytest.fixture(scope="session")
 def telescope64() -> Telescope:
     return Telescope(TelescopeConfig(), dtype=torch.complex128)
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    # One calibration cache for the session and every process it starts (notebook kernels, CLI runs, Ray
+    # workers), fresh each run: a test never reads an entry that an earlier run of other code wrote.
+    config._piston_cache = tempfile.mkdtemp(prefix="piston-cache-")  # type: ignore[attr-defined]
+    os.environ["PISTON_CACHE_DIR"] = config._piston_cache  # type: ignore[attr-defined]
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    shutil.rmtree(getattr(config, "_piston_cache", ""), ignore_errors=True)

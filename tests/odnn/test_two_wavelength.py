@@ -47,6 +47,7 @@ def test_phase_scale_is_one_over_lambda_without_a_material_and_dispersive_with_o
     n560, n600 = refractive_index("fused_silica", 560e-9), refractive_index("fused_silica", 600e-9)
     assert silica == pytest.approx((n560 - 1) / (n600 - 1) * 600 / 560, rel=1e-12)
     assert silica > 600 / 560  # normal dispersion: the index rises towards the blue
+    assert silica == pytest.approx(1.0748, abs=1e-4)  # docs/PHYSICS.md, "Two wavelengths"
     assert phase_scale("fused_silica", 600e-9, 600e-9) == 1.0
 
 
@@ -139,7 +140,8 @@ def test_fringe_order_evaluation_is_exact_without_noise_and_fails_past_the_range
                                                                   pistons_per_aberration=200))
     assert noisy["piston_rmse_waves"] > clean["piston_rmse_waves"]
     with pytest.raises(ValueError, match="needs a two-wavelength sensor"):
-        evaluate_two_wavelength(PistonSensor(DiffractiveNetwork(SMALL_TEL, replace(DUAL_NET, second_wavelength_m=None))))
+        one_band = DiffractiveNetwork(SMALL_TEL, replace(DUAL_NET, second_wavelength_m=None))
+        evaluate_two_wavelength(PistonSensor(one_band))
 
 
 def test_sensor_files_keep_the_bands_and_one_band_files_read_as_before(tmp_path, dual_sensor: PistonSensor) -> None:
