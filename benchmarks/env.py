@@ -13,7 +13,8 @@ latency 1, observing the previous command):
   realisation for its tables (``2 Q`` network passes against the two of a still image);
 * fast path against ``brute_force=True`` (a full propagation at each of 4 quadrature nodes);
 * the sensor's calibration when the first environment starts, in its own optical model, against the
-  same layers in the paper's point model.
+  same layers in the paper's point model;
+* the same in a new process that finds the calibrations on disk, against computing them.
 """
 
 from __future__ import annotations
@@ -171,7 +172,51 @@ def run(sensor: Path | None, env_counts: tuple[int, ...], repeats: int, quick: b
     log(records[-1])
     records.append(calibration(sensor, 1 if quick else 3))
     log(records[-1])
+    records.append(calibration_cache(sensor, 1 if quick else 3))
+    log(records[-1])
     return records
+
+
+def calibration_cache(sensor: Path | None, repeats: int) -> Record:
+    """What a new process pays for the sensor of its first environment (loading the file, the nominal
+    calibration, the default pool) when an earlier process left the calibrations on disk
+    (:mod:`phasing_env.calibration_cache`), against computing them with the cache off."""
+    import os
+    import tempfile
+
+    from phasing_env import calibration_cache as cache
+    from phasing_env.sensor_model import clear_cache, get_sensor_model
+
+    from .timing import block_seconds
+
+    d = EnvConfig()
+    size, rms, seed = d.aberration_pool_size, d.aberration_rms_waves, d.aberration_pool_seed
+    before = os.environ.get(cache.ENV_VAR)
+
+    def first_env(directory: str) -> None:
+        os.environ[cache.ENV_VAR] = directory
+        clear_cache()  # a new process: nothing in memory
+        get_sensor_model(sensor, d.telescope).pool(rms, size, seed)
+
+    warm, cold = [], []
+    try:
+        with tempfile.TemporaryDirectory(prefix="piston-bench-cache-") as directory:
+            first_env(directory)  # the earlier process
+            for _ in range(repeats):  # alternating, so that both see the same load
+                warm.append(block_seconds(lambda: first_env(directory), 1))
+                cold.append(block_seconds(lambda: first_env("off"), 1))
+    finally:
+        clear_cache()
+        if before is None:
+            os.environ.pop(cache.ENV_VAR, None)
+        else:
+            os.environ[cache.ENV_VAR] = before
+    med, spread = median_spread(warm)
+    rmed, rspread = median_spread([a / b for a, b in zip(warm, cold, strict=True)])
+    return Record("env", f"sensor of a new process's first env, calibrations on disk (nominal + {size} "
+                  "aberration realisations)", med, "s", spread, baseline="computing them (cache off)",
+                  baseline_value=median_spread(cold)[0], ratio=rmed, ratio_spread=rspread,
+                  ratio_meaning="time / the time without the cache", params={"pool": size})
 
 
 def calibration(sensor: Path | None, repeats: int) -> Record:

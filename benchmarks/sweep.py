@@ -2,12 +2,15 @@
 serially (``--no-ray``) and on a local Ray instance with 1 and with 2 workers, in alternating rounds.
 
 With one worker the ratio to the serial run is Ray's whole overhead (starting the instance, a worker
-process that imports the package and calibrates the sensor, shipping the tasks and rows); with two it
+process that imports the package and loads the sensor, shipping the tasks and rows); with two it
 is the speed-up (2 on a 2-core machine with no overhead). The rows of the three runs are the same
-(``tests/agents/test_sweep.py``)."""
+(``tests/agents/test_sweep.py``). Every run finds the sensor's calibrations on disk
+(:mod:`phasing_env.calibration_cache`, in a directory of its own that one untimed run fills first), as
+on a machine where anything ran before: each process and worker loads them instead of calibrating."""
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import tempfile
@@ -15,13 +18,15 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from phasing_env.calibration_cache import ENV_VAR
+
 from .timing import Record, median_spread
 
 #: The study timed: two controllers (the honest EKF dominates the cost) on ``drift``.
 CONTROLLERS = "integrator,ekf"
 
 
-def _sweep(sensor: Path | None, fluxes: list[str], episodes: int, ray: list[str]) -> float:
+def _sweep(sensor: Path | None, fluxes: list[str], episodes: int, ray: list[str], cache: str) -> float:
     """Wall seconds of one ``piston sweep compare`` in a fresh process (into a temporary directory)."""
     with tempfile.TemporaryDirectory() as out:
         argv = [sys.executable, "-m", "agents.cli", "sweep", "compare", "--controllers", CONTROLLERS,
@@ -29,7 +34,7 @@ def _sweep(sensor: Path | None, fluxes: list[str], episodes: int, ray: list[str]
         if sensor is not None:
             argv += ["--sensor", str(sensor)]
         start = time.perf_counter()
-        subprocess.run(argv, check=True, capture_output=True, text=True)
+        subprocess.run(argv, check=True, capture_output=True, text=True, env={**os.environ, ENV_VAR: cache})
         return time.perf_counter() - start
 
 
@@ -40,10 +45,12 @@ def run(sensor: Path | None, cells: int, episodes: int, repeats: int, log: Calla
     fluxes = [f"{10.0 ** (3 + k):g}" for k in range(cells)]
     tasks = cells * len(CONTROLLERS.split(","))
     serial, one, two = [], [], []
-    for _ in range(repeats):
-        serial.append(_sweep(sensor, fluxes, episodes, ["--no-ray"]))
-        one.append(_sweep(sensor, fluxes, episodes, ["--num-cpus", "1"]))
-        two.append(_sweep(sensor, fluxes, episodes, ["--num-cpus", "2"]))
+    with tempfile.TemporaryDirectory(prefix="piston-bench-cache-") as cache:
+        _sweep(sensor, fluxes[:1], 1, ["--no-ray"], cache)  # fills the calibration cache
+        for _ in range(repeats):
+            serial.append(_sweep(sensor, fluxes, episodes, ["--no-ray"], cache))
+            one.append(_sweep(sensor, fluxes, episodes, ["--num-cpus", "1"], cache))
+            two.append(_sweep(sensor, fluxes, episodes, ["--num-cpus", "2"], cache))
     params = {"cells": cells, "controllers": CONTROLLERS, "episodes": episodes, "tasks": tasks}
     base, _ = median_spread([tasks / t for t in serial])
     records = []

@@ -349,6 +349,11 @@ def run_train(args: argparse.Namespace) -> None:
         dirty = evaluate(PistonSensor(result.network),
                          EvalConfig(samples=args.eval_aberrated_samples, seed=cfg.seed + 2, aberration_waves=0.05))
         metrics["evaluation_aberrated_0.05"] = {k: v for k, v in dirty.metrics.items() if k != "config"}
+    if args.second_wavelength_m is not None and args.eval_samples:
+        from .two_wavelength import FringeEvalConfig, evaluate_two_wavelength
+
+        metrics["two_wavelength"] = evaluate_two_wavelength(PistonSensor(result.network),
+                                                            FringeEvalConfig(seed=cfg.seed + 3))
     training = {
         "command": "piston " + shlex.join(args.argv),
         "config": {k: v for k, v in vars(args).items() if k != "func" and not isinstance(v, Path)}

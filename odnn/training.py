@@ -417,8 +417,9 @@ def train(
     if resume and checkpoint is not None and Path(checkpoint).exists():
         state = load_checkpoint(checkpoint)
         wanted = {"telescope": asdict(telescope), "network_config": asdict(net_config), "train_config": asdict(config)}
+        # a field added since the checkpoint was written reads as unset (None: e.g. material, second band)
         differ = [f"{part}.{k}" for part, now in wanted.items() for k in sorted(set(now) | set(state[part]))
-                  if state[part].get(k, "(absent)") != now.get(k, "(absent)")]
+                  if state[part].get(k, None if k in now else "(absent)") != now.get(k, "(absent)")]
         if differ:
             raise ValueError(f"checkpoint {checkpoint} was written with other settings ({', '.join(differ)} "
                              "differ); resume with the same options or start afresh")

@@ -40,6 +40,13 @@ def test_psf_writes_a_png(tmp_path: Path) -> None:
     (["fit-gains", "--out", "x.txt"], "--out must end in .pt"),
     (["fit-gains", "--out", "x.pt", "--eval-samples", "5"], "--eval-samples must be 0 (no evaluation) or at least 10"),
     (["fit-gains", "--sensor", "/nonexistent/s.pt", "--out", "x.pt"], "does not exist"),
+    (["train-odnn", "--out", "x.pt", "--second-wavelength-m", "640e-9"], "needs the layers' material"),
+    (["train-odnn", "--out", "x.pt", "--material", "glass"], "material 'glass' has no dispersion data"),
+    (["train-odnn", "--out", "x.pt", "--material", "fused_silica", "--second-wavelength-m", "1500e-9"],
+     "synthetic wavelength of only 1.67 waves"),
+    (["train-odnn", "--out", "x.pt", "--material", "fused_silica", "--second-wavelength-m", "600e-9"],
+     "equals the telescope's wavelength"),
+    (["evaluate-odnn", "--fringe-samples", "100"], "reads one band; the --fringe-* options"),
 ])
 def test_user_errors_print_one_line_and_exit_2(argv: list[str], message: str, capsys: pytest.CaptureFixture) -> None:
     assert main(argv) == 2
@@ -160,3 +167,24 @@ def test_a_sensor_trained_with_the_lens_phase_keeps_its_telescope(tmp_path: Path
                  "--device", "cpu"]) == 0
     telescope = load_sensor(out).network.telescope
     assert telescope.pupil_distance_m == 0.0  # so every later reading adds the lens phase
+
+
+def test_a_two_wavelength_sensor_trains_and_evaluates_its_fringe_order(tmp_path: Path,
+                                                                      capsys: pytest.CaptureFixture) -> None:
+    from odnn.sensor_io import load_sensor, sensor_metadata
+
+    out = tmp_path / "dual.pt"
+    assert main(["train-odnn", "--out", str(out), "--grid", "64", "--epochs", "1", "--samples-per-subrange", "20",
+                 "--eval-samples", "100", "--eval-aberrated-samples", "0", "--no-progress", "--device", "cpu",
+                 "--pixels", "point", "--material", "fused_silica", "--second-wavelength-m", "560e-9"]) == 0
+    assert load_sensor(out).wavelengths_m == (600e-9, 560e-9)
+    metrics = sensor_metadata(out)["metrics"]
+    assert len(metrics["history"][0]["test_accuracy_no_aberration_bands"]) == 2
+    assert metrics["two_wavelength"]["wavelengths_m"] == [600e-9, 560e-9]
+    capsys.readouterr()
+    assert main(["evaluate-odnn", "--sensor", str(out), "--samples", "100", "--fringe-samples", "200",
+                 "--fringe-photons", "0", "--fringe-aberration-waves", "0", "--device", "cpu",
+                 "--json", str(tmp_path / "m.json")]) == 0
+    text = capsys.readouterr().out
+    assert "fringe-order errors 0 of 200" in text and "560 nm: accuracy" in text
+    assert json.loads((tmp_path / "m.json").read_text())["two_wavelength"]["fringe_order_errors"] == 0
