@@ -198,8 +198,8 @@ def markdown(report: dict[str, Any]) -> str:
         out += ["", "## Studies on Ray: `piston sweep compare` against its serial run", "",
                 "The same sweep (`integrator,ekf` on `drift`, the cells and episodes below) as a user runs it, each "
                 "in a fresh process: `--no-ray`, and a local Ray instance with 1 and 2 workers, in alternating "
-                "rounds. A task is one controller of one cell; every process (and every Ray worker) calibrates "
-                "the sensor once.", "",
+                "rounds. A task is one controller of one cell; every process (and every Ray worker) reads the "
+                "sensor's calibrations from the cache on disk, which one untimed run fills first.", "",
                 "| figure | cells | tasks | episodes | value | unit | serial | ratio | ratio means |",
                 "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
         for r in by["sweep"]:

@@ -181,7 +181,7 @@ def add_sensor_commands(sub: argparse._SubParsersAction) -> None:
     f.add_argument("--fringe-photons", type=float, default=None,
                    help="photons entering the telescope per reading in each band [1e5]; 0: noise-free")
     f.add_argument("--fringe-aberration-waves", type=float, default=None,
-                   help="RMS aberration per sub-aperture, one realisation per 50 pistons [0.05]")
+                   help="RMS aberration per sub-aperture, one realisation per 200 pistons [0.05]")
     e.add_argument("--figures", type=Path, default=None, help="directory for the figures")
     e.add_argument("--json", type=Path, default=None, help="write the metrics as JSON")
     e.add_argument("--device", default="auto")

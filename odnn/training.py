@@ -19,6 +19,9 @@ Losses:
   ideal pattern (uniform light on the target region), both normalised to unit sum so that the
   loss is of order one (raw intensities of ~1e-6 per pixel train nothing under Adam).
 
+A two-wavelength network (``NetworkConfig.second_wavelength_m``) adds the same loss in its second band,
+on the step's aberrations and bench states, each band on its own piston phase (:func:`band_loss`).
+
 Every loss adds ``efficiency_weight * -log(sum_k E_k)``, which keeps light on the photodiodes,
 and ``edge_weight * edge_offset_loss``, which places each subrange edge where its two regions'
 responses cross (it took a 3-epoch run from 98.6 % to 99.9 % here).

@@ -47,7 +47,7 @@ class FringeEvalConfig:
     range_waves: float = 5.0
     photons: float = 1e5
     aberration_waves: float = 0.05
-    pistons_per_aberration: int = 50
+    pistons_per_aberration: int = 200
     seed: int = 1
 
     def __post_init__(self) -> None:

@@ -36,7 +36,7 @@ def paper_model() -> PistonSensor:
 
 def test_the_default_is_the_robust_sensor_in_physical_pixels_and_the_paper_model_stays(
         robust: PistonSensor, paper_model: PistonSensor) -> None:
-    assert DEFAULT_SENSOR == "robust" and set(SHIPPED_SENSORS) == {"robust", "paper-model"}
+    assert DEFAULT_SENSOR == "robust" and set(SHIPPED_SENSORS) == {"robust", "paper-model", "dual"}
     for name, sensor in (("robust", robust), ("paper-model", paper_model)):
         assert shipped_sensor_path(name).is_file()
         net = sensor.network
@@ -106,3 +106,25 @@ def test_shipped_sensors_with_aberration(robust: PistonSensor, paper_model: Pist
         fresh = evaluate(sensor, EvalConfig(samples=400, seed=7, aberration_waves=0.05, photon_counts=(),
                                             pistons_per_aberration=20)).metrics
         assert fresh["accuracy"] >= recorded - _binomial_tolerance(recorded, 400)
+
+
+@pytest.mark.slow
+def test_dual_sensor_reads_two_bands_and_the_fringe_order_on_a_fresh_seed() -> None:
+    """The two-wavelength sensor: the robust layers fine-tuned for 560 nm beside 600 nm (fused silica)."""
+    from odnn.two_wavelength import FringeEvalConfig, evaluate_two_wavelength
+
+    dual = load_sensor("dual", expect_telescope=TelescopeConfig())
+    assert dual.wavelengths_m == (600e-9, 560e-9) and dual.network.config.material == "fused_silica"
+    assert (dual.network.config.pixels, dual.network.config.subpixels) == ("square", 2)
+    meta = sensor_metadata("dual")
+    assert "--second-wavelength-m 560e-9" in meta["training"]["command"]
+    assert meta["training"]["init_sensor"]["sha256"] == sensor_metadata("robust")["sha256"]
+    # +-5 waves at 1e5 photons per band: photon noise alone never slips an order (0 of 100 000 in the README) ...
+    clean = evaluate_two_wavelength(dual, FringeEvalConfig(samples=2000, aberration_waves=0, seed=2026))
+    assert clean["fringe_order_errors"] == 0 and clean["piston_rmse_waves"] <= 0.003
+    # ... while 0.05 waves of aberration unknown to the calibration slip 2.7 % (README; here 5 realisations)
+    dirty = evaluate_two_wavelength(dual, FringeEvalConfig(samples=1000, pistons_per_aberration=200, seed=2026))
+    assert dirty["fringe_order_error_rate"] <= 0.08
+    first, second = dirty["bands"]
+    assert first["light_on_regions"] >= 0.2 and second["light_on_regions"] >= 0.1
+    assert first["accuracy"] >= 0.75 and second["accuracy"] >= 0.3
