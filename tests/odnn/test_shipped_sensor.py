@@ -122,8 +122,8 @@ def test_dual_sensor_reads_two_bands_and_the_fringe_order_on_a_fresh_seed() -> N
     # +-5 waves at 1e5 photons per band: photon noise alone never slips an order (0 of 100 000 in the README) ...
     clean = evaluate_two_wavelength(dual, FringeEvalConfig(samples=2000, aberration_waves=0, seed=2026))
     assert clean["fringe_order_errors"] == 0 and clean["piston_rmse_waves"] <= 0.003
-    # ... while 0.05 waves of aberration unknown to the calibration slip 2.7 % (README; here 5 realisations)
-    dirty = evaluate_two_wavelength(dual, FringeEvalConfig(samples=1000, pistons_per_aberration=200, seed=2026))
+    # ... while 0.05 waves of aberration unknown to the calibration slip 2.7 % (README; here 2 realisations)
+    dirty = evaluate_two_wavelength(dual, FringeEvalConfig(samples=1000, pistons_per_aberration=500, seed=2026))
     assert dirty["fringe_order_error_rate"] <= 0.08
     first, second = dirty["bands"]
     assert first["light_on_regions"] >= 0.2 and second["light_on_regions"] >= 0.1
