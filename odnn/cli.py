@@ -310,14 +310,13 @@ def run_train(args: argparse.Namespace) -> None:
     pixels, subpixels = pixel_model(args)
     # Room for the light over the longest gap: the vaccinated gap error and the 1.25 mm axial study.
     longest = args.layer_spacing_m + max(args.gap_error_m, 1.5e-3)
-    if args.pad_factor is not None:
-        pad = check_finite("--pad-factor", args.pad_factor, 1.0, fix="pass the window over the layer width, e.g. 2")
     if args.second_wavelength_m is not None:
         check_finite("--second-wavelength-m", args.second_wavelength_m, 0.0, low_open=True,
                      fix="pass the second band's wavelength in metres, e.g. 640e-9")
-    # The window must also hold the steeper light of a longer second band.
-    longer = max(0.0, (args.second_wavelength_m or 0.0) - telescope.wavelength_m)
-    if args.pad_factor is None:
+    if args.pad_factor is not None:
+        pad = check_finite("--pad-factor", args.pad_factor, 1.0, fix="pass the window over the layer width, e.g. 2")
+    else:  # the window also holds the steeper light of a longer second band
+        longer = max(0.0, (args.second_wavelength_m or 0.0) - telescope.wavelength_m)
         pad = window_pad_factor(telescope, pixels, subpixels, longest, shift_neurons=args.shift_neurons,
                                 wavelength_error_m=args.wavelength_error_m + longer)
     try:

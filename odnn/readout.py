@@ -23,6 +23,7 @@ import torch
 from scipy.optimize import minimize
 
 from .checks import require_int
+from .dispersion import synthetic_wavelength_m
 from .sensor import SensorResponse
 
 #: Pistons per wave of the grid on which :func:`fit_region_gains` fits and scores the gains.
@@ -194,8 +195,6 @@ def unwrap_two_wavelength(phi_first: torch.Tensor | np.ndarray, phi_second: torc
         ``(piston_m, order, coarse_m)``: the unwrapped piston, the first band's fringe order (integers,
         ``p`` in ``l1 (order + [-0.5, 0.5))``) and the coarse piston, in the input's array type.
     """
-    from .dispersion import synthetic_wavelength_m
-
     signed = synthetic_wavelength_m(first_m, second_m) * (1.0 if second_m > first_m else -1.0)
     xp = torch if isinstance(phi_first, torch.Tensor) else np
     difference = xp.remainder(phi_first - phi_second + math.pi, 2 * math.pi) - math.pi

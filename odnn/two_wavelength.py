@@ -11,7 +11,8 @@ phase with its own calibration (the device's noise-free, unaberrated response: a
 unwraps. Aberrations are drawn per group of pistons and are unknown to the calibration, as in
 :func:`odnn.evaluation.evaluate`. It reports the fringe-order error rate with its 95 % Clopper-Pearson
 interval, the piston error on the right order, and per band the photon budget and the fine accuracy
-(plain argmax, the sensor's gains, gains calibrated in place).
+(the sensor's gains in the design band and equal gains in the second, equal gains, gains calibrated in
+place on the band's own response).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from scipy.stats import beta
 
 from .checks import require_in_range, require_int, require_non_negative, require_positive
 from .data import label_of, wrap_waves
+from .dispersion import synthetic_wavelength_m
 from .readout import cramer_rao_rms_waves, fit_phase, fit_region_gains, poisson_weights, unwrap_two_wavelength
 from .sensor import PistonSensor, SensorResponse, brightest_region
 
@@ -112,7 +114,9 @@ def evaluate_two_wavelength(sensor: PistonSensor, config: FringeEvalConfig | Non
             "light_on_regions": float(energies.sum(-1).mean()),
             "modulation_mean": float(calibration.modulation.mean()),
             "crb_ratio": cramer_rao_rms_waves(calibration, 1.0) * 2 * math.pi,
-            "accuracy": float((sensor.brightest(counts) == labels).double().mean()),
+            # the file's gains are the design band's photodiodes'; the second band's own read equal
+            "accuracy": float((brightest_region(counts, sensor.region_gains if band == 0 else None) == labels)
+                              .double().mean()),
             "accuracy_equal_gains": float((counts.argmax(-1) == labels).double().mean()),
             "accuracy_in_place": float((brightest_region(counts, in_place) == labels).double().mean()),
             "phase_rmse_waves": float(error.pow(2).mean().sqrt()),
@@ -127,8 +131,6 @@ def evaluate_two_wavelength(sensor: PistonSensor, config: FringeEvalConfig | Non
     low, high = clopper_pearson(errors, config.samples)
     right = ~wrong
     piston_error = (estimate_m - piston_m)[right] / first
-    from .dispersion import synthetic_wavelength_m
-
     synthetic = synthetic_wavelength_m(first, bands[1])
     return {
         "config": asdict(config),
