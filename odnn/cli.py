@@ -151,7 +151,7 @@ def add_sensor_commands(sub: argparse._SubParsersAction) -> None:
                        description="Accuracy, confusion matrix, bin-centre RMSE and MAE (plain and wrapped), "
                                    "continuous readout under photon noise, figures.")
     e.add_argument("--sensor", default=None,
-                   help="sensor file, or a shipped name (robust, paper-model); default: the shipped sensor")
+                   help="sensor file, or a shipped name (robust, paper-model, dual); default: the shipped sensor")
     e.add_argument("--samples", type=int, default=2000)
     e.add_argument("--seed", type=int, default=1)
     e.add_argument("--aberration-waves", type=float, default=0.0)
@@ -193,7 +193,7 @@ def add_sensor_commands(sub: argparse._SubParsersAction) -> None:
                                    "sensor's noise-free design response, write a copy of the sensor file with "
                                    "them (the layers are unchanged) and its metrics re-evaluated.")
     g.add_argument("--sensor", default=None,
-                   help="sensor file, or a shipped name (robust, paper-model); default: the shipped sensor")
+                   help="sensor file, or a shipped name (robust, paper-model, dual); default: the shipped sensor")
     g.add_argument("--out", type=Path, required=True, help="sensor file to write (.pt)")
     g.add_argument("--eval-samples", type=int, default=2000, help="clean pistons of the stored evaluation (0: none)")
     g.add_argument("--eval-aberrated-samples", type=int, default=1000,

@@ -100,6 +100,11 @@ class SensorModel:
     """
 
     def __init__(self, sensor: PistonSensor, cache_key: dict | None = None) -> None:
+        if len(sensor.wavelengths_m) > 1:
+            raise ValueError(f"the sensor reads {len(sensor.wavelengths_m)} bands "
+                             f"({', '.join(f'{w * 1e9:g}' for w in sensor.wavelengths_m)} nm); the environment reads "
+                             "one so far: pass a one-band sensor (e.g. the default, robust), or evaluate this one with "
+                             "`piston evaluate-odnn --sensor dual`")
         self.sensor = sensor
         #: What names this sensor in the calibration cache on disk (:mod:`phasing_env.calibration_cache`),
         #: or None (not cached: a sensor object in memory).

@@ -104,3 +104,12 @@ def test_the_cache_can_be_turned_off(sensor_file: Path, tmp_path: Path, monkeypa
     assert calibration_cache.cache_dir() == tmp_path / "xdg" / "odnn-phasing" / "calibrations"
     assert not (tmp_path / "xdg").exists()
     clear_cache()
+
+
+def test_a_two_band_sensor_is_refused_with_the_fix(tmp_path: Path, cache: Path) -> None:
+    from dataclasses import replace
+
+    path = tmp_path / "dual.pt"
+    save_network(DiffractiveNetwork(TEL, replace(NET, material="fused_silica", second_wavelength_m=560e-9)), path)
+    with pytest.raises(ValueError, match=r"reads 2 bands \(600, 560 nm\); the environment reads one so far"):
+        get_sensor_model(path, TEL)
