@@ -382,7 +382,7 @@ def run_evaluate(args: argparse.Namespace) -> None:
     """``piston evaluate-odnn``."""
     import json
 
-    from .evaluation import EvalConfig, configure_misalignment, evaluate
+    from .evaluation import EvalConfig, evaluate
     from .io import atomic_write_text
     from .report import write_evaluation_figures
     from .sensor import PistonSensor
@@ -449,7 +449,7 @@ def run_evaluate(args: argparse.Namespace) -> None:
     if fringe is not None:
         from .two_wavelength import evaluate_two_wavelength
 
-        two = evaluate_two_wavelength(configure_misalignment(sensor, config), fringe)
+        two = evaluate_two_wavelength(result.extras["sensor"], fringe)  # the device under test of the bench
         m["two_wavelength"] = two
         bands = " and ".join(f"{w * 1e9:g}" for w in two["wavelengths_m"])
         low, high = two["fringe_order_error_rate_95"]

@@ -83,6 +83,8 @@ def evaluate_two_wavelength(sensor: PistonSensor, config: FringeEvalConfig | Non
     first = bands[0]
     gen = torch.Generator().manual_seed(config.seed)
     piston_m = (2 * torch.rand(config.samples, generator=gen, dtype=torch.float64) - 1) * config.range_waves * first
+    calibrations = [_cpu(r) for r in sensor.calibrate_bands()]  # what the readout knows: no aberration
+    responses = calibrations  # the light's, unless aberrations are drawn
     if config.aberration_waves:
         owner = torch.randperm(config.samples, generator=gen) // config.pistons_per_aberration
         aberr = sensor.telescope.random_aberrations(int(owner.max()) + 1, config.aberration_waves, gen)
@@ -92,9 +94,6 @@ def evaluate_two_wavelength(sensor: PistonSensor, config: FringeEvalConfig | Non
                      for i in range(0, aberr.shape[0], 4)]
             responses.append(SensorResponse(*(torch.cat([getattr(r, k) for r in parts]) for k in ("a", "b", "c")))
                              .rows(owner))
-    else:
-        responses = [_cpu(r) for r in sensor.calibrate_bands()]
-    calibrations = [_cpu(r) for r in sensor.calibrate_bands()]
     phases, per_band = [], []
     k = sensor.n_regions
     for band, (response, calibration) in enumerate(zip(responses, calibrations, strict=True)):
