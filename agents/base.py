@@ -76,11 +76,15 @@ class Controller:
 
     #: Name under which :func:`agents.make` builds it.
     name: ClassVar[str] = "controller"
+    #: Whether :meth:`_act` reads every band's photodiodes (``plant.n_readings``) rather than the design
+    #: band's ``K`` (a one-band controller reads those alone, whatever the sensor).
+    reads_all_bands: ClassVar[bool] = False
 
     def __init__(self, env: gym.Env, calibration: InSituCalibration | None = None) -> None:
         self.plant = PlantModel.from_env(env, calibration)
         self.actuator = ActuatorReplica(self.plant)
-        self._obs_dim = self.plant.n_regions + (self.plant.command_index is not None)
+        self._obs_dim = self.plant.n_readings + (self.plant.command_index is not None)
+        self._n_read = self.plant.n_readings if self.reads_all_bands else self.plant.n_regions
         self._setup()
         self.reset()
 
@@ -103,7 +107,7 @@ class Controller:
         """Action for ``observation`` (SB3 signature; ``state`` is passed through, the controller
         keeps its own, and ``deterministic`` is ignored: classical controllers are)."""
         obs, batched = _single_observation(observation, self._obs_dim)
-        readings = obs[:self.plant.n_regions]
+        readings = obs[:self._n_read]
         if _episode_starts(episode_start) or not self._started:
             self.reset()
             self._started = True
@@ -120,7 +124,8 @@ class Controller:
         return self._act(readings)
 
     def _act(self, readings: np.ndarray) -> float:
-        """Action in units of ``max_step`` for the photodiode readings ``(K,)`` of the last frame."""
+        """Action in units of ``max_step`` for the photodiode readings ``(K,)`` of the last frame (``(B K,)``
+        where :attr:`reads_all_bands`)."""
         raise NotImplementedError
 
     def __repr__(self) -> str:

@@ -1,4 +1,5 @@
-"""Model-free baselines on the paper's bin-centre readout: bang-bang and the integrator (PI).
+"""Model-free baselines on the paper's bin-centre readout: bang-bang and the integrator (PI); and the
+integrator on a two-wavelength sensor's unwrapped piston (``unwrap``).
 
 Both read the residual as the centre of the brightest region's subrange (0.1-wave bins), as the
 paper's sensor is meant to be used; the integrator can also run on the calibrated
@@ -17,7 +18,7 @@ from odnn.checks import require_in_range, require_non_negative, require_positive
 
 from .base import Controller
 from .calibration import InSituCalibration
-from .readout import PhaseReadout, bin_estimate_waves
+from .readout import FringeTracker, PhaseReadout, TwoWavelengthReadout, bin_estimate_waves
 
 
 class BangBang(Controller):
@@ -103,3 +104,43 @@ class Integrator(Controller):
 
     def __repr__(self) -> str:
         return f"Integrator(ki={self.ki}, kp={self.kp}, readout={self.readout!r})"
+
+
+class UnwrappingIntegrator(Integrator):
+    """The integrator on the piston of a two-wavelength sensor, over many waves.
+
+    The residual estimate is the :class:`~agents.readout.FringeTracker`'s: the first frame's unwrapped
+    two-wavelength reading, then the design band's fine phase followed through the mirror's motion,
+    its fringe order corrected by the coarse readings' vote. The loop therefore closes on fringe 0
+    from several waves out, where a one-band controller locks on the nearest fringe. Needs an
+    environment with a two-wavelength sensor (``sensor="dual"``).
+
+    Args:
+        env: The environment.
+        ki: Integral gain per frame.
+        kp: Proportional gain.
+        vote_frames: Frames of coarse readings per vote of the fringe order.
+    """
+
+    name = "unwrap"
+    reads_all_bands = True
+
+    def __init__(self, env: gym.Env, ki: float = 0.2, kp: float = 0.0, vote_frames: int = 32,
+                 calibration: InSituCalibration | None = None) -> None:
+        self.vote_frames = vote_frames
+        super().__init__(env, ki, kp, "fit", calibration)
+
+    def _setup(self) -> None:
+        self._fit = None
+        self.tracker = FringeTracker(TwoWavelengthReadout(self.plant), self.vote_frames)
+
+    def _start(self, readings: np.ndarray) -> float:
+        self._previous = self.tracker.start(readings)
+        return self._act_on(self._previous)
+
+    def _act(self, readings: np.ndarray) -> float:
+        step = self.actuator.mirror_waves - self.actuator.previous_mirror_waves
+        return self._act_on(self.tracker.update(readings, step))
+
+    def __repr__(self) -> str:
+        return f"UnwrappingIntegrator(ki={self.ki}, kp={self.kp}, vote_frames={self.vote_frames})"

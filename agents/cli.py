@@ -91,6 +91,31 @@ def _sensor_errors(text: str | None) -> SensorErrors | None:
         raise UserError(f"--sensor-errors: {exc}") from None
 
 
+def _controller_options(text: str | None, controllers: list[str]) -> dict[str, dict] | None:
+    """``--controller-options``: ``{controller: {argument: value}}`` for controllers among ``controllers``
+    whose classes take those arguments, or a one-line UserError."""
+    if text is None:
+        return None
+    from .registry import check_arguments
+
+    example = '{"integrator": {"readout": "fit"}}'
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise UserError(f"--controller-options must be valid JSON, got {text!r} ({exc}); e.g. '{example}'") from None
+    if not isinstance(value, dict) or not all(isinstance(v, dict) for v in value.values()):
+        raise UserError(f"--controller-options must be a JSON object of objects, got {text!r}; e.g. '{example}'")
+    for name, kwargs in value.items():
+        if name not in controllers:
+            raise UserError(f"--controller-options names {name!r}, which --controllers {','.join(controllers)} leaves "
+                            "out; add it or drop its options")
+        try:
+            check_arguments(name, kwargs)
+        except ValueError as exc:
+            raise UserError(f"--controller-options: {exc}") from None
+    return value
+
+
 def _image_motion(text: str | None) -> ImageMotionConfig | None:
     """``--image-motion``: a JSON object of :class:`~phasing_env.disturbances.ImageMotionConfig`
     fields, validated; None when not given."""
@@ -122,7 +147,8 @@ def add_compare_command(sub: argparse._SubParsersAction) -> None:
                    help=f"comma-separated names of {','.join(controller_names())} (default: "
                         f"{','.join(CONTROLLER_NAMES)}; sac needs --policy)")
     p.add_argument("--scenarios", type=_csv, default=list(PRESETS),
-                   help=f"comma-separated presets, or randomised (the domain-randomised episodes of train-rl) "
+                   help=f"comma-separated presets, randomised (the domain-randomised episodes of train-rl) or "
+                        f"coarse (+-3 um of static piston, for --sensor dual) "
                         f"(default: all presets: {','.join(PRESETS)})")
     p.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="episodes per controller and scenario")
     p.add_argument("--seed", type=int, default=0, help="seed of the first episode (episodes use seed, seed+1, ...)")
@@ -133,9 +159,15 @@ def add_compare_command(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--frame-rate", type=float, default=None, help="loop rate in Hz (default 1000); episodes stay "
                                                                        "1000 frames")
     p.add_argument("--sensor", type=Path, default=None,
-                   help="sensor file or shipped name (robust, paper-model); default: robust")
+                   help="sensor file or shipped name (robust, paper-model, dual: two wavelengths, for the unwrap "
+                        "controller); default: robust")
+    p.add_argument("--flux-split", type=float, default=None,
+                   help="with a two-wavelength sensor, the design band's share of the light (default 0.5)")
     p.add_argument("--policy", type=Path, default=None,
                    help="policy file or run directory for 'ppo' or 'sac' (default: the shipped PPO policy)")
+    p.add_argument("--controller-options", metavar="JSON", default=None,
+                   help="arguments of the controllers' classes, a JSON object per controller, e.g. "
+                        "'{\"integrator\": {\"readout\": \"fit\", \"ki\": 0.3}}' (default: none)")
     p.add_argument("--sensor-errors", metavar="JSON", default=None,
                    help="hardware errors of the true sensor of every environment, a JSON object of SensorErrors "
                         "fields (layer_shifts_neurons, gap_errors_m, phase_error_rms_rad, wavelength_offset_m, "
@@ -178,6 +210,7 @@ def run_compare(args: argparse.Namespace) -> None:
     check_seed("--seed", args.seed)
     sensor_errors = _sensor_errors(args.sensor_errors)
     image_motion = _image_motion(args.image_motion)
+    controller_options = _controller_options(args.controller_options, args.controllers)
     if args.aberration_pool_size is not None and args.aberration_pool_size < 0:
         raise UserError(f"--aberration-pool-size must be >= 0, got {args.aberration_pool_size}; pass 1 for fixed "
                         "aberrations")
@@ -204,7 +237,8 @@ def run_compare(args: argparse.Namespace) -> None:
                      rerun_image_every=args.rerun_image_every, keep_traces=args.plot is not None,
                      progress=sys.stderr.isatty(), sensor_errors=sensor_errors, calibration=args.calibration,
                      aberration_pool_size=args.aberration_pool_size, frame_rate_hz=args.frame_rate,
-                     photon_rate_per_s=args.photon_rate, image_motion=image_motion)
+                     photon_rate_per_s=args.photon_rate, image_motion=image_motion, flux_split=args.flux_split,
+                     controller_options=controller_options)
     print(format_table(result))
     if args.json is not None:
         write_json(result, args.json, command=_command_line(args))

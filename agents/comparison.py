@@ -34,7 +34,7 @@ from phasing_env.sensor_errors import SensorErrors
 from .calibration import SCAN_FRAMES, SCAN_WAVES, InSituCalibration, calibrate
 from .evaluation import METRIC_KEYS, Episode, metrics, rollouts
 from .policy import policy_path
-from .registry import CONTROLLER_NAMES, builder, entry
+from .registry import CONTROLLER_NAMES, builder, check_arguments, entry
 
 #: Episodes per controller and scenario of a plain ``piston compare`` (fits its two-minute budget).
 DEFAULT_EPISODES = 8
@@ -85,6 +85,8 @@ def compare(
     frame_rate_hz: float | None = None,
     photon_rate_per_s: float | None = None,
     image_motion: ImageMotionConfig | Mapping[str, Any] | None = None,
+    flux_split: float | None = None,
+    controller_options: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> CompareResult:
     """Evaluate every controller on every scenario.
 
@@ -118,11 +120,20 @@ def compare(
         image_motion: Image motion added to every scenario (and to the in-situ scan)
             (:class:`~phasing_env.disturbances.ImageMotionConfig` or a dict of its fields; None: still
             images).
+        flux_split: For a two-wavelength sensor, the design band's share of the light (None: half).
+        controller_options: ``{controller: {argument: value}}``, arguments of the named controllers'
+            classes (e.g. ``{"integrator": {"readout": "fit"}}``); recorded in the settings.
     """
     import sys
 
     for name in controllers:
         entry(name)  # unknown names: ValueError listing the registered ones
+    options = {name: dict(kw) for name, kw in (controller_options or {}).items()}
+    for name, kw in options.items():
+        if name not in controllers:
+            raise ValueError(f"controller_options names {name!r}, which is not among the controllers "
+                             f"{list(controllers)}; add it or drop its options")
+        check_arguments(name, kw)
     configs = {s: phasing_env.resolve_scenario(s) for s in scenarios}
     if image_motion is not None:
         motion = image_motion if isinstance(image_motion, ImageMotionConfig) else ImageMotionConfig(**image_motion)
@@ -143,6 +154,8 @@ def compare(
         env_kwargs["frame_rate_hz"] = float(frame_rate_hz)
     if photon_rate_per_s is not None:
         env_kwargs["photon_rate_per_s"] = float(photon_rate_per_s)
+    if flux_split is not None:
+        env_kwargs["flux_split"] = float(flux_split)  # checked by the environment's EnvConfig
     measured: InSituCalibration | None = None
     calibration_seed = None
     if calibration == "in-situ":
@@ -156,7 +169,8 @@ def compare(
         measured = calibrate(scan_env, SCAN_WAVES, SCAN_FRAMES, seed=calibration_seed, scenario=quiet)
         scan_env.close()
     extra = {} if measured is None else {"calibration": measured}
-    factories = {name: builder(name, policy if entry(name).learned else None, **extra) for name in controllers}
+    factories = {name: builder(name, policy if entry(name).learned else None, **extra, **options.get(name, {}))
+                 for name in controllers}
     recorder = None
     if rerun_path is not None:
         from .rerun_logger import RerunRecorder
@@ -166,12 +180,13 @@ def compare(
     traces: dict[str, dict[str, Episode]] = {c: {} for c in controllers}
     wavelength = math.nan
     flux = math.nan
-    config = None
+    config = bands = None
     for scenario in scenarios:
         base_env = gym.make(phasing_env.ENV_ID, scenario=configs[scenario], **env_kwargs)
         wavelength = base_env.unwrapped.wavelength_m
         flux = base_env.unwrapped.photon_flux
         config = base_env.unwrapped.config
+        bands = [b.wavelength_m for b in base_env.unwrapped.plant.bands]
         for name in controllers:
             controller = factories[name](base_env)
             eps = rollouts(controller, base_env, episodes, seed)
@@ -200,8 +215,11 @@ def compare(
         "aberration_pool_size": None if config is None else config.aberration_pool_size,
         "frame_rate_hz": None if config is None else config.frame_rate_hz,
         "photon_rate_per_s": None if config is None else config.photon_rate_per_s,
+        "bands_m": bands,
+        "flux_split": None if config is None else config.flux_split,
         "image_motion": None if image_motion is None else dataclasses.asdict(motion),
         "policy": str(policy_path(policy)) if any(entry(c).learned for c in controllers) else None,
+        "controller_options": options or None,
         "lock_threshold_waves": 0.05, "loss_of_lock_threshold_waves": 0.5,
     }
     return CompareResult(results, traces if keep_traces else {}, settings, time.perf_counter() - start)
@@ -210,7 +228,7 @@ def compare(
 def format_table(result: CompareResult) -> str:
     """The results as a plain-text table, one block per scenario."""
     header = (f"{'controller':<11} {'RMS waves':>10} {'RMS nm':>8} {'steady':>8} {'Strehl':>7} {'acq ms':>7} "
-              f"{'locked':>7} {'jumps':>5} {'LoL':>4} {'sat':>5} {'stroke':>6} {'us/step':>8}")
+              f"{'locked':>7} {'jumps':>5} {'on 0':>5} {'LoL':>4} {'sat':>5} {'stroke':>6} {'us/step':>8}")
     lines = []
     scenarios = list(next(iter(result.results.values())).keys()) if result.results else []
     for scenario in scenarios:
@@ -221,7 +239,8 @@ def format_table(result: CompareResult) -> str:
             steady = "-" if m["steady_rms_waves"] is None else f"{m['steady_rms_waves']:.4f}"
             lines.append(f"{name:<11} {m['residual_rms_waves']:>10.4f} {m['residual_rms_nm']:>8.2f} {steady:>8} "
                          f"{m['strehl_mean']:>7.4f} {m['acquisition_s'] * 1e3:>7.1f} "
-                         f"{m['locked_fraction']:>7.3f} {m['fringe_jumps']:>5d} {m['loss_of_lock_events']:>4d} "
+                         f"{m['locked_fraction']:>7.3f} {m['fringe_jumps']:>5d} {m['order_zero_fraction']:>5.3f} "
+                         f"{m['loss_of_lock_events']:>4d} "
                          f"{m['saturated_frames']:>5d} {m['stroke_limited_frames']:>6d} "
                          f"{m['compute_us_per_step']:>8.1f}")
         lines.append("")

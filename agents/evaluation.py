@@ -8,18 +8,22 @@ Metrics, over all frames of all episodes (the residual ``r`` after each step, in
 environment's wavelength). A frame is *locked* when the residual is within ``lambda / 20`` of a
 fringe, ``|r - k| < 0.05`` with ``k`` the nearest integer (the fringe order): a loop settled one
 fringe off is locked on fringe ``k``, which a single-wavelength sensor cannot tell from fringe 0.
+An episode *acquires* at the first of ``SETTLE_FRAMES`` (3) consecutive frames locked on one fringe
+(a loop slewing across fringes at 0.1 waves per frame passes each in a single locked frame).
 
 * ``residual_rms_waves`` / ``residual_rms_nm``: root mean square of the true residual, never
   wrapped (a loop that slips by a wave keeps a residual near one wave and is not hidden);
-* ``steady_rms_waves``: RMS of ``r - k`` over the frames from each episode's first lock on (the
-  loop's performance once acquired; None when no episode locked);
+* ``steady_rms_waves``: RMS of ``r - k`` over the frames from each episode's acquisition on (the
+  loop's performance once acquired; None when no episode acquired);
 * ``phase_rms_waves``: RMS of ``r - k`` over all frames (the residual to the nearest fringe);
 * ``strehl_mean``: mean of the two-aperture Strehl proxy ``cos^2(pi r / lambda)`` (the reward);
-* ``acquisition_s``: mean over episodes of the time of the first locked frame; an episode that
-  never locks counts as its full duration;
+* ``acquisition_s``: mean over episodes of the time of acquisition; an episode that never acquires
+  counts as its full duration;
 * ``locked_fraction``: fraction of locked frames;
-* ``fringe_jumps``: changes of the fringe order between consecutive locked frames, summed over
-  episodes;
+* ``fringe_jumps``: changes of the fringe order between consecutive locked frames from each
+  episode's acquisition on, summed over episodes;
+* ``order_zero_fraction``: fraction of episodes whose last frame is nearest fringe 0 (a loop that
+  ends a wave off ends on the wrong fringe, whatever its phase);
 * ``loss_of_lock_events``: number of times ``|r|`` went above ``lambda / 2`` (rising edges of the
   environment's ``loss_of_lock`` flag, the first frame included), summed over episodes;
 * ``saturated_frames`` / ``stroke_limited_frames``: frames in which a photodiode reached the ADC's
@@ -42,9 +46,12 @@ from .base import PolicyPredictor
 
 #: A frame counts as locked when the residual is within ``LOCK_THRESHOLD_WAVES`` (lambda / 20) of a fringe.
 LOCK_THRESHOLD_WAVES = 0.05
+#: Consecutive frames locked on one fringe that make an acquisition.
+SETTLE_FRAMES = 3
 #: The metric keys of :func:`evaluate`, in the order the report tables them.
 METRIC_KEYS = ("residual_rms_waves", "residual_rms_nm", "steady_rms_waves", "phase_rms_waves", "strehl_mean",
-               "acquisition_s", "locked_fraction", "fringe_jumps", "loss_of_lock_events", "saturated_frames",
+               "acquisition_s", "locked_fraction", "fringe_jumps", "order_zero_fraction", "loss_of_lock_events",
+               "saturated_frames",
                "stroke_limited_frames", "compute_us_per_step")
 
 
@@ -145,21 +152,39 @@ def _rms(x: np.ndarray) -> float | None:
     return float(np.sqrt(np.mean(x**2))) if x.size else None
 
 
+def acquisition_frame(residual_waves: np.ndarray) -> int | None:
+    """Index of the frame an episode acquires at (the first of :data:`SETTLE_FRAMES` consecutive frames
+    locked on one fringe), or None."""
+    order = np.rint(residual_waves)
+    locked = np.abs(residual_waves - order) < LOCK_THRESHOLD_WAVES
+    n = SETTLE_FRAMES
+    if residual_waves.size < n:
+        return None
+    run = locked[:residual_waves.size - n + 1].copy()
+    for j in range(1, n):
+        run &= locked[j:residual_waves.size - n + 1 + j] & (order[j:residual_waves.size - n + 1 + j]
+                                                             == order[:residual_waves.size - n + 1])
+    hits = np.flatnonzero(run)
+    return int(hits[0]) if hits.size else None
+
+
 def metrics(episodes: list[Episode]) -> dict[str, float | int | None]:
     """The metrics of the module docstring over ``episodes``."""
     if not episodes:
         raise ValueError("metrics need at least one episode")
     residual = np.concatenate([e.residual_waves for e in episodes])
     phase = residual - np.rint(residual)  # to the nearest fringe
-    lock_times, steady, jumps, events = [], [], 0, 0
+    lock_times, steady, jumps, events, order_zero = [], [], 0, 0, 0
     for e in episodes:
         order = np.rint(e.residual_waves)
         locked = np.abs(e.residual_waves - order) < LOCK_THRESHOLD_WAVES
-        hits = np.flatnonzero(locked)
-        lock_times.append(e.time_s[hits[0]] if hits.size else e.time_s[-1])
-        if hits.size:
-            steady.append(e.residual_waves[hits[0]:] - order[hits[0]:])
+        first = acquisition_frame(e.residual_waves)
+        lock_times.append(e.time_s[first] if first is not None else e.time_s[-1])
+        if first is not None:
+            steady.append(e.residual_waves[first:] - order[first:])
+            hits = first + np.flatnonzero(locked[first:])
             jumps += int(np.count_nonzero(np.diff(order[hits]) != 0))
+        order_zero += int(order[-1] == 0)
         lost = np.concatenate([[e.initial_loss_of_lock], e.loss_of_lock])
         events += int(lost[0]) + int(np.count_nonzero(lost[1:] & ~lost[:-1]))
     rms = _rms(residual)
@@ -172,6 +197,7 @@ def metrics(episodes: list[Episode]) -> dict[str, float | int | None]:
         "acquisition_s": float(np.mean(lock_times)),
         "locked_fraction": float((np.abs(phase) < LOCK_THRESHOLD_WAVES).mean()),
         "fringe_jumps": jumps,
+        "order_zero_fraction": order_zero / len(episodes),
         "loss_of_lock_events": events,
         "saturated_frames": int(sum(np.count_nonzero(e.saturated) for e in episodes)),
         "stroke_limited_frames": int(sum(np.count_nonzero(e.stroke_limited) for e in episodes)),

@@ -58,10 +58,26 @@ class PlantModel(PlantSpec):
         if not isinstance(calibration, InSituCalibration):
             raise TypeError(f"calibration must be an agents InSituCalibration (from agents.calibrate) or None, got "
                             f"{type(calibration).__name__}")
+        if len(plant.bands) > 1:
+            raise ValueError("an in-situ calibration measures the design band only, and this sensor reads "
+                             f"{len(plant.bands)} bands; run the controller on the design's calibration "
+                             "(calibration=None)")
         calibration.check_for(plant)
         # the photodiode gains are set again on the measured response, as on the bench
         gains = np.asarray(fit_region_gains(calibration.response), dtype=np.float64)
-        return dataclasses.replace(plant, calibration=calibration.response, region_gains=gains)
+        bands = tuple(dataclasses.replace(b, calibration=calibration.response) for b in plant.bands)
+        return dataclasses.replace(plant, calibration=calibration.response, region_gains=gains, bands=bands)
+
+    def band(self, index: int) -> PlantModel:
+        """The plant as band ``index``'s photodiodes see it: its calibration (in its own piston phase,
+        its light share included) and equal photodiode gains beyond the design band, for a readout of
+        that band alone (lengths stay in waves of the design band)."""
+        if not 0 <= index < len(self.bands):
+            raise ValueError(f"band {index} does not exist: the sensor reads {len(self.bands)} band(s)")
+        if index == 0:
+            return self
+        band = self.bands[index]
+        return dataclasses.replace(self, calibration=band.calibration, region_gains=np.ones(self.n_regions))
 
     @functools.cached_property  # read every frame
     def max_step_waves(self) -> float:

@@ -8,15 +8,16 @@ Every controller, classical or learned, is one entry: a name and a function that
 
 from __future__ import annotations
 
+import inspect
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
 
 from .base import PolicyPredictor
-from .classical import BangBang, Integrator
+from .classical import BangBang, Integrator, UnwrappingIntegrator
 from .kalman import EKFController, EKFOracle, KalmanController, UKFController, UKFOracle
 
 #: A factory of controllers for environments.
@@ -31,11 +32,14 @@ class Entry:
         name: Its name (``piston compare --controllers``).
         prepare: ``prepare(policy, **kwargs) -> factory``; ``policy`` is None for classical entries.
         learned: Whether it reads a trained policy (``policy=``, ``--policy``).
+        arguments: The callable whose keyword arguments it takes after the environment (a classical
+            controller's class; None: ``calibration=`` only).
     """
 
     name: str
     prepare: Callable[..., Factory]
     learned: bool = False
+    arguments: Callable[..., Any] | None = None  # what takes the keyword arguments (a classical controller's class)
 
 
 _REGISTRY: dict[str, Entry] = {}
@@ -52,7 +56,7 @@ def _classical(cls: type) -> Entry:
     def prepare(policy: None, **kwargs: Any) -> Factory:
         return lambda env: cls(env, **kwargs)
 
-    return Entry(cls.name, prepare)
+    return Entry(cls.name, prepare, arguments=cls)
 
 
 def _trained(algo: str) -> Entry:
@@ -90,6 +94,18 @@ CONTROLLER_NAMES: tuple[str, ...] = tuple(_REGISTRY)
 CLASSICAL_NAMES: tuple[str, ...] = tuple(n for n, e in _REGISTRY.items() if not e.learned)
 # SAC policies: registered, but not among the defaults (no SAC policy is shipped: it needs policy=).
 register(_trained("sac"))
+# The two-wavelength sensor's controller: not among the defaults (the default sensor reads one band).
+register(_classical(UnwrappingIntegrator))
+
+
+def check_arguments(name: str, kwargs: Mapping[str, Any]) -> None:
+    """Raise ``ValueError`` unless controller ``name`` takes the keyword arguments ``kwargs``."""
+    e = entry(name)
+    allowed = ["calibration"] if e.arguments is None else [
+        p for p in inspect.signature(e.arguments).parameters if p not in ("self", "env")]
+    unknown = sorted(set(kwargs) - set(allowed))
+    if unknown:
+        raise ValueError(f"controller {name!r} takes the arguments {allowed}, got {unknown}; check the spelling")
 
 
 def controller_names() -> tuple[str, ...]:
@@ -114,7 +130,8 @@ def builder(name: str, policy: str | os.PathLike[str] | None = None, **kwargs: A
             readings, their disturbance model identified from telemetry), ``ekf-oracle`` /
             ``ukf-oracle`` (the same on the simulator's disturbance settings: an upper bound),
             ``ppo`` / ``sac`` (a policy trained with that algorithm: ``policy=``, by default
-            the shipped PPO policy).
+            the shipped PPO policy); and ``unwrap``, the integrator on a two-wavelength sensor's
+            unwrapped piston (``sensor="dual"``).
         policy: For a learned controller: a policy file or run directory (default: the shipped policy).
         **kwargs: Arguments of the controller's class (e.g. ``ki=0.4`` for the integrator);
             every controller takes ``calibration=``, a response measured on the telescope

@@ -8,6 +8,9 @@ latency 1, observing the previous command):
 * vector env: env-steps per second of ``PistonVectorEnv`` against ``CartPoleVectorEnv`` at the same
   number of sub-environments (the target at 1024: at least 2,000,000, goal half of CartPole's rate);
 * the cost of the physical seeing (the ``seeing`` preset against the default, one env and 1024);
+* the cost of the second band: the two-wavelength sensor (``sensor="dual"``, ``2 K`` photodiodes read)
+  against the one-band sensor on the ``coarse`` scenario, one env and 1024 (target: at most 1.5x; not in
+  ``--quick``, whose first run would calibrate the dual sensor's pool, about 40 s);
 * the cost of image motion (:data:`IMAGE_MOTION`, a tip/tilt loop's residual, added to the default
   scenario; both with one aberration realisation): per step, one env and 1024, and once per
   realisation for its tables (``2 Q`` network passes against the two of a still image);
@@ -102,6 +105,13 @@ def seeing_cost(sensor: Path | None, n: int, repeats: int, calls: int) -> Record
                       calls)
 
 
+def two_band_cost(sensor: Path | None, n: int, repeats: int, calls: int) -> Record:
+    """Step time with the two-wavelength sensor against the one-band ``sensor``, on ``coarse``."""
+    return _step_cost("two-wavelength sensor step (dual, coarse)", EnvConfig(sensor="dual", scenario="coarse"),
+                      "one-band sensor step", EnvConfig(sensor=sensor, scenario="coarse"),
+                      "time / the one-band sensor's time; target <= 1.5", n, repeats, calls)
+
+
 def image_motion_cost(sensor: Path | None, n: int, repeats: int, calls: int) -> Record:
     """Step time with :data:`IMAGE_MOTION` added to the default scenario, against without it."""
     from dataclasses import replace
@@ -162,6 +172,9 @@ def run(sensor: Path | None, env_counts: tuple[int, ...], repeats: int, quick: b
         log(records[-1])
     for n in (1, 1024):
         records.append(seeing_cost(sensor, n, repeats, (5_000 if quick else 20_000) if n == 1 else 100))
+        log(records[-1])
+    for n in () if quick else (1, 1024):
+        records.append(two_band_cost(sensor, n, repeats, 20_000 if n == 1 else 100))
         log(records[-1])
     for n in (1, 1024):
         records.append(image_motion_cost(sensor, n, repeats, (2_000 if quick else 10_000) if n == 1 else 50))

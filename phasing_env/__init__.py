@@ -22,7 +22,7 @@ from gymnasium.envs.registration import register, registry
 from ._setup import PlantSpec
 from .actuator import ActuatorConfig
 from .config import MAX_EPISODE_STEPS, EnvConfig
-from .disturbances import PRESETS, RANDOMISED, DisturbanceConfig, resolve_scenario
+from .disturbances import COARSE, PRESETS, RANDOMISED, DisturbanceConfig, resolve_scenario
 from .photodiodes import PhotodiodeConfig
 from .piston_env import PistonEnv
 from .sensor_model import clear_cache
@@ -39,6 +39,7 @@ if ENV_ID not in registry:
     )
 
 __all__ = [
+    "COARSE",
     "ENV_ID",
     "MAX_EPISODE_STEPS",
     "PRESETS",

@@ -14,7 +14,7 @@ from gymnasium import spaces
 from odnn.sensor import SensorResponse
 
 from .actuator import ActuatorConfig
-from .config import NOISE_BLOCK_FRAMES, EnvConfig, photon_flux_value
+from .config import DEFAULT_FLUX_SPLIT, NOISE_BLOCK_FRAMES, EnvConfig, photon_flux_value
 from .disturbances import DisturbanceConfig, frame_parameters, resolve_scenario
 from .kernel import SIGNAL_HIGH, PistonKernel
 from .photodiodes import PhotodiodeConfig
@@ -36,6 +36,10 @@ def load(config: EnvConfig) -> Setup:
     """Load (or take from the cache) the sensor of ``config`` and check its sensor errors against it."""
     model = get_sensor_model(config.sensor, config.telescope)
     model.check_errors(config.sensor_errors)
+    if model.bands == 1 and config.flux_split is not None:
+        raise ValueError(f"flux_split = {config.flux_split!r} splits the light of a two-wavelength sensor, and this "
+                         "one reads one band; remove flux_split, or pass sensor='dual'")
+    model.check_scenario(config.scenario)
     return Setup(config, model)
 
 
@@ -63,6 +67,7 @@ def reset_overrides(setup: Setup, options: Mapping[str, Any] | None) -> tuple[Di
     flux = photon_flux_value(options["photon_flux"]) if "photon_flux" in options else episode_flux(cfg)
     frame_parameters(scenario, cfg.frame_rate_hz, NOISE_BLOCK_FRAMES)  # before anything changes
     cfg.check_scenario(scenario)
+    setup.model.check_scenario(scenario)
     return scenario, flux
 
 
@@ -74,6 +79,29 @@ def single_spaces(n_regions: int, observe_command: bool) -> tuple[spaces.Box, sp
         low[-1], high[-1] = -1.0, 1.0
     return (spaces.Box(low, high, dtype=np.float32),
             spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32))
+
+
+@dataclass(frozen=True)
+class BandSpec:
+    """One band of the photodiodes (a two-wavelength sensor has two, the design band first).
+
+    Attributes:
+        wavelength_m: The band's wavelength.
+        calibration: Its nominal response, numpy ``(K,)`` arrays ``a, b, c`` with
+            ``E_k = a_k + b_k cos(phi_b) + c_k sin(phi_b)`` in the band's own piston phase
+            ``phi_b = 2 pi r / lambda_b``, as fractions of all the light entering the telescope (the
+            band's share of it, :attr:`light_fraction`, included).
+        phase_scale: ``phi_b / phi``, the band's piston phase per design-band phase
+            (``lambda_design / lambda_b``).
+        light_fraction: The band's share of the entering light (:attr:`EnvConfig.flux_split`).
+        first_reading: Index of its first photodiode in the observation (its ``K`` follow).
+    """
+
+    wavelength_m: float
+    calibration: SensorResponse
+    phase_scale: float
+    light_fraction: float
+    first_reading: int
 
 
 @dataclass(frozen=True)
@@ -98,6 +126,11 @@ class PlantSpec:
         region_gains: ``(K,)`` gains of the brightest-region decision, ``argmax_k g_k (e_k - dark)``:
             the sensor's photodiode gains (:attr:`odnn.regions.RegionLayout.gains`; ones for a sensor
             without them). The readings themselves are not weighted.
+        bands: Every band the photodiodes read (:class:`BandSpec`): one for a one-band sensor (its
+            ``calibration`` is :attr:`calibration`), two for a two-wavelength sensor, whose observation
+            holds the design band's ``K`` readings, then the second band's ``K``, then the command.
+            :attr:`calibration` and :attr:`region_gains` are the design band's (its light share
+            included), so a one-band controller reads the first ``K`` readings unchanged.
     """
 
     wavelength_m: float
@@ -109,6 +142,12 @@ class PlantSpec:
     observe_command: bool
     scenario: DisturbanceConfig
     region_gains: np.ndarray
+    bands: tuple[BandSpec, ...] = ()
+
+    @property
+    def n_readings(self) -> int:
+        """Photodiodes read per frame: ``K`` per band."""
+        return self.n_regions * max(len(self.bands), 1)
 
     @property
     def max_step_m(self) -> float:
@@ -127,13 +166,13 @@ class PlantSpec:
 
     @property
     def n_regions(self) -> int:
-        """Number of photodiodes K; observation entries ``0 .. K-1``."""
+        """Number of photodiodes K of a band; the design band's are observation entries ``0 .. K-1``."""
         return self.calibration.a.shape[0]
 
     @property
     def command_index(self) -> int | None:
         """Index of the previous action in the observation (None when not observed)."""
-        return self.n_regions if self.observe_command else None
+        return self.n_readings if self.observe_command else None
 
     @functools.cached_property  # read by the controllers' measurement models every frame
     def dark_signal(self) -> float:
@@ -160,9 +199,18 @@ class PlantSpec:
 
 def plant_spec(setup: Setup) -> PlantSpec:
     """The plant record of a loaded configuration."""
-    cfg = setup.config
-    return PlantSpec(setup.model.wavelength_m, cfg.actuator, cfg.photodiodes, cfg.frame_rate_hz, cfg.photon_flux,
-                     setup.model.nominal, cfg.observe_command, cfg.scenario, setup.model.region_gains)
+    cfg, model = setup.config, setup.model
+    k = model.n_regions
+    split = 1.0 if model.bands == 1 else (DEFAULT_FLUX_SPLIT if cfg.flux_split is None else cfg.flux_split)
+    fractions = [split] if model.bands == 1 else [split, 1.0 - split]
+    bands = []
+    for b, (wavelength, fraction) in enumerate(zip(model.sensor.wavelengths_m, fractions, strict=True)):
+        part = slice(b * k, (b + 1) * k)
+        response = model.nominal if model.bands == 1 else SensorResponse(
+            *(fraction * getattr(model.nominal, x)[part] for x in ("a", "b", "c")))
+        bands.append(BandSpec(wavelength, response, float(model.band_phase_scale[b]), fraction, b * k))
+    return PlantSpec(model.wavelength_m, cfg.actuator, cfg.photodiodes, cfg.frame_rate_hz, cfg.photon_flux,
+                     bands[0].calibration, cfg.observe_command, cfg.scenario, model.region_gains, tuple(bands))
 
 
 class PlantAttributes:
@@ -193,7 +241,7 @@ class PlantAttributes:
 
 
 _PLANT_NAMES = frozenset({*PlantSpec.__dataclass_fields__, "max_step_m", "frame_period_s", "latency_frames",
-                          "n_regions", "command_index", "dark_signal", "observation_variance"})
+                          "n_regions", "n_readings", "command_index", "dark_signal", "observation_variance"})
 
 
 def make_kernel(setup: Setup, n: int) -> PistonKernel:

@@ -29,6 +29,8 @@ MAX_EPISODE_STEPS = 1000
 DEFAULT_SCENARIO = "mixed"
 #: Default photons per frame entering the network.
 DEFAULT_PHOTON_FLUX = 1e5
+#: Fraction of the entering light a two-wavelength sensor sends to its design band (the rest to the second).
+DEFAULT_FLUX_SPLIT = 0.5
 #: Frames of noise and disturbance prepared ahead per environment (the kernel's block; the
 #: turbulence model is checked against it).
 NOISE_BLOCK_FRAMES = 64
@@ -91,6 +93,10 @@ class EnvConfig:
             each episode's flux drawn log-uniformly from its generator at reset. ``photon_flux`` then holds the
             geometric mean (the nominal flux of the plant's data sheet); give one of the three.
             A reset option ``photon_flux`` still fixes the flux of the episodes it starts.
+        flux_split: For a two-wavelength sensor, the fraction of the entering light (``photon_flux``,
+            all bands together) that reaches the design band's photodiodes, the rest reaching the
+            second band's, in ``(0, 1)``; None: :data:`DEFAULT_FLUX_SPLIT` (half each: 1e5 photons per
+            frame give 5e4 per band). A one-band sensor takes None only.
     """
 
     scenario: str | DisturbanceConfig = DEFAULT_SCENARIO
@@ -109,6 +115,7 @@ class EnvConfig:
     photon_rate_per_s: float | None = None
     sensor_errors: SensorErrors | Mapping | None = None
     photon_flux_range: tuple[float, float] | None = None
+    flux_split: float | None = None
 
     def __post_init__(self) -> None:
         put = object.__setattr__  # frozen: normalise the fields once, here
@@ -150,6 +157,10 @@ class EnvConfig:
             raise TypeError(f"telescope must be an odnn TelescopeConfig or None, got {type(telescope).__name__}")
         put(self, "telescope", telescope)
         put(self, "sensor_errors", SensorErrors.coerce(self.sensor_errors))
+        if self.flux_split is not None:
+            put(self, "flux_split", require_in_range(
+                "flux_split", self.flux_split, 0.0, 1.0, "", "pass the design band's fraction of the light, e.g. 0.5 "
+                "(a two-wavelength sensor), or None", low_open=True, high_open=True))
         frame_parameters(self.scenario, self.frame_rate_hz, NOISE_BLOCK_FRAMES)  # scenario against the frame rate
         self.check_scenario(self.scenario)
 

@@ -49,7 +49,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from . import actuator
-from .config import NOISE_BLOCK_FRAMES, EnvConfig
+from .config import DEFAULT_FLUX_SPLIT, NOISE_BLOCK_FRAMES, EnvConfig
 from .disturbances import DisturbanceBlock, DisturbanceConfig, FrameParameters, frame_parameters
 from .exposure import SUBFRAME_TIMES, SUBFRAME_WEIGHTS, fringe_average, fringe_average_nodes
 from .photodiodes import EXACT_POISSON_BELOW, NoiseBlock, poisson_counts, poisson_from_normal, read_out
@@ -96,8 +96,16 @@ class PistonKernel:
         self.n = n
         self.model = model
         self.config = s = config
-        self.n_regions = k = model.n_regions
+        self.n_regions = k = model.n_readings  # photodiodes read per frame (B K: every band's regions)
         self.obs_dim = k + (1 if s.observe_command else 0)
+        # a two-wavelength sensor: the light each photodiode gets (its band's share, (B K,)) and each env's
+        # phase scale per band ((n, B): the band's piston phase per design-band phase, detuning included)
+        self.band_light: np.ndarray | None = None
+        self.band_phase: np.ndarray | None = None
+        if model.bands > 1:
+            split = s.flux_split if s.flux_split is not None else DEFAULT_FLUX_SPLIT
+            self.band_light = np.repeat([split, 1.0 - split], model.n_regions)
+            self.band_phase = np.repeat(model.band_phase_scale[None], n, axis=0)
         self.wavelength_m = model.wavelength_m
         self.half_k = math.pi / self.wavelength_m  # phase per metre, halved (mid-phase, half-span, Strehl)
         self.act = s.actuator.constants(s.frame_rate_hz)
@@ -113,7 +121,8 @@ class PistonKernel:
         self._episode_scenarios: list[DisturbanceConfig | None] = [None] * n  # with ranges: the drawn ones
         self._episode_configurations: list[DisturbanceConfig | None] = [None] * n  # as the reset gave them
         # design over light wavelength per env (the phase the sensor sees), None while all are the design's
-        self.phase_scale = np.ones(n) if s.sensor_errors is not None and s.sensor_errors.detuned else None
+        self.phase_scale = (np.ones(n) if s.sensor_errors is not None and s.sensor_errors.detuned
+                            and model.bands == 1 else None)
         self.rngs = list(rngs)
         self._episodes_restart = True  # (placeholder generators until the first, seeded reset)
         z = np.zeros
@@ -265,10 +274,12 @@ class PistonKernel:
             self._episode_benches[i] = None if benches is None else benches[rows[j]]
         if self.phase_scale is not None:
             self.phase_scale[idx] = 1.0 if drawn.phase_scale is None else drawn.phase_scale[rows]
+        if self.band_phase is not None:
+            self.band_phase[idx] = self.model.band_phase_scale if drawn.phase_scale is None else drawn.phase_scale[rows]
         pd = self.photodiodes
         electrons = pd.quantum_efficiency * photon_flux  # (m,) photoelectrons per frame if all the light were detected
         self.photon_flux[idx] = photon_flux
-        e = electrons[:, None]
+        e = electrons[:, None] if self.band_light is None else electrons[:, None] * self.band_light
         self.alpha[idx] = e * r.a + self.dark_e
         self.kb[idx] = e * r.b
         self.kc[idx] = e * r.c
@@ -411,6 +422,8 @@ class PistonKernel:
             energies = self.model.brute_force_energies(psi / self.half_k, [self._episode_aberrations[i] for i in ids],
                                                        self._benches(ids))  # (m, Q, K)
             return self._brute_counts(np.einsum("q,mqk->mk", SUBFRAME_WEIGHTS, energies), ids)
+        if self.band_phase is not None:  # (m, B, Q): each band's phase
+            return self._counts(*fringe_average_nodes(psi[:, None, :] * self.band_phase[ids][:, :, None]), ids)
         if self.phase_scale is not None:
             psi = psi * self.phase_scale[ids][:, None]
         return self._counts(*fringe_average_nodes(psi), ids)
@@ -432,6 +445,9 @@ class PistonKernel:
         """The expected counts with all the light."""
         if self.config.brute_force:
             return self._exposure_brute_force(psi0 / self.half_k, psi1 / self.half_k, idx)
+        if self.band_phase is not None:  # two bands: each sees the phase at its wavelength, (m, B)
+            scale = self.band_phase if idx is None else self.band_phase[idx]
+            return self._counts(*fringe_average(psi0[:, None] * scale, psi1[:, None] * scale), idx)
         if self.phase_scale is not None:  # the sensor's light is detuned: it sees the phase at its wavelength
             scale = self.phase_scale if idx is None else self.phase_scale[idx]
             psi0, psi1 = psi0 * scale, psi1 * scale
@@ -439,11 +455,15 @@ class PistonKernel:
 
     def _counts(self, fr: np.ndarray, fi: np.ndarray, idx: np.ndarray | None) -> np.ndarray:
         """Expected photoelectrons ``a + b <cos phi> + c <sin phi>`` (plus dark) of environments ``idx``
-        (None: all) from their frame averages of the fringe."""
+        (None: all) from their frame averages of the fringe, ``(m,)`` (``(m, B)``: one per band, each
+        band's to its ``K`` photodiodes)."""
         if idx is None:
             alpha, kb, kc = self.alpha, self.kb, self.kc
         else:
             alpha, kb, kc = self.alpha[idx], self.kb[idx], self.kc[idx]
+        if fr.ndim == 2:
+            k = self.model.n_regions
+            return alpha + kb * np.repeat(fr, k, axis=1) + kc * np.repeat(fi, k, axis=1)
         mean = kb * fr[:, None]
         mean += alpha
         mean += kc * fi[:, None]
@@ -451,7 +471,10 @@ class PistonKernel:
 
     def _brute_counts(self, energies: np.ndarray, ids: np.ndarray) -> np.ndarray:
         """Expected photoelectrons of environments ``ids`` from region energies propagated in full."""
-        return self.photodiodes.quantum_efficiency * self.photon_flux[ids][:, None] * energies + self.dark_e
+        light = self.photodiodes.quantum_efficiency * self.photon_flux[ids][:, None]
+        if self.band_light is not None:
+            light = light * self.band_light
+        return light * energies + self.dark_e
 
     def _exposure_brute_force(self, r0: np.ndarray, r1: np.ndarray, idx: np.ndarray | None) -> np.ndarray:
         """Same as the fast path, by propagating the field through the frame (for checks)."""

@@ -103,7 +103,8 @@ class PhotodiodeConfig:
     def signal_variance_e2(self, mean_e: np.ndarray) -> np.ndarray:
         """Variance (electrons^2) of a reading whose expected count is ``mean_e`` (below
         saturation): shot noise, read noise and the ADC's uniform rounding error."""
-        shot = np.asarray(mean_e, dtype=np.float64) if self.photon_noise else 0.0
+        mean = np.asarray(mean_e, dtype=np.float64)
+        shot = mean if self.photon_noise else np.zeros_like(mean)  # (the shape of mean_e either way)
         return shot + self.read_noise_e**2 + self.gain_e_per_dn**2 / 12
 
 

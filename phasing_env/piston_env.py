@@ -191,7 +191,7 @@ class PistonEnv(PlantAttributes, gym.Env[np.ndarray, np.ndarray]):
         self._setup = load(EnvConfig.from_kwargs(config, kwargs))
         self.plant = plant_spec(self._setup)
         self.render_mode = render_mode
-        self.observation_space, self.action_space = single_spaces(self.n_regions, self.config.observe_command)
+        self.observation_space, self.action_space = single_spaces(self.n_readings, self.config.observe_command)
         self.kernel = make_kernel(self._setup, 1)
         self._ready = False
         self._wave_per_m = 1.0 / self.wavelength_m

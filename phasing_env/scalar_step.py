@@ -10,8 +10,10 @@ and :func:`phasing_env.photodiodes.read_out`, in the same order. ``+ - * /``, ``
 and round-half-even are exact in both; ``cos`` and ``sin`` are the C library's in both, which
 :func:`libm_matches_numpy` checks once (the kernel takes the batched path where they differ).
 Its contract is the test that checks it bit for bit against the batched path
-(``tests/phasing_env/test_determinism.py``). While an episode has dim light with photon noise
-(exact Poisson draws) or ``brute_force`` is set, the kernel takes the batched path.
+(``tests/phasing_env/test_determinism.py``; with a two-wavelength sensor, ``test_two_band.py``): a
+two-wavelength sensor's frame is the same with each band's fringe at its own phase. While an episode
+has dim light with photon noise (exact Poisson draws) or ``brute_force`` is set, the kernel takes the
+batched path.
 """
 
 from __future__ import annotations
@@ -102,9 +104,10 @@ class ScalarPath:
         else:
             kern.row = row
         if self._episode is None:
+            bands = None if kern.band_phase is None else kern.band_phase[0].tolist()
             self._episode = (kern.alpha[0].tolist(), kern.kb[0].tolist(), kern.kc[0].tolist(), kern.dn_clip.item(0),
-                             kern.obs_scale.item(0))
-        alpha, kb, kc, dn_clip, scale = self._episode
+                             kern.obs_scale.item(0), bands)
+        alpha, kb, kc, dn_clip, scale, bands = self._episode
         # 1. Actuator.
         k = kern.act
         if self.pending is not None:
@@ -126,11 +129,19 @@ class ScalarPath:
         disturbance = kern.disturbance.values.item(row, 0)
         residual = disturbance - mirror
         psi = residual * kern.half_k
-        # 3. Exposure: the frame average of exp(i phi).
-        half = max(abs(psi - psi0), TINY_HALF_SPAN)
-        sinc = math.sin(half) / half
-        fr = math.cos(psi + psi0) * sinc
-        fi = math.sin(psi + psi0) * sinc
+        # 3. Exposure: the frame average of exp(i phi) (of each band's phase, for a two-wavelength sensor).
+        if bands is None:
+            half = max(abs(psi - psi0), TINY_HALF_SPAN)
+            sinc = math.sin(half) / half
+            fringes = [(math.cos(psi + psi0) * sinc, math.sin(psi + psi0) * sinc, None)]
+        else:
+            fringes, k_band = [], len(alpha) // len(bands)
+            for b, factor in enumerate(bands):
+                p1, p0 = psi * factor, psi0 * factor
+                half = max(abs(p1 - p0), TINY_HALF_SPAN)
+                sinc = math.sin(half) / half
+                part = slice(b * k_band, (b + 1) * k_band)
+                fringes.append((math.cos(p1 + p0) * sinc, math.sin(p1 + p0) * sinc, part))
         # 4. Photodiodes: expected count, Poisson (Giles's expansion), read noise, ADC.
         pd = kern.photodiodes
         counts = []
@@ -141,40 +152,41 @@ class ScalarPath:
         if self._block is None:
             self._block = kern.noise.first_env_rows()
         block = self._block
-        terms = zip(alpha, kb, kc, block[0][row], block[1][row], block[2][row], block[3][row], block[4][row],
-                    strict=True)
-        if pd.photon_noise and pd.read_noise_e and inv_gain == 1.0:  # the default photodiodes
-            for al, b, c, wk, s0, s1, s2, re in terms:
-                mean = b * fr + al + c * fi
-                root = sqrt(mean)
-                n_e = floor((((s2 / root + s1) / root + s0) + mean) + root * wk)
-                if n_e < 0:
-                    n_e = 0
-                counts.append(n_e)
-                dn = round(n_e + re)
-                if dn >= dn_clip:  # dn_clip <= the ADC's full scale: saturation is only possible here
-                    saturated = saturated or dn >= max_dn
-                    dn = dn_clip
-                elif dn < 0:
-                    dn = 0
-                obs.append(dn * scale)
-        else:
-            for al, b, c, wk, s0, s1, s2, re in terms:
-                n_e = mean = b * fr + al + c * fi
-                if pd.photon_noise:
+        for fr, fi, part in fringes:
+            lists = (alpha, kb, kc, *(rows[row] for rows in block))
+            terms = zip(*(lists if part is None else (x[part] for x in lists)), strict=True)
+            if pd.photon_noise and pd.read_noise_e and inv_gain == 1.0:  # the default photodiodes
+                for al, b, c, wk, s0, s1, s2, re in terms:
+                    mean = b * fr + al + c * fi
                     root = sqrt(mean)
                     n_e = floor((((s2 / root + s1) / root + s0) + mean) + root * wk)
                     if n_e < 0:
                         n_e = 0
-                counts.append(n_e)
-                electrons = n_e + re if pd.read_noise_e else n_e
-                dn = round(electrons * inv_gain if inv_gain != 1.0 else electrons)
-                if dn >= dn_clip:
-                    saturated = saturated or dn >= max_dn
-                    dn = dn_clip
-                elif dn < 0:
-                    dn = 0
-                obs.append(dn * scale)
+                    counts.append(n_e)
+                    dn = round(n_e + re)
+                    if dn >= dn_clip:  # dn_clip <= the ADC's full scale: saturation is only possible here
+                        saturated = saturated or dn >= max_dn
+                        dn = dn_clip
+                    elif dn < 0:
+                        dn = 0
+                    obs.append(dn * scale)
+            else:
+                for al, b, c, wk, s0, s1, s2, re in terms:
+                    n_e = mean = b * fr + al + c * fi
+                    if pd.photon_noise:
+                        root = sqrt(mean)
+                        n_e = floor((((s2 / root + s1) / root + s0) + mean) + root * wk)
+                        if n_e < 0:
+                            n_e = 0
+                    counts.append(n_e)
+                    electrons = n_e + re if pd.read_noise_e else n_e
+                    dn = round(electrons * inv_gain if inv_gain != 1.0 else electrons)
+                    if dn >= dn_clip:
+                        saturated = saturated or dn >= max_dn
+                        dn = dn_clip
+                    elif dn < 0:
+                        dn = 0
+                    obs.append(dn * scale)
         if kern.config.observe_command:
             obs.append(action)
         # 5. Reward and loss of lock.

@@ -70,12 +70,13 @@ class AberrationPool:
 
     Attributes:
         aberrations_m: ``(P, 2, n_modes)`` Zernike coefficients in metres, or None (no aberration).
-        response: Their responses, numpy ``(P, K)`` rows, as functions of the phase at the light's
-            wavelength.
+        response: Their responses, numpy ``(P, B K)`` rows (the bands one after the other), each band's
+            as a function of the phase at its light's wavelength.
         perturbations: The true sensor's bench state of each realisation, or None (the design).
         phase_scale: ``(P,)`` design wavelength over the light's (the factor from the loop's
-            phase ``2 pi r / lambda`` to the phase the sensor sees), or None (all 1).
-        a_second: ``(P, K)`` the part of ``a`` that the second sub-aperture's light gives (what a
+            phase ``2 pi r / lambda`` to the phase the sensor sees; ``(P, B)``, one per band, for a
+            two-wavelength sensor), or None (the design's wavelengths).
+        a_second: ``(P, B K)`` the part of ``a`` that the second sub-aperture's light gives (what a
             blocked sub-aperture removes), or None where not computed (the nominal rows:
             :attr:`SensorModel.nominal_second`).
     """
@@ -100,23 +101,26 @@ class SensorModel:
     """
 
     def __init__(self, sensor: PistonSensor, cache_key: dict | None = None) -> None:
-        if len(sensor.wavelengths_m) > 1:
-            raise ValueError(f"the sensor reads {len(sensor.wavelengths_m)} bands "
-                             f"({', '.join(f'{w * 1e9:g}' for w in sensor.wavelengths_m)} nm); the environment reads "
-                             "one so far: pass a one-band sensor (e.g. the default, robust), or evaluate this one with "
-                             "`piston evaluate-odnn --sensor dual`")
         self.sensor = sensor
         #: What names this sensor in the calibration cache on disk (:mod:`phasing_env.calibration_cache`),
         #: or None (not cached: a sensor object in memory).
         self.cache_key = cache_key
-        #: The aberration-free calibration, numpy ``(K,)`` (:meth:`odnn.sensor.SensorResponse.numpy`).
+        #: Bands the photodiodes read (the design band first): a two-wavelength sensor reads ``2 K``
+        #: photodiodes, the design band's ``K`` first.
+        self.bands = len(sensor.wavelengths_m)
+        #: ``(B,)`` each band's piston phase per design-band phase, ``lambda_design / lambda_band``.
+        self.band_phase_scale = np.array([self.wavelength_m / w for w in sensor.wavelengths_m])
+        self.band_phase_scale.setflags(write=False)
+        #: The aberration-free calibration, numpy ``(B K,)`` (:meth:`odnn.sensor.SensorResponse.numpy`), the
+        #: bands one after the other, each as a function of its own piston phase ``2 pi r / lambda_band``.
         stored = self._cached({"what": "nominal"})
         if stored is None:
-            self.nominal = sensor.calibrate().numpy().row(0)
+            self.nominal = _concatenate([r.numpy().row(0) for r in sensor.calibrate_bands()])
             self._store({"what": "nominal"}, {"a": self.nominal.a, "b": self.nominal.b, "c": self.nominal.c})
         else:
             self.nominal = SensorResponse(stored["a"], stored["b"], stored["c"])
-        #: The photodiode gains of the brightest-region decision, numpy ``(K,)`` (ones: equal gains).
+        #: The photodiode gains of the brightest-region decision in the design band, numpy ``(K,)`` (ones: equal
+        #: gains; the second band's photodiodes read with equal gains).
         self.region_gains = sensor.region_gains.numpy()
         self.region_gains.setflags(write=False)
         self._pools: dict[tuple[float, int, int], AberrationPool] = {}
@@ -137,8 +141,27 @@ class SensorModel:
 
     @property
     def n_regions(self) -> int:
-        """Number of photodiode regions K."""
+        """Number of photodiode regions K of one band."""
         return self.sensor.n_regions
+
+    @property
+    def n_readings(self) -> int:
+        """Photodiodes read per frame, ``B K``."""
+        return self.bands * self.sensor.n_regions
+
+    def band_states(self, band: int, perturbations: list[Perturbation] | None
+                    ) -> Perturbation | list[Perturbation] | None:
+        """The bench states seen by band ``band``'s light (None in the design band: the design)."""
+        if band == 0:
+            return perturbations
+        return self.sensor.band_perturbation(band, perturbations)
+
+    def check_scenario(self, scenario: object) -> None:
+        """Raise ``ValueError`` for a disturbance this sensor's model cannot step: image motion with a
+        two-wavelength sensor (its tables are computed in the design band only)."""
+        if self.bands > 1 and getattr(scenario, "image_motion", None) is not None:
+            raise ValueError("image_motion is not modelled for a two-wavelength sensor (its response tables are the "
+                             "design band's); use a scenario without image motion, or a one-band sensor")
 
     @property
     def telescope(self) -> TelescopeConfig:
@@ -152,33 +175,41 @@ class SensorModel:
         if errors is None:
             return
         for p in errors.extremes(self.wavelength_m, self.shift_step):
-            try:
-                self.sensor.network.check_perturbation(p)
-            except ValueError as exc:
-                raise ValueError(f"sensor_errors: {exc}") from None
+            for band in range(self.bands):
+                try:
+                    self.sensor.network.check_perturbation(self.sensor.band_perturbation(band, p))
+                except ValueError as exc:
+                    raise ValueError(f"sensor_errors: {exc}") from None
 
     def calibrate(self, aberrations_m: torch.Tensor | None,
                   perturbations: list[Perturbation] | None = None) -> AberrationPool:
         """Calibrate realisations ``(P, 2, n_modes)`` (None: unaberrated, one per perturbation), each
         with its bench state (None: the design), in chunks of two network passes each."""
         count = aberrations_m.shape[0] if aberrations_m is not None else len(perturbations or [])
-        parts, seconds = [], []
-        for i in range(0, count, _CALIBRATION_CHUNK):
-            part = slice(i, i + _CALIBRATION_CHUNK)
-            with torch.no_grad():
-                outputs = self.sensor.subaperture_outputs(None if aberrations_m is None else aberrations_m[part],
-                                                          None if perturbations is None else perturbations[part])
-            parts.append(self.sensor.response_from_outputs(outputs))
-            seconds.append(self._second_share(outputs))
-        response = SensorResponse(*(torch.cat([getattr(p, k) for p in parts]) for k in ("a", "b", "c")))
-        return self._pool(aberrations_m, perturbations, response.numpy(), np.concatenate(seconds))
+        bands, seconds = [], []
+        for band in range(self.bands):
+            states = self.band_states(band, perturbations)
+            parts, shares = [], []
+            for i in range(0, count, _CALIBRATION_CHUNK):
+                part = slice(i, i + _CALIBRATION_CHUNK)
+                with torch.no_grad():
+                    outputs = self.sensor.subaperture_outputs(
+                    None if aberrations_m is None else aberrations_m[part],
+                    states if states is None or isinstance(states, Perturbation) else states[part])
+                parts.append(self.sensor.response_from_outputs(outputs))
+                shares.append(self._second_share(outputs))
+            bands.append(SensorResponse(*(torch.cat([getattr(p, k) for p in parts]) for k in ("a", "b", "c"))).numpy())
+            seconds.append(np.concatenate(shares))
+        return self._pool(aberrations_m, perturbations, _concatenate(bands), np.concatenate(seconds, axis=-1))
 
     def _pool(self, aberrations_m: torch.Tensor | None, perturbations: list[Perturbation] | None,
               response: SensorResponse, a_second: np.ndarray) -> AberrationPool:
         """The pool record of calibrated realisations (numpy response)."""
         scale = None
         if perturbations is not None and any(p.wavelength_m is not None for p in perturbations):
-            scale = np.array([self.wavelength_m / self.sensor.wavelength_of(p) for p in perturbations])
+            scale = np.array([[self.wavelength_m / self.sensor.wavelength_of(self.sensor.band_perturbation(b, p))
+                               for b in range(self.bands)] for p in perturbations])
+            scale = scale[:, 0] if self.bands == 1 else scale
         return AberrationPool(aberrations_m, response, None if perturbations is None else tuple(perturbations),
                               scale, a_second)
 
@@ -186,6 +217,8 @@ class SensorModel:
         """The responses of a pool's realisations (a pool this model made and keeps) at every image
         position within ``+-radius_neurons``: ``2 Q`` network passes per realisation, once per process
         (:meth:`odnn.sensor.PistonSensor.image_motion_response`)."""
+        if self.bands > 1:
+            raise ValueError("image motion is not modelled for a two-wavelength sensor; use a one-band sensor")
         key = (id(pool), float(radius_neurons))
         if key not in self._motion:
             series = tilt_series(radius_neurons, self.sensor.telescope)
@@ -215,12 +248,13 @@ class SensorModel:
 
     @functools.cached_property
     def nominal_second(self) -> np.ndarray:
-        """``(K,)`` the second sub-aperture's part of the nominal ``a`` (two network passes, once)."""
+        """``(B K,)`` the second sub-aperture's part of the nominal ``a`` (two network passes per band, once)."""
         stored = self._cached({"what": "nominal_second"})
         if stored is not None:
             return stored["a_second"]
         with torch.no_grad():
-            share = self._second_share(self.sensor.subaperture_outputs())[0]
+            share = np.concatenate([self._second_share(self.sensor.subaperture_outputs(
+                None, self.band_states(b, None)))[0] for b in range(self.bands)])
         self._store({"what": "nominal_second"}, {"a_second": share})
         return share
 
@@ -284,7 +318,8 @@ class SensorModel:
     @torch.no_grad()
     def brute_force_energies(self, piston_m: np.ndarray, aberrations_m: list[torch.Tensor | None],
                              perturbations: list[Perturbation | None] | None = None) -> np.ndarray:
-        """Region energies by full propagation: pistons ``(k, Q)`` metres -> ``(k, Q, K)``.
+        """Region energies by full propagation: pistons ``(k, Q)`` metres -> ``(k, Q, B K)`` (each band's
+        regions as fractions of that band's light).
 
         ``aberrations_m`` holds one ``(1, 2, n_modes)`` realisation (or None) per row, and
         ``perturbations`` the true sensor's bench state of each row (None: the design).
@@ -297,12 +332,20 @@ class SensorModel:
             aberr = None
         else:
             aberr = torch.cat(aberrations_m).repeat_interleave(q, dim=0)  # (k * Q, 2, M)
-        bench = None
+        states = None
         if perturbations is not None and any(p is not None for p in perturbations):
             states = [p or self.sensor.network.perturbation for p in perturbations]
-            # one bench state for the batch where all rows share it (one batched pass), else one per sample
-            bench = states[0] if all(p == states[0] for p in states) else [p for p in states for _ in range(q)]
-        energies = self.sensor.region_energies(pistons, aberr, bench)  # (k * Q, K)
+        elif self.bands > 1:
+            states = [self.sensor.network.perturbation] * k
+        parts = []
+        for band in range(self.bands):
+            bench = None
+            if states is not None:
+                seen = self.sensor.band_perturbation(band, states)
+                # one bench state for the batch where all rows share it (one batched pass), else one per sample
+                bench = seen[0] if all(p == seen[0] for p in seen) else [p for p in seen for _ in range(q)]
+            parts.append(self.sensor.region_energies(pistons, aberr, bench))  # (k * Q, K), the band's light
+        energies = torch.cat(parts, dim=-1)
         return energies.detach().cpu().numpy().astype(np.float64).reshape(k, q, -1)
 
     def brute_force_frame_energies(self, r0_m: np.ndarray, r1_m: np.ndarray, aberrations_m: list[torch.Tensor | None],
@@ -329,6 +372,13 @@ class SensorModel:
             ys, xs = np.nonzero(mask)
             boxes.append((int(ys.min()), int(ys.max()) + 1, int(xs.min()), int(xs.max()) + 1))
         return boxes
+
+
+def _concatenate(responses: list[SensorResponse]) -> SensorResponse:
+    """One numpy response of the bands' responses side by side (along the regions' axis)."""
+    if len(responses) == 1:
+        return responses[0]
+    return SensorResponse(*(np.concatenate([getattr(r, k) for r in responses], axis=-1) for k in ("a", "b", "c")))
 
 
 _FILE_CACHE: dict[tuple[str, int, int, TelescopeConfig], SensorModel] = {}

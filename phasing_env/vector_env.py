@@ -75,7 +75,7 @@ class PistonVectorEnv(PlantAttributes, VectorEnv):
         self.render_mode = render_mode
         self._setup = load(EnvConfig.from_kwargs(config, kwargs))
         self.plant = plant_spec(self._setup)
-        spaces = single_spaces(self.n_regions, self.config.observe_command)
+        spaces = single_spaces(self.n_readings, self.config.observe_command)
         self.single_observation_space, self.single_action_space = spaces
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)

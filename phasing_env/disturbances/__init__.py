@@ -6,6 +6,8 @@ class in :mod:`~phasing_env.disturbances.state`, and its model in :mod:`agents.d
 """
 
 from .config import (
+    COARSE,
+    COARSE_NAME,
     MAX_DISTURBANCE_M,
     PAPER_WAVELENGTH_M,
     PRESET_FRAME_RATE_HZ,
@@ -21,6 +23,8 @@ from .image_motion import ImageMotionConfig
 from .state import DisturbanceBlock
 
 __all__ = [
+    "COARSE",
+    "COARSE_NAME",
     "MAX_DISTURBANCE_M",
     "PAPER_WAVELENGTH_M",
     "PRESETS",

@@ -371,6 +371,17 @@ PRESETS: MappingProxyType[str, DisturbanceConfig] = MappingProxyType({
 })
 
 
+#: Name of :data:`COARSE` as a scenario.
+COARSE_NAME = "coarse"
+
+#: Beyond one wave, for a two-wavelength sensor: a static piston uniform in +-3 um (+-5 waves at 600 nm, a
+#: sparse aperture just after coarse alignment) plus the ``drift`` preset's walk (0.005 waves RMS per frame
+#: from U(+-0.2 waves)); open-loop RMS 1.74 um. ``scenario="coarse"``. Not among :data:`PRESETS`, which
+#: stay inside the one-wave range a one-band sensor reads (and which comparisons run by default): a
+#: one-band sensor locks on whatever fringe is nearest.
+COARSE = DisturbanceConfig(static_offset_range_m=3e-6, drift_start_range_m=_waves(0.2),
+                           drift_rate_m_per_sqrt_s=_drift_rate(0.005))
+
 #: Name of :data:`RANDOMISED` as a scenario.
 RANDOMISED_NAME = "randomised"
 
@@ -398,15 +409,19 @@ RANDOMISED = DisturbanceConfig(
 
 
 def resolve_scenario(scenario: str | DisturbanceConfig) -> DisturbanceConfig:
-    """A preset by name, :data:`RANDOMISED` for ``"randomised"``, or the given config."""
+    """A preset by name, :data:`RANDOMISED` for ``"randomised"``, :data:`COARSE` for ``"coarse"``, or the
+    given config."""
     if isinstance(scenario, DisturbanceConfig):
         return scenario
     if isinstance(scenario, str):
         if scenario == RANDOMISED_NAME:
             return RANDOMISED
+        if scenario == COARSE_NAME:
+            return COARSE
         if scenario not in PRESETS:
             raise ValueError(
-                f"scenario = {scenario!r} is not a preset: allowed {sorted(PRESETS)}, {RANDOMISED_NAME!r} or a "
+                f"scenario = {scenario!r} is not a preset: allowed {sorted(PRESETS)}, {RANDOMISED_NAME!r}, "
+                f"{COARSE_NAME!r} or a "
                 "DisturbanceConfig; check the spelling or build a DisturbanceConfig"
             )
         return PRESETS[scenario]

@@ -155,3 +155,35 @@ def test_compare_adds_image_motion_to_every_scenario() -> None:
     assert still.settings["image_motion"] is None
     a, b = (r.results["integrator"]["static"]["residual_rms_waves"] for r in (still, moving))
     assert a != b  # the same seeds, other readings
+
+
+def test_compare_passes_controller_options_and_records_them(tmp_path: Path) -> None:
+    runs = {}
+    for label, extra in (("fit", ["--controller-options", '{"integrator": {"readout": "fit"}}']), ("bins", [])):
+        out = tmp_path / f"{label}.json"
+        assert main(["compare", "--controllers", "integrator", "--scenarios", "static", "--episodes", "1",
+                     "--aberration-pool-size", "1", *extra, "--json", str(out), *SENSOR_ARGS]) == 0
+        runs[label] = json.loads(out.read_text())
+    assert runs["fit"]["settings"]["controller_options"] == {"integrator": {"readout": "fit"}}
+    assert runs["bins"]["settings"]["controller_options"] is None
+    assert runs["fit"]["settings"]["bands_m"] == [600e-9] and runs["fit"]["settings"]["flux_split"] is None
+    # the fitted phase holds the static offset closer than the bin centre, which rests anywhere in its bin
+    fit, bins = (r["results"]["integrator"]["static"]["steady_rms_waves"] for r in (runs["fit"], runs["bins"]))
+    assert fit < 0.5 * bins
+
+
+@pytest.mark.parametrize(("value", "message"), [
+    ('{"integrator": {"readout": "fit"}', "--controller-options must be valid JSON"),
+    ('{"integrator": 0.3}', "must be a JSON object of objects"),
+    ('{"kalman": {}}', "names 'kalman', which --controllers ekf leaves out"),
+    ('{"ekf": {"k1": 0.3}}', "controller 'ekf' takes the arguments"),
+])
+def test_compare_bad_controller_options_exit_2(value: str, message: str, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["compare", *BENCH_ARGS, "--controller-options", value]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("piston compare: error: ") and message in err and err.count("\n") == 1, err
+
+
+def test_compare_refuses_a_flux_split_for_a_one_band_sensor(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["compare", *BENCH_ARGS, "--flux-split", "0.5"]) == 2
+    assert "splits the light of a two-wavelength sensor" in capsys.readouterr().err

@@ -106,10 +106,23 @@ def test_the_cache_can_be_turned_off(sensor_file: Path, tmp_path: Path, monkeypa
     clear_cache()
 
 
-def test_a_two_band_sensor_is_refused_with_the_fix(tmp_path: Path, cache: Path) -> None:
+def test_a_two_band_sensor_is_cached_with_both_bands(tmp_path: Path, cache: Path,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
     from dataclasses import replace
 
     path = tmp_path / "dual.pt"
-    save_network(DiffractiveNetwork(TEL, replace(NET, material="fused_silica", second_wavelength_m=560e-9)), path)
-    with pytest.raises(ValueError, match=r"reads 2 bands \(600, 560 nm\); the environment reads one so far"):
-        get_sensor_model(path, TEL)
+    net = DiffractiveNetwork(TEL, replace(NET, material="fused_silica", second_wavelength_m=560e-9),
+                             torch.Generator().manual_seed(6))
+    save_network(net, path)
+    model = get_sensor_model(path, TEL)
+    pool = model.pool(0.05, 2, 3)
+    k = model.n_regions
+    assert model.nominal.a.shape == (2 * k,) and pool.response.b.shape == (2, 2 * k)
+    computed = [model.nominal.b, model.nominal_second, pool.response.c, pool.a_second]
+    clear_cache()
+    _no_network(monkeypatch)
+    again = get_sensor_model(path, TEL)
+    pool_again = again.pool(0.05, 2, 3)
+    read = [again.nominal.b, again.nominal_second, pool_again.response.c, pool_again.a_second]
+    for a, b in zip(computed, read, strict=True):
+        assert np.array_equal(a, b)

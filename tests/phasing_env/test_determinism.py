@@ -69,10 +69,10 @@ def test_environment_leaves_global_random_state_untouched() -> None:
 
 
 def run_single_and_vector(n: int, steps: int, max_steps: int, seed: int, actions: np.ndarray,
-                          reset_options: dict | None = None, **kwargs: object) -> None:
+                          reset_options: dict | None = None, sensor: object = SENSOR, **kwargs: object) -> None:
     """Step ``n`` single envs and one vector env of ``n`` side by side and compare everything."""
-    singles = [gym.make("Piston-v0", sensor=SENSOR, max_episode_steps=max_steps, **kwargs) for _ in range(n)]
-    venv = gym.make_vec("Piston-v0", num_envs=n, vectorization_mode="vector_entry_point", sensor=SENSOR,
+    singles = [gym.make("Piston-v0", sensor=sensor, max_episode_steps=max_steps, **kwargs) for _ in range(n)]
+    venv = gym.make_vec("Piston-v0", num_envs=n, vectorization_mode="vector_entry_point", sensor=sensor,
                         max_episode_steps=max_steps, **kwargs)
     v_obs, v_info = venv.reset(seed=seed, options=reset_options)
     for i, env in enumerate(singles):
