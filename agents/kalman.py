@@ -23,6 +23,8 @@ Measurements:
   half the phase swept in the frame), with the environment's noise variance at the predicted
   signal. It tracks piston far below the bin size, to the photon-noise limit.
 * :class:`UKFController` (``ukf``): the same model with filterpy's ``UnscentedKalmanFilter``.
+* :class:`UnwrappingEKF` (``ekf-unwrap``): the honest EKF on a two-wavelength sensor, its state
+  placed on the right fringe by the two bands (``sensor="dual"``).
 
 Their disturbance model (``disturbance=``):
 
@@ -50,6 +52,7 @@ least-squares phase of the first frame (so the non-linear filter starts near the
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -63,7 +66,7 @@ from .base import Controller
 from .calibration import InSituCalibration
 from .disturbance_model import DisturbanceModel, LoopModel, loop_model, piston_rate_model, scenario_model
 from .identification import MIN_FRAMES, WALK_STATES, IdentifiedDisturbance, identify
-from .readout import PhaseReadout, bin_estimate_waves
+from .readout import FringeTracker, PhaseReadout, TwoWavelengthReadout, bin_estimate_waves
 
 #: Prior RMS of the flux scale (aberrations of 0.05 waves RMS cost a few per cent of throughput).
 SCALE_PRIOR_SIGMA = 0.05
@@ -454,3 +457,63 @@ class UKFOracle(_Oracle, UKFController):
     (and, like :class:`EKFOracle`, refusing an episode of another scenario)."""
 
     name = "ukf-oracle"
+
+
+class UnwrappingEKF(EKFController):
+    """The honest EKF on a two-wavelength sensor: its state spans many waves.
+
+    The filter's measurement is the design band's ten readings, periodic in one wave, so it follows
+    the piston continuously from wherever it starts; a two-wavelength sensor tells it where that is.
+    The episode starts from the first frame's unwrapped reading (:class:`~agents.readout.TwoWavelengthReadout`:
+    the filter's state moved by the whole waves between it and the fine phase), and every frame's coarse
+    reading votes against the filter's estimate (:meth:`agents.readout.FringeTracker.vote`), moving the
+    state by whole waves when a window's mean says so. Needs ``sensor="dual"``.
+
+    Args:
+        env: The environment.
+        vote_frames: Frames of the longest vote window.
+        **kwargs: Arguments of :class:`EKFController` (``disturbance``, ``identify_after``, ...).
+    """
+
+    name = "ekf-unwrap"
+    reads_all_bands = True
+
+    def __init__(self, env: gym.Env, vote_frames: int = 32, **kwargs: Any) -> None:
+        self.vote_frames = vote_frames
+        super().__init__(env, **kwargs)
+
+    def _setup(self) -> None:
+        super()._setup()
+        self.tracker = FringeTracker(TwoWavelengthReadout(self.plant), self.vote_frames)
+
+    def _start(self, readings: np.ndarray) -> float:
+        unwrapped = self.tracker.start(readings)
+        action = super()._start(readings[:self.plant.n_regions])
+        jump = round(unwrapped - self.estimate_waves)
+        if jump:
+            self._shift_waves(jump)
+            action = self._control()
+        return action
+
+    def _act(self, readings: np.ndarray) -> float:
+        action = super()._act(readings[:self.plant.n_regions])
+        _, _, coarse = self.tracker.readout.piston_waves(readings)
+        jump = self.tracker.vote(float(coarse), self.estimate_waves)
+        if jump:
+            self._shift_waves(jump)
+            action = self._control()
+        return action
+
+    def _shift_waves(self, waves: int) -> None:
+        """Move the filter's disturbance (now and a frame ago) and its telemetry by whole waves."""
+        x, P = self._get()
+        x = x.ravel().copy()
+        if self.model.disturbance_row[0] != 1.0:
+            raise RuntimeError("the disturbance model's first state is not the piston's level; cannot move it")
+        x[0] += waves
+        x[self.model.previous_index] += waves
+        self._set(x, P)
+        self._telemetry = [t + waves for t in self._telemetry]
+
+    def __repr__(self) -> str:
+        return f"UnwrappingEKF(disturbance={self.disturbance!r}, vote_frames={self.vote_frames})"

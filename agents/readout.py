@@ -189,22 +189,28 @@ class FringeTracker:
         moves the other way); returns the tracked residual."""
         phi_first, phi_second = self.readout.phases_rad(readings)
         predicted = self.piston_waves - mirror_step_waves
-        fine = phi_first / (2 * math.pi)
-        tracked = predicted + _wrap_waves(fine - predicted)
+        tracked = predicted + _wrap_waves(phi_first / (2 * math.pi) - predicted)
         first, second = self.readout.wavelengths_m
         _, _, coarse_m = unwrap_two_wavelength(phi_first, phi_second, first, second)
-        self._offsets.append(float(coarse_m / first) - tracked)
-        if len(self._offsets) >= self._window:
-            mean = sum(self._offsets) / len(self._offsets)
-            self._voted += len(self._offsets)
-            self._offsets.clear()
-            self._window = min(max(self._voted, self._window), self.vote_frames)  # 4, 4, 8, 16, ... frames
-            if abs(mean) > self.vote_threshold_waves:
-                jump = round(mean)
-                tracked += jump
-                self.corrections += abs(jump)
-        self.piston_waves = float(tracked)
+        self.piston_waves = tracked + self.vote(float(coarse_m / first), tracked)
         return self.piston_waves
+
+    def vote(self, coarse_waves: float, tracked_waves: float) -> int:
+        """Count one frame's coarse reading against the piston tracked for it (by :meth:`update`, or by
+        a filter that follows the fine phase itself); returns the whole waves to move the tracked
+        piston by: 0 until a window closes whose mean offset is beyond the threshold."""
+        self._offsets.append(coarse_waves - tracked_waves)
+        if len(self._offsets) < self._window:
+            return 0
+        mean = sum(self._offsets) / len(self._offsets)
+        self._voted += len(self._offsets)
+        self._offsets.clear()
+        self._window = min(max(self._voted, self._window), self.vote_frames)  # 4, 4, 8, 16, ... frames
+        if abs(mean) <= self.vote_threshold_waves:
+            return 0
+        jump = round(mean)
+        self.corrections += abs(jump)
+        return jump
 
 
 def _wrap_waves(x: float) -> float:

@@ -18,7 +18,7 @@ import gymnasium as gym
 
 from .base import PolicyPredictor
 from .classical import BangBang, Integrator, UnwrappingIntegrator
-from .kalman import EKFController, EKFOracle, KalmanController, UKFController, UKFOracle
+from .kalman import EKFController, EKFOracle, KalmanController, UKFController, UKFOracle, UnwrappingEKF
 
 #: A factory of controllers for environments.
 Factory = Callable[[gym.Env], PolicyPredictor]
@@ -94,8 +94,9 @@ CONTROLLER_NAMES: tuple[str, ...] = tuple(_REGISTRY)
 CLASSICAL_NAMES: tuple[str, ...] = tuple(n for n, e in _REGISTRY.items() if not e.learned)
 # SAC policies: registered, but not among the defaults (no SAC policy is shipped: it needs policy=).
 register(_trained("sac"))
-# The two-wavelength sensor's controller: not among the defaults (the default sensor reads one band).
+# The two-wavelength sensor's controllers: not among the defaults (the default sensor reads one band).
 register(_classical(UnwrappingIntegrator))
+register(_classical(UnwrappingEKF))
 
 
 def check_arguments(name: str, kwargs: Mapping[str, Any]) -> None:
@@ -130,8 +131,8 @@ def builder(name: str, policy: str | os.PathLike[str] | None = None, **kwargs: A
             readings, their disturbance model identified from telemetry), ``ekf-oracle`` /
             ``ukf-oracle`` (the same on the simulator's disturbance settings: an upper bound),
             ``ppo`` / ``sac`` (a policy trained with that algorithm: ``policy=``, by default
-            the shipped PPO policy); and ``unwrap``, the integrator on a two-wavelength sensor's
-            unwrapped piston (``sensor="dual"``).
+            the shipped PPO policy); and, for a two-wavelength sensor (``sensor="dual"``), ``unwrap``
+            (the integrator on its tracked piston) and ``ekf-unwrap`` (the honest EKF over many waves).
         policy: For a learned controller: a policy file or run directory (default: the shipped policy).
         **kwargs: Arguments of the controller's class (e.g. ``ki=0.4`` for the integrator);
             every controller takes ``calibration=``, a response measured on the telescope

@@ -182,6 +182,9 @@ def add_sensor_commands(sub: argparse._SubParsersAction) -> None:
                    help="photons entering the telescope per reading in each band [1e5]; 0: noise-free")
     f.add_argument("--fringe-aberration-waves", type=float, default=None,
                    help="RMS aberration per sub-aperture, one realisation per 200 pistons [0.05]")
+    f.add_argument("--fringe-calibration", choices=("design", "in-place"), default=None,
+                   help="what each band's phase fit reads: the unaberrated design response, or each aberration "
+                        "realisation's own (a bench calibrated in place) [design]")
     e.add_argument("--figures", type=Path, default=None, help="directory for the figures")
     e.add_argument("--json", type=Path, default=None, help="write the metrics as JSON")
     e.add_argument("--device", default="auto")
@@ -409,7 +412,8 @@ def run_evaluate(args: argparse.Namespace) -> None:
                         tilt_neurons=tuple(args.tilt_neurons), rezero=args.rezero,
                         pistons_per_aberration=args.pistons_per_aberration)
     fringe_flags = {"samples": args.fringe_samples, "range_waves": args.fringe_range_waves,
-                    "photons": args.fringe_photons, "aberration_waves": args.fringe_aberration_waves}
+                    "photons": args.fringe_photons, "aberration_waves": args.fringe_aberration_waves,
+                    "calibration": args.fringe_calibration}
     two_bands = stored.get("second_wavelength_m") is not None
     if not two_bands and any(v is not None for v in fringe_flags.values()):
         raise UserError(f"{path} reads one band; the --fringe-* options evaluate two-wavelength sensors (trained "
@@ -456,7 +460,8 @@ def run_evaluate(args: argparse.Namespace) -> None:
         print(f"two wavelengths, {bands} nm ({two['material']}): synthetic wavelength "
               f"{two['synthetic_wavelength_m'] * 1e6:.2f} um, unambiguous over +-{two['unambiguous_range_waves']:.1f} "
               f"waves; over +-{fringe.range_waves:g} waves at {fringe.photons:.0e} photons per band and "
-              f"{fringe.aberration_waves:g} waves of aberration: fringe-order errors {two['fringe_order_errors']} of "
+              f"{fringe.aberration_waves:g} waves of aberration, {fringe.calibration} calibration: fringe-order errors "
+              f"{two['fringe_order_errors']} of "
               f"{fringe.samples} ({two['fringe_order_error_rate'] * 100:.3f} %, 95 % interval {low * 100:.3f}-"
               f"{high * 100:.3f} %), piston RMSE {two['piston_rmse_waves']:.4f} waves on the right order")
         for band in two["bands"]:

@@ -7,10 +7,11 @@ wavelength; together they know it modulo the synthetic wavelength (:func:`odnn.r
 
 :func:`evaluate_two_wavelength` draws pistons uniform over ``+-range_waves`` waves of the first band,
 reads both bands with Poisson light (``photons`` entering the telescope in each band), fits each band's
-phase with its own calibration (the device's noise-free, unaberrated response: a lab calibration) and
-unwraps. Aberrations are drawn per group of pistons and are unknown to the calibration, as in
-:func:`odnn.evaluation.evaluate`. It reports the fringe-order error rate with its 95 % Clopper-Pearson
-interval, the piston error on the right order, and per band the photon budget and the fine accuracy
+phase with its own calibration (the device's noise-free, unaberrated response: a lab calibration; or, with
+``calibration="in-place"``, each realisation's own response) and unwraps. Aberrations are drawn per group
+of pistons and, with the design's calibration, are unknown to it, as in :func:`odnn.evaluation.evaluate`.
+It reports the fringe-order error rate with its 95 % Clopper-Pearson interval, the piston error on the
+right order, and per band the photon budget and the fine accuracy
 (the sensor's gains in the design band and equal gains in the second, equal gains, gains calibrated in
 place on the band's own response).
 """
@@ -30,6 +31,10 @@ from .readout import cramer_rao_rms_waves, fit_phase, fit_region_gains, poisson_
 from .sensor import PistonSensor, SensorResponse, brightest_region
 
 
+#: What the phase fits of :func:`evaluate_two_wavelength` read (:attr:`FringeEvalConfig.calibration`).
+CALIBRATIONS = ("design", "in-place")
+
+
 @dataclass(frozen=True)
 class FringeEvalConfig:
     """What :func:`evaluate_two_wavelength` measures.
@@ -43,6 +48,10 @@ class FringeEvalConfig:
         pistons_per_aberration: Pistons sharing an aberration realisation (each costs four network
             passes: two per band).
         seed: Seed of pistons, aberrations and photon noise.
+        calibration: What each band's phase fit reads: ``"design"``, the device's unaberrated response
+            (a lab calibration, blind to the telescope's aberrations), or ``"in-place"``, each
+            realisation's own noise-free response (a bench whose aberrations stay put between a
+            calibration scan of both bands and the readings: the limit of a long scan).
     """
 
     samples: int = 10000
@@ -51,6 +60,7 @@ class FringeEvalConfig:
     aberration_waves: float = 0.05
     pistons_per_aberration: int = 200
     seed: int = 1
+    calibration: str = "design"
 
     def __post_init__(self) -> None:
         require_int("samples", self.samples, minimum=10)
@@ -58,6 +68,9 @@ class FringeEvalConfig:
         require_non_negative("photons", self.photons)
         require_in_range("aberration_waves", self.aberration_waves, 0.0, 0.5)
         require_int("pistons_per_aberration", self.pistons_per_aberration, minimum=1)
+        if self.calibration not in CALIBRATIONS:
+            raise ValueError(f"calibration = {self.calibration!r} is not one of {list(CALIBRATIONS)}; pass 'design' "
+                             "(the lab's unaberrated response) or 'in-place' (each bench's own)")
 
 
 def clopper_pearson(errors: int, trials: int, level: float = 0.95) -> tuple[float, float]:
@@ -102,7 +115,7 @@ def evaluate_two_wavelength(sensor: PistonSensor, config: FringeEvalConfig | Non
         energies = response.energies(phi_true)  # (S, K): fractions of the band's entering light
         counts = torch.poisson(energies * config.photons, generator=gen) if config.photons else energies
         weights = poisson_weights(counts) if config.photons else None
-        phi = fit_phase(counts, calibration, weights)
+        phi = fit_phase(counts, response if config.calibration == "in-place" else calibration, weights)
         phases.append(phi)
         waves = piston_m / wavelength
         labels = label_of(waves, k)
@@ -147,4 +160,4 @@ def evaluate_two_wavelength(sensor: PistonSensor, config: FringeEvalConfig | Non
     }
 
 
-__all__ = ["FringeEvalConfig", "clopper_pearson", "evaluate_two_wavelength"]
+__all__ = ["CALIBRATIONS", "FringeEvalConfig", "clopper_pearson", "evaluate_two_wavelength"]

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 from gymnasium.envs.registration import register, registry
 
-from ._setup import PlantSpec
+from ._setup import BandSpec, PlantSpec
 from .actuator import ActuatorConfig
 from .config import MAX_EPISODE_STEPS, EnvConfig
 from .disturbances import COARSE, PRESETS, RANDOMISED, DisturbanceConfig, resolve_scenario
@@ -45,6 +45,7 @@ __all__ = [
     "PRESETS",
     "RANDOMISED",
     "ActuatorConfig",
+    "BandSpec",
     "DisturbanceConfig",
     "EnvConfig",
     "PhotodiodeConfig",

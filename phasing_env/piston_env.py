@@ -77,6 +77,11 @@ class PistonEnv(PlantAttributes, gym.Env[np.ndarray, np.ndarray]):
     darkness, where read noise or dark current exceed twice the expected photoelectrons) and at
     the ADC full scale (65535 e- by default).
 
+    With a two-wavelength sensor (``sensor="dual"``) the observation is ``(21,)``: entries 0-9 the
+    design band's photodiodes, 10-19 the second band's, 20 the previous action. Each band gets its
+    share of the light (``flux_split``, half by default) and reads the piston at its own phase
+    ``2 pi r / lambda_b`` (``plant.bands``); the readings stay normalised by all the light.
+
     ## Rewards
 
     The two-aperture on-axis Strehl proxy ``cos^2(pi r / lambda)`` of the residual at the end
@@ -117,7 +122,8 @@ class PistonEnv(PlantAttributes, gym.Env[np.ndarray, np.ndarray]):
                    actuator=None, photodiodes=None, frame_rate_hz=1000.0, brute_force=False,
                    observe_command=True, aberration_rms_waves=0.05, aberration_pool_size=8,
                    aberration_pool_seed=0, terminate_on_loss_of_lock=False, telescope=None,
-                   photon_rate_per_s=None, sensor_errors=None, photon_flux_range=None, render_mode=None)
+                   photon_rate_per_s=None, sensor_errors=None, photon_flux_range=None, flux_split=None,
+                   render_mode=None)
     ```
 
     * ``scenario``: a preset name (``static``, ``drift``, ``vibration``, ``turbulence``,
@@ -126,14 +132,16 @@ class PistonEnv(PlantAttributes, gym.Env[np.ndarray, np.ndarray]):
       tip/tilt moving their light on the sensor: ``image_motion``, its tables ``2 Q`` network passes
       per pool realisation; and parameters drawn per episode: ``ranges``); the presets' definitions
       and open-loop RMS (0.231, 0.161, 0.038, 0.100, 0.102, 0.082 and 0.065 waves) are tabled in
-      :mod:`phasing_env.disturbances`.
+      :mod:`phasing_env.disturbances`. ``coarse`` (not a preset: beyond the one wave a one-band sensor
+      reads) starts the piston uniform in +-3 um, for a two-wavelength sensor.
     * ``photon_flux``: photons per frame entering the network (>= 0; None: 1e5), or
       ``photon_rate_per_s``: photons per second (the flux per frame is then the rate over
       ``frame_rate_hz``, so a faster loop gets fewer photons per frame), or ``photon_flux_range``:
       ``(low, high)``, each episode's flux drawn log-uniformly (domain randomisation of the light;
       ``photon_flux`` then holds the geometric mean, the episode's own flux is
       ``env.unwrapped.kernel.photon_flux``).
-    * ``sensor``: a sensor file, the name of a shipped one (``robust``, ``paper-model``), a trained
+    * ``sensor``: a sensor file, the name of a shipped one (``robust``, ``paper-model``, ``dual``: two
+      wavelengths, whose readings span many waves), a trained
       :class:`~odnn.network.DiffractiveNetwork` or a :class:`~odnn.sensor.PistonSensor`; None loads
       the shipped default. It is read in the optical model it was trained in (square pixels for the
       shipped default; the first-round ``paper-model`` sensor in the paper's point model) and must be
@@ -152,7 +160,8 @@ class PistonEnv(PlantAttributes, gym.Env[np.ndarray, np.ndarray]):
       (:class:`~phasing_env.sensor_errors.SensorErrors`: layer shifts, gap errors, etch roughness,
       detuned light; fixed or drawn from ranges); the environment steps with the sensor as built
       while ``plant.calibration`` stays the design's (``agents.calibrate`` measures the true one).
-    * ``render_mode``: None or ``"rgb_array"`` (:mod:`phasing_env.rendering`).
+    * ``flux_split``: a two-wavelength sensor's design-band share of the light, in (0, 1) (None: half).
+    * ``render_mode``: None or ``"rgb_array"`` (:mod:`phasing_env.rendering`; the design band's image).
 
     ``reset(seed=..., options={"scenario": ..., "photon_flux": ...})`` overrides the scenario and
     the flux for the episode it starts (later resets without options return to the defaults).
@@ -162,7 +171,8 @@ class PistonEnv(PlantAttributes, gym.Env[np.ndarray, np.ndarray]):
     ``plant``: a frozen :class:`~phasing_env.PlantSpec`, the data sheet a controller may use
     (``wavelength_m``, ``actuator``, ``photodiodes``, ``frame_rate_hz``, ``photon_flux``,
     ``calibration`` (nominal ``a, b, c``, numpy ``(10,)``), ``max_step_m``, ``frame_period_s``,
-    ``latency_frames``, ``dark_signal``, ``n_regions``, ``command_index``,
+    ``latency_frames``, ``dark_signal``, ``n_regions``, ``n_readings``, ``command_index``, ``bands`` (one
+    :class:`~phasing_env.BandSpec` per band: wavelength, calibration, phase scale, light share),
     ``observation_variance(expected_signal)``, and ``scenario``, the simulator's disturbance
     setting, which makes a controller that reads it an oracle); each is also an attribute of
     ``env.unwrapped``. ``config`` is the :class:`~phasing_env.config.EnvConfig`.

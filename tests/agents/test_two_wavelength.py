@@ -87,12 +87,18 @@ def test_the_unwrapping_loop_closes_on_fringe_zero_where_one_band_cannot(dual: P
     assert unwrap["order_zero_fraction"] == 1.0 and unwrap["fringe_jumps"] == 0
     assert one_band["order_zero_fraction"] <= 0.5  # it locks on the nearest fringe
     assert unwrap["steady_rms_waves"] < 1.5 * one_band["steady_rms_waves"]
+    ekf = agents.make("ekf-unwrap", env)
+    many = agents.evaluate(ekf, env, episodes=4, seed=20)
+    assert many["order_zero_fraction"] == 1.0 and many["fringe_jumps"] == 0
+    assert many["steady_rms_waves"] < 1.5 * one_band["steady_rms_waves"]
+    assert abs(ekf.telemetry_waves[0]) > 0.5  # its telemetry spans the waves it started from
 
 
 def test_two_wavelength_controllers_refuse_what_they_cannot_read(dual: PistonSensor) -> None:
     one_band = gym.make("Piston-v0", sensor=SENSOR)
-    with pytest.raises(ValueError, match=r"needs a sensor that reads two bands.*sensor='dual'"):
-        agents.make("unwrap", one_band)
+    for name in ("unwrap", "ekf-unwrap"):
+        with pytest.raises(ValueError, match=r"needs a sensor that reads two bands.*sensor='dual'"):
+            agents.make(name, one_band)
     env = _env(dual)
     calibration = agents.calibrate(_env(dual), seed=0)  # the scan reads the design band
     with pytest.raises(ValueError, match="measures the design band only"):

@@ -144,6 +144,17 @@ def test_fringe_order_evaluation_is_exact_without_noise_and_fails_past_the_range
         evaluate_two_wavelength(PistonSensor(one_band))
 
 
+def test_a_calibration_in_place_reads_aberrated_benches_exactly(dual_sensor: PistonSensor) -> None:
+    # 0.3 waves of aberration: the design's calibration misreads many orders, each bench's own reads all
+    bench = {"samples": 400, "photons": 0, "aberration_waves": 0.3, "pistons_per_aberration": 50, "seed": 3}
+    design = evaluate_two_wavelength(dual_sensor, FringeEvalConfig(**bench))
+    in_place = evaluate_two_wavelength(dual_sensor, FringeEvalConfig(**bench, calibration="in-place"))
+    assert design["fringe_order_errors"] > 0 and design["config"]["calibration"] == "design"
+    assert in_place["fringe_order_errors"] == 0 and in_place["piston_rmse_waves"] < 1e-9
+    with pytest.raises(ValueError, match="calibration = 'lab' is not one of"):
+        FringeEvalConfig(calibration="lab")
+
+
 def test_sensor_files_keep_the_bands_and_one_band_files_read_as_before(tmp_path, dual_sensor: PistonSensor) -> None:
     path = tmp_path / "dual.pt"
     save_network(dual_sensor.network, path)
