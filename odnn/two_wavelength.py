@@ -30,7 +30,6 @@ from .dispersion import synthetic_wavelength_m
 from .readout import cramer_rao_rms_waves, fit_phase, fit_region_gains, poisson_weights, unwrap_two_wavelength
 from .sensor import PistonSensor, SensorResponse, brightest_region
 
-
 #: What the phase fits of :func:`evaluate_two_wavelength` read (:attr:`FringeEvalConfig.calibration`).
 CALIBRATIONS = ("design", "in-place")
 
