@@ -19,6 +19,11 @@ One frame, in order (``T = 1 / frame_rate_hz``):
    (:func:`~phasing_env.photodiodes.read_out`);
 5. reward ``cos^2(pi r1 / lambda)``; loss of lock when ``|r1| > lambda / 2``.
 
+A two-wavelength sensor (``sensor="dual"``) reads ``2 K`` photodiodes: each band's ``K`` get its share
+of the light (``flux_split``) and see the frame's fringe at the band's own phase (the loop's phase times
+``lambda_design / lambda_band``, ``band_phase``), in the same closed form; the constants ``alpha, kb, kc``
+are ``(n, 2 K)``.
+
 Random streams: every environment has its own ``numpy.random.Generator``, whose per-frame noise is
 drawn ahead in blocks of ``NOISE_BLOCK_FRAMES`` frames (:class:`~phasing_env.photodiodes.NoiseBlock`);
 the disturbance of the block is computed at the same time (it does not depend on the actions).

@@ -29,8 +29,13 @@ Image motion (:mod:`phasing_env.disturbances.image_motion`): :meth:`SensorModel.
 pool's responses at every image position in a square, ``2 Q`` network passes per realisation
 (:mod:`odnn.image_motion`), once per process.
 
-Array layout: calibrations are ``(K,)`` (nominal) or ``(P, K)`` (pool) float64 numpy arrays;
-aberrations are ``(P, 2, n_modes)`` float64 torch tensors in metres.
+Two wavelengths: a sensor that reads two bands (:attr:`SensorModel.bands`) is calibrated in each (the same
+two passes per band and realisation, the band's light seeing the bench as
+:meth:`odnn.sensor.PistonSensor.band_perturbation` gives it); its responses lie side by side, the design
+band's ``K`` regions first, each band's to its own piston phase ``2 pi r / lambda_band``.
+
+Array layout: calibrations are ``(B K,)`` (nominal) or ``(P, B K)`` (pool) float64 numpy arrays (``B``
+bands, 1 for most sensors); aberrations are ``(P, 2, n_modes)`` float64 torch tensors in metres.
 """
 
 from __future__ import annotations

@@ -53,13 +53,17 @@ def test_the_observation_holds_both_bands_then_the_command(dual: PistonSensor) -
     assert plant.calibration is first.calibration
 
 
-@pytest.mark.parametrize("scenario", [
-    "coarse",
+@pytest.mark.parametrize(("scenario", "errors"), [
+    ("coarse", None),
     # a fast line: the exposure at sub-frame nodes, each band at its own phase
-    DisturbanceConfig(static_offset_range_m=2e-6, vibration_amplitudes_m=(30e-9,), vibration_frequencies_hz=(300.0,)),
+    (DisturbanceConfig(static_offset_range_m=2e-6, vibration_amplitudes_m=(30e-9,), vibration_frequencies_hz=(300.0,)),
+     None),
+    # a bench with a shifted layer and detuned light: each band detuned alike, seen through the shift
+    ("coarse", {"layer_shifts_neurons": ((0.0, 1.0), (0.0, 0.0), (0.0, 0.0)), "wavelength_offset_m": 1.5e-9}),
 ])
-def test_both_bands_match_brute_force_propagation(dual: PistonSensor, scenario: object) -> None:
-    kwargs = {"scenario": scenario, "photodiodes": NOISE_FREE, "aberration_pool_size": 2, "flux_split": 0.3}
+def test_both_bands_match_brute_force_propagation(dual: PistonSensor, scenario: object, errors: dict | None) -> None:
+    kwargs = {"scenario": scenario, "photodiodes": NOISE_FREE, "aberration_pool_size": 2, "flux_split": 0.3,
+              "sensor_errors": errors}
     fast, brute = _env(dual, **kwargs), _env(dual, brute_force=True, **kwargs)
     obs_f, info = fast.reset(seed=5)
     obs_b, _ = brute.reset(seed=5)
