@@ -23,6 +23,12 @@ by the photon-noise variance of each reading; then ``b + i c = (B + i C) exp(i 2
 The constant term holds the dark signal too; the calibration keeps ``a = const - dark_signal``
 (the data sheet's), so the controllers' expected readings equal the fitted ones.
 
+Two wavelengths: a two-wavelength sensor's second band is fitted from the same scan, its regressors at its
+own phase (the mirror's phase times ``lambda_1 / lambda_2``) and its rotation the static piston's phase
+times that factor. The reward's fringe fixes the piston only modulo a wave of the design band, so the scan
+must start within half a wave of zero (the ``static`` preset's +-0.4 waves do): n waves further out would
+turn the second band's response by ``2 pi n (lambda_1 / lambda_2 - 1)``.
+
 Scope: the model is the fringe at the design wavelength; light detuned from it (``sensor_errors``
 with a ``wavelength_offset_m``) makes the fringe ``lambda_design / lambda`` faster, which the fit
 does not model (0.04 rad over a two-wave scan at 2 nm). The response belongs to one realisation of
@@ -71,6 +77,9 @@ class InSituCalibration:
         frames: Frames of the scan.
         scan_waves: Its span.
         design: :func:`design_digest` of the sensor design it was measured on.
+        second_band: For a two-wavelength sensor, the second band's fitted response (in its own piston
+            phase, its light share included, as ``PlantSpec.bands[1].calibration``), else None.
+        second_band_error: Its standard errors.
     """
 
     response: SensorResponse
@@ -79,6 +88,8 @@ class InSituCalibration:
     frames: int
     scan_waves: float
     design: str
+    second_band: SensorResponse | None = None
+    second_band_error: SensorResponse | None = None
 
     @property
     def n_regions(self) -> int:
@@ -90,6 +101,11 @@ class InSituCalibration:
         if self.n_regions != plant.n_regions:
             raise out_of_range("calibration", f"{self.n_regions} photodiodes", f"{plant.n_regions} photodiodes "
                                "(this environment's sensor)", "calibrate on this environment with agents.calibrate")
+        if (self.second_band is not None) != (len(plant.bands) == 2):
+            measured = "two bands" if self.second_band is not None else "one band"
+            raise out_of_range("calibration", f"one measured on {measured}",
+                               f"one of this environment's {len(plant.bands)} band(s)",
+                               "calibrate on this environment with agents.calibrate")
         if self.design != design_digest(plant.calibration):
             raise out_of_range("calibration", f"one measured on sensor design {self.design}",
                                f"one measured on this environment's sensor ({design_digest(plant.calibration)})",
@@ -134,18 +150,32 @@ def calibrate(env: gym.Env, scan_waves: float = SCAN_WAVES, frames: int = SCAN_F
         before = replica.mirror_waves
         replica.step(action)
         obs, reward, _, _, _ = env.step(np.array([action], dtype=np.float32))
-        readings.append(np.asarray(obs[:k], dtype=np.float64))
+        readings.append(np.asarray(obs[:plant.n_readings], dtype=np.float64))
         rewards.append(float(reward))
         ends.append((before, replica.mirror_waves))
-    y = np.array(readings)  # (n, K)
+    y = np.array(readings)  # (n, B K)
     m0, m1 = np.array(ends).T
-    # Regressors: frame averages of cos, sin of the phase the mirror alone would give (d = 0).
-    fr, fi = fringe_average(-math.pi * m0, -math.pi * m1)
-    x = np.stack([np.ones(n), fr, fi], axis=1)
     # The zero of the piston: reward = (1 + cos(2 pi (d - m1))) / 2 at the end of each frame.
     xr = np.stack([np.ones(n), np.cos(-2 * math.pi * m1), np.sin(-2 * math.pi * m1)], axis=1)
     _, p, q = np.linalg.lstsq(xr, np.array(rewards), rcond=None)[0]
     phi_d = math.atan2(-q, p)  # cos(phi_d + t) = cos(phi_d) cos(t) - sin(phi_d) sin(t)
+    fits = [_fit_band(y[:, band.first_reading:band.first_reading + k], m0, m1, band.phase_scale, phi_d, plant)
+            for band in plant.bands]
+    response, standard_error = fits[0]
+    zero = ((phi_d / (2 * math.pi)) + 0.5) % 1.0 - 0.5
+    second, second_error = fits[1] if len(fits) > 1 else (None, None)
+    return InSituCalibration(response, standard_error, float(zero), n, span, design_digest(plant.calibration),
+                             second, second_error)
+
+
+def _fit_band(y: np.ndarray, m0: np.ndarray, m1: np.ndarray, phase_scale: float, phi_d: float,
+              plant: PlantModel) -> tuple[SensorResponse, SensorResponse]:
+    """One band's response and its standard errors from the scan's readings ``(n, K)``: the band sees the
+    mirror's phase times ``phase_scale``, and the static piston's phase ``phi_d`` (the design band's) so."""
+    n, k = y.shape
+    # Regressors: frame averages of cos, sin of the phase the mirror alone would give (d = 0).
+    fr, fi = fringe_average(-math.pi * phase_scale * m0, -math.pi * phase_scale * m1)
+    x = np.stack([np.ones(n), fr, fi], axis=1)
     # Weighted least squares per photodiode (weights from a first, unweighted fit's prediction).
     coef = np.linalg.lstsq(x, y, rcond=None)[0]  # (3, K)
     variance = plant.observation_variance(np.maximum(x @ coef, 0.0))  # (n, K)
@@ -156,10 +186,8 @@ def calibrate(env: gym.Env, scan_waves: float = SCAN_WAVES, frames: int = SCAN_F
         fitted[:, j] = np.linalg.solve(normal, x.T @ (w * y[:, j]))
         errors[:, j] = np.sqrt(np.diag(np.linalg.inv(normal)))
     const, big_b, big_c = fitted
-    rotated = (big_b + 1j * big_c) * np.exp(1j * phi_d)
-    response = SensorResponse(const - plant.dark_signal, rotated.real, rotated.imag)
+    rotated = (big_b + 1j * big_c) * np.exp(1j * phase_scale * phi_d)
     # The rotation mixes the errors of B and C; a rotation keeps their root-sum-square.
     mixed = np.hypot(errors[1], errors[2]) / math.sqrt(2.0)
-    standard_error = SensorResponse(errors[0], mixed, mixed)
-    zero = ((phi_d / (2 * math.pi)) + 0.5) % 1.0 - 0.5
-    return InSituCalibration(response, standard_error, float(zero), n, span, design_digest(plant.calibration))
+    response = SensorResponse(const - plant.dark_signal, rotated.real, rotated.imag)
+    return response, SensorResponse(errors[0], mixed, mixed)

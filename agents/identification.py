@@ -30,6 +30,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.ndimage
 import scipy.optimize
 
 from odnn.checks import require_int, require_positive
@@ -178,10 +179,9 @@ def _periodogram(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _local_median(p: np.ndarray, half: int) -> np.ndarray:
-    """Median of ``p`` over ``+-half`` samples around each one."""
-    padded = np.pad(p, half, mode="reflect")
-    windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1)
-    return np.median(windows, axis=1)
+    """Median of ``p`` over ``+-half`` samples around each one, the ends mirrored (scipy's running median:
+    the same values as the median of each window, without sorting every window anew)."""
+    return scipy.ndimage.median_filter(p, size=2 * half + 1, mode="mirror")
 
 
 def identify(disturbance_waves: np.ndarray, frame_rate_hz: float, max_lines: int = MAX_LINES) -> IdentifiedDisturbance:

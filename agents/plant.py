@@ -58,14 +58,11 @@ class PlantModel(PlantSpec):
         if not isinstance(calibration, InSituCalibration):
             raise TypeError(f"calibration must be an agents InSituCalibration (from agents.calibrate) or None, got "
                             f"{type(calibration).__name__}")
-        if len(plant.bands) > 1:
-            raise ValueError("an in-situ calibration measures the design band only, and this sensor reads "
-                             f"{len(plant.bands)} bands; run the controller on the design's calibration "
-                             "(calibration=None)")
         calibration.check_for(plant)
         # the photodiode gains are set again on the measured response, as on the bench
         gains = np.asarray(fit_region_gains(calibration.response), dtype=np.float64)
-        bands = tuple(dataclasses.replace(b, calibration=calibration.response) for b in plant.bands)
+        measured = (calibration.response, calibration.second_band)
+        bands = tuple(dataclasses.replace(b, calibration=measured[i]) for i, b in enumerate(plant.bands))
         return dataclasses.replace(plant, calibration=calibration.response, region_gains=gains, bands=bands)
 
     def band(self, index: int) -> PlantModel:

@@ -121,3 +121,13 @@ def test_bad_identification_settings_are_refused() -> None:
         agents.make("ekf", env, disturbance="oracle")
     with pytest.raises(ValueError, match="frame_rate_hz"):
         identify(np.zeros(100), 0.0)
+
+
+def test_the_running_median_is_the_median_of_each_mirrored_window() -> None:
+    from agents.identification import _local_median
+
+    p = np.random.default_rng(1).exponential(size=701)
+    half = 20
+    padded = np.pad(p, half, mode="reflect")  # the ends mirrored without repeating the edge
+    direct = np.median(np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1), axis=1)
+    assert np.array_equal(_local_median(p, half), direct)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import gymnasium as gym
@@ -94,14 +95,37 @@ def test_the_unwrapping_loop_closes_on_fringe_zero_where_one_band_cannot(dual: P
     assert abs(ekf.telemetry_waves[0]) > 0.5  # its telemetry spans the waves it started from
 
 
+def test_one_scan_calibrates_both_bands_in_place(dual: PistonSensor) -> None:
+    # a strongly aberrated bench with fixed aberrations: the design's calibration is far off both bands
+    bench = _env(dual, scenario="static", aberration_rms_waves=0.3, aberration_pool_size=1, photon_flux=1e9)
+    cal = agents.calibrate(bench, seed=2)
+    kernel, k = bench.unwrapped.kernel, dual.n_regions
+    true = kernel.pool.response.row(0)
+    for band, (fit, error) in enumerate(((cal.response, cal.standard_error), (cal.second_band, cal.second_band_error))):
+        part = slice(band * k, (band + 1) * k)
+        z = np.concatenate([(getattr(fit, x) - 0.5 * getattr(true, x)[part]) / getattr(error, x) for x in "abc"])
+        assert np.all(np.abs(z) < 4.5), (band, z)
+        design = bench.unwrapped.plant.bands[band].calibration
+        assert np.max(np.abs(design.b - 0.5 * true.b[part]) / error.b) > 20
+    # the readout built on the scan reads this bench's piston over many waves
+    measured = TwoWavelengthReadout(PlantModel.from_env(bench, calibration=cal))
+    designed = TwoWavelengthReadout(PlantModel.from_env(bench))
+    errors = {"measured": [], "designed": []}
+    for seed in range(8):
+        obs, info = bench.reset(seed=seed, options={"scenario": "coarse"})
+        for name, readout in (("measured", measured), ("designed", designed)):
+            errors[name].append(abs(readout.piston_waves(obs[:-1])[0] - info["residual_waves"]))
+    assert max(errors["measured"]) < 0.02 < max(errors["designed"])
+
+
 def test_two_wavelength_controllers_refuse_what_they_cannot_read(dual: PistonSensor) -> None:
     one_band = gym.make("Piston-v0", sensor=SENSOR)
     for name in ("unwrap", "ekf-unwrap"):
         with pytest.raises(ValueError, match=r"needs a sensor that reads two bands.*sensor='dual'"):
             agents.make(name, one_band)
     env = _env(dual)
-    calibration = agents.calibrate(_env(dual), seed=0)  # the scan reads the design band
-    with pytest.raises(ValueError, match="measures the design band only"):
-        agents.make("integrator", env, calibration=calibration)
+    one_band_scan = dataclasses.replace(agents.calibrate(_env(dual), seed=0), second_band=None, second_band_error=None)
+    with pytest.raises(ValueError, match="calibration must be one of this environment's 2 band"):
+        agents.make("unwrap", env, calibration=one_band_scan)
     with pytest.raises(ValueError, match="vote_threshold_waves"):
         FringeTracker(TwoWavelengthReadout(PlantModel.from_env(env)), vote_threshold_waves=0.4)
