@@ -119,7 +119,9 @@ class UnwrappingIntegrator(Integrator):
         env: The environment.
         ki: Integral gain per frame.
         kp: Proportional gain.
-        vote_frames: Frames of coarse readings per vote of the fringe order.
+        vote_frames: Frames of the longest vote window on the fringe order.
+        calibration: Both bands' response measured on the telescope (:func:`agents.calibrate`), or None
+            (the design's).
     """
 
     name = "unwrap"

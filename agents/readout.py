@@ -171,17 +171,19 @@ class FringeTracker:
         self.vote_frames = require_int("vote_frames", vote_frames, 1)
         self.vote_threshold_waves = require_in_range("vote_threshold_waves", vote_threshold_waves, 0.5, 1.0, "waves",
                                                      low_open=True)
-        self.piston_waves = math.nan
-        self.corrections = 0
+        self._restart(math.nan)
 
-    def start(self, readings: np.ndarray) -> float:
-        """The first frame: the one-frame unwrapped reading."""
-        piston, _, _ = self.readout.piston_waves(readings)
-        self.piston_waves = float(piston)
+    def _restart(self, piston_waves: float) -> None:
+        self.piston_waves = piston_waves
         self._offsets: list[float] = []
         self._window = min(self.FIRST_VOTE_FRAMES, self.vote_frames)
         self._voted = 0  # frames voted on so far
         self.corrections = 0
+
+    def start(self, readings: np.ndarray) -> float:
+        """The first frame: the one-frame unwrapped reading (the votes start afresh)."""
+        piston, _, _ = self.readout.piston_waves(readings)
+        self._restart(float(piston))
         return self.piston_waves
 
     def update(self, readings: np.ndarray, mirror_step_waves: float) -> float:
