@@ -106,9 +106,9 @@ class PistonEnv(PlantAttributes, gym.Env[np.ndarray, np.ndarray]):
     ``info`` of ``reset`` and ``step``: ``residual_m`` and ``residual_waves`` (true residual),
     ``fringe_order`` (the integer ``k`` nearest to ``r / lambda``: the fringe the loop sits on),
     ``disturbance_m``, ``actuator_m`` (mirror position), ``command_m`` (commanded position after
-    the stroke clip), ``photon_counts`` (``(10,)`` photoelectrons of the frame before read noise),
-    ``loss_of_lock`` (bool), ``saturated`` (a photodiode reached the ADC's full scale this frame),
-    ``stroke_limited`` (the command was clipped at the stroke limit), ``aberration_index`` (pool
+    the stroke clip), ``photon_counts`` (``(10,)``, ``(20,)`` with two bands: photoelectrons of the
+    frame before read noise), ``loss_of_lock`` (bool), ``saturated`` (a photodiode reached the ADC's
+    full scale this frame), ``stroke_limited`` (the command was clipped at the stroke limit), ``aberration_index`` (pool
     index of the episode's aberrations).
 
     ## Arguments

@@ -153,8 +153,12 @@ class ScalarPath:
             self._block = kern.noise.first_env_rows()
         block = self._block
         for fr, fi, part in fringes:
-            lists = (alpha, kb, kc, *(rows[row] for rows in block))
-            terms = zip(*(lists if part is None else (x[part] for x in lists)), strict=True)
+            if part is None:  # one band: the lists as they are
+                terms = zip(alpha, kb, kc, block[0][row], block[1][row], block[2][row], block[3][row], block[4][row],
+                            strict=True)
+            else:
+                terms = zip(alpha[part], kb[part], kc[part], block[0][row][part], block[1][row][part],
+                            block[2][row][part], block[3][row][part], block[4][row][part], strict=True)
             if pd.photon_noise and pd.read_noise_e and inv_gain == 1.0:  # the default photodiodes
                 for al, b, c, wk, s0, s1, s2, re in terms:
                     mean = b * fr + al + c * fi

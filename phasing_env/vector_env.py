@@ -35,8 +35,9 @@ class PistonVectorEnv(PlantAttributes, VectorEnv):
     NaN, inf or another shape raise ``ValueError``); ``single_observation_space`` as
     ``Piston-v0``'s, observations ``(num_envs, 11)`` float32.
 
-    ``info`` holds ``(num_envs,)`` arrays (``photon_counts``: ``(num_envs, 10)``) under the keys of
-    ``Piston-v0`` plus the boolean masks ``"_" + key`` (all True) of Gymnasium's vector convention.
+    ``info`` holds ``(num_envs,)`` arrays (``photon_counts``: ``(num_envs, 10)``, 20 with two bands) under
+    the keys of ``Piston-v0`` plus the boolean masks ``"_" + key`` (all True) of Gymnasium's vector
+    convention.
 
     Args:
         num_envs: Number of sub-environments.
