@@ -157,13 +157,12 @@ def acquisition_frame(residual_waves: np.ndarray) -> int | None:
     locked on one fringe), or None."""
     order = np.rint(residual_waves)
     locked = np.abs(residual_waves - order) < LOCK_THRESHOLD_WAVES
-    n = SETTLE_FRAMES
-    if residual_waves.size < n:
+    starts = residual_waves.size - SETTLE_FRAMES + 1  # frames a run can start at
+    if starts <= 0:
         return None
-    run = locked[:residual_waves.size - n + 1].copy()
-    for j in range(1, n):
-        run &= locked[j:residual_waves.size - n + 1 + j] & (order[j:residual_waves.size - n + 1 + j]
-                                                             == order[:residual_waves.size - n + 1])
+    run = locked[:starts].copy()
+    for j in range(1, SETTLE_FRAMES):  # frame j of the run: locked, on the run's first fringe
+        run &= locked[j:starts + j] & (order[j:starts + j] == order[:starts])
     hits = np.flatnonzero(run)
     return int(hits[0]) if hits.size else None
 

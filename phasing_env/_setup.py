@@ -14,7 +14,7 @@ from gymnasium import spaces
 from odnn.sensor import SensorResponse
 
 from .actuator import ActuatorConfig
-from .config import DEFAULT_FLUX_SPLIT, NOISE_BLOCK_FRAMES, EnvConfig, photon_flux_value
+from .config import NOISE_BLOCK_FRAMES, EnvConfig, photon_flux_value
 from .disturbances import DisturbanceConfig, frame_parameters, resolve_scenario
 from .kernel import SIGNAL_HIGH, PistonKernel
 from .photodiodes import PhotodiodeConfig
@@ -201,10 +201,9 @@ def plant_spec(setup: Setup) -> PlantSpec:
     """The plant record of a loaded configuration."""
     cfg, model = setup.config, setup.model
     k = model.n_regions
-    split = 1.0 if model.bands == 1 else (DEFAULT_FLUX_SPLIT if cfg.flux_split is None else cfg.flux_split)
-    fractions = [split] if model.bands == 1 else [split, 1.0 - split]
     bands = []
-    for b, (wavelength, fraction) in enumerate(zip(model.sensor.wavelengths_m, fractions, strict=True)):
+    for b, (wavelength, fraction) in enumerate(zip(model.sensor.wavelengths_m, cfg.light_fractions(model.bands),
+                                                   strict=True)):
         part = slice(b * k, (b + 1) * k)
         response = model.nominal if model.bands == 1 else SensorResponse(
             *(fraction * getattr(model.nominal, x)[part] for x in ("a", "b", "c")))

@@ -164,6 +164,14 @@ class EnvConfig:
         frame_parameters(self.scenario, self.frame_rate_hz, NOISE_BLOCK_FRAMES)  # scenario against the frame rate
         self.check_scenario(self.scenario)
 
+    def light_fractions(self, bands: int) -> tuple[float, ...]:
+        """Each band's share of the entering light for a sensor reading ``bands`` bands (one: all of it;
+        two: ``flux_split`` and the rest, :data:`DEFAULT_FLUX_SPLIT` when None)."""
+        if bands == 1:
+            return (1.0,)
+        split = DEFAULT_FLUX_SPLIT if self.flux_split is None else self.flux_split
+        return (split, 1.0 - split)
+
     def check_scenario(self, scenario: DisturbanceConfig) -> None:
         """Raise ``ValueError`` for a scenario this environment cannot run: image motion without a
         calibrated pool (a fresh realisation per episode would cost ``2 Q`` network passes at

@@ -54,7 +54,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from . import actuator
-from .config import DEFAULT_FLUX_SPLIT, NOISE_BLOCK_FRAMES, EnvConfig
+from .config import NOISE_BLOCK_FRAMES, EnvConfig
 from .disturbances import DisturbanceBlock, DisturbanceConfig, FrameParameters, frame_parameters
 from .exposure import SUBFRAME_TIMES, SUBFRAME_WEIGHTS, fringe_average, fringe_average_nodes
 from .photodiodes import EXACT_POISSON_BELOW, NoiseBlock, poisson_counts, poisson_from_normal, read_out
@@ -108,8 +108,7 @@ class PistonKernel:
         self.band_light: np.ndarray | None = None
         self.band_phase: np.ndarray | None = None
         if model.bands > 1:
-            split = s.flux_split if s.flux_split is not None else DEFAULT_FLUX_SPLIT
-            self.band_light = np.repeat([split, 1.0 - split], model.n_regions)
+            self.band_light = np.repeat(s.light_fractions(model.bands), model.n_regions)
             self.band_phase = np.repeat(model.band_phase_scale[None], n, axis=0)
         self.wavelength_m = model.wavelength_m
         self.half_k = math.pi / self.wavelength_m  # phase per metre, halved (mid-phase, half-span, Strehl)

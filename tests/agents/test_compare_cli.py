@@ -131,15 +131,20 @@ def test_compare_frame_rate_and_photon_rate_reach_the_environments(tmp_path: Pat
     assert "--flux and --photon-rate must not both be given" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize(("value", "message"), [
-    ('{"common_rms_neurons": 0.1', "--image-motion must be valid JSON"),
-    ("[0.1, 0.05]", "--image-motion must be a JSON object"),
-    ('{"common_rms": 0.1}', "--image-motion fields must be among ['common_rms_neurons'"),
-    ('{"common_rms_neurons": 0.1, "radius_neurons": 0.2}', "is only 2 sigma of the image motion"),
-    ('{"differential_rms_neurons": -0.1}', "differential_rms_neurons must be"),
+@pytest.mark.parametrize(("flag", "value", "message"), [
+    ("--image-motion", '{"common_rms_neurons": 0.1', "--image-motion must be valid JSON"),
+    ("--image-motion", "[0.1, 0.05]", "--image-motion must be a JSON object"),
+    ("--image-motion", '{"common_rms": 0.1}', "--image-motion fields must be among ['common_rms_neurons'"),
+    ("--image-motion", '{"common_rms_neurons": 0.1, "radius_neurons": 0.2}', "is only 2 sigma of the image motion"),
+    ("--image-motion", '{"differential_rms_neurons": -0.1}', "differential_rms_neurons must be"),
+    ("--controller-options", '{"integrator": {"readout": "fit"}', "--controller-options must be valid JSON"),
+    ("--controller-options", '{"integrator": 0.3}', "must be a JSON object of objects"),
+    ("--controller-options", '{"kalman": {}}', "names 'kalman', which --controllers ekf leaves out"),
+    ("--controller-options", '{"ekf": {"k1": 0.3}}', "controller 'ekf' takes the arguments"),
 ])
-def test_compare_bad_image_motion_exits_2(value: str, message: str, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["compare", *BENCH_ARGS, "--image-motion", value]) == 2
+def test_compare_bad_json_flags_exit_2(flag: str, value: str, message: str,
+                                       capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["compare", *BENCH_ARGS, flag, value]) == 2
     err = capsys.readouterr().err
     assert err.startswith("piston compare: error: ") and message in err and err.count("\n") == 1, err
 
@@ -170,18 +175,6 @@ def test_compare_passes_controller_options_and_records_them(tmp_path: Path) -> N
     # the fitted phase holds the static offset closer than the bin centre, which rests anywhere in its bin
     fit, bins = (r["results"]["integrator"]["static"]["steady_rms_waves"] for r in (runs["fit"], runs["bins"]))
     assert fit < 0.5 * bins
-
-
-@pytest.mark.parametrize(("value", "message"), [
-    ('{"integrator": {"readout": "fit"}', "--controller-options must be valid JSON"),
-    ('{"integrator": 0.3}', "must be a JSON object of objects"),
-    ('{"kalman": {}}', "names 'kalman', which --controllers ekf leaves out"),
-    ('{"ekf": {"k1": 0.3}}', "controller 'ekf' takes the arguments"),
-])
-def test_compare_bad_controller_options_exit_2(value: str, message: str, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["compare", *BENCH_ARGS, "--controller-options", value]) == 2
-    err = capsys.readouterr().err
-    assert err.startswith("piston compare: error: ") and message in err and err.count("\n") == 1, err
 
 
 def test_compare_refuses_a_flux_split_for_a_one_band_sensor(capsys: pytest.CaptureFixture[str]) -> None:
