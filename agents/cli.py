@@ -185,6 +185,10 @@ def add_compare_command(sub: argparse._SubParsersAction) -> None:
                    help="aberration realisations the episodes draw from (1: a bench with fixed aberrations, "
                         "where an in-situ calibration is exact; 0: a fresh one at every reset; default "
                         f"{EnvConfig.aberration_pool_size})")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="processes that run the cells (one controller on one scenario each; the same results, "
+                        "only the compute times are measured in the workers): default, every CPU this process may "
+                        "use, or 1 with --rerun (the recording is written by this process); 1: this process")
     p.add_argument("--json", type=Path, default=None, help="write the results as JSON")
     p.add_argument("--plot", type=Path, default=None, help="write residual traces and the RMS table (PNG/PDF/SVG)")
     p.add_argument("--rerun", type=Path, default=None, help="write a rerun recording of every run (.rrd)")
@@ -195,7 +199,7 @@ def add_compare_command(sub: argparse._SubParsersAction) -> None:
 
 def run_compare(args: argparse.Namespace) -> None:
     """``piston compare``."""
-    from .comparison import compare, format_table, write_json, write_plot
+    from .comparison import available_cpus, compare, format_table, write_json, write_plot
     from .registry import controller_names, entry
 
     unknown = [c for c in args.controllers if c not in controller_names()]
@@ -221,6 +225,12 @@ def run_compare(args: argparse.Namespace) -> None:
         learned = [n for n in controller_names() if entry(n).learned]
         raise UserError(f"--policy {args.policy} is only used by a trained controller ({', '.join(learned)}), which "
                         f"--controllers {','.join(args.controllers)} leaves out; add one or drop --policy")
+    if args.workers is not None and args.workers < 1:
+        raise UserError(f"--workers must be >= 1, got {args.workers}; pass 1 to run in this process")
+    if args.workers is not None and args.workers > 1 and args.rerun is not None:
+        raise UserError(f"--rerun needs --workers 1 (the recording is written by this process), got --workers "
+                        f"{args.workers}; drop one of them")
+    workers = args.workers or (1 if args.rerun is not None else available_cpus())
     if args.rerun is not None and args.rerun.suffix != ".rrd":
         raise UserError(f"--rerun must name a .rrd file, got {args.rerun}")
     if args.rerun_image_every < 0:
@@ -238,7 +248,7 @@ def run_compare(args: argparse.Namespace) -> None:
                      progress=sys.stderr.isatty(), sensor_errors=sensor_errors, calibration=args.calibration,
                      aberration_pool_size=args.aberration_pool_size, frame_rate_hz=args.frame_rate,
                      photon_rate_per_s=args.photon_rate, image_motion=image_motion, flux_split=args.flux_split,
-                     controller_options=controller_options)
+                     controller_options=controller_options, workers=workers)
     print(format_table(result))
     if args.json is not None:
         write_json(result, args.json, command=_command_line(args))

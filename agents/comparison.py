@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import os
 import time
 from collections.abc import Mapping, Sequence
@@ -27,7 +26,7 @@ from typing import Any
 import gymnasium as gym
 
 import phasing_env
-from odnn.checks import MAX_SEED, out_of_range
+from odnn.checks import MAX_SEED, out_of_range, require_int
 from phasing_env.disturbances import ImageMotionConfig
 from phasing_env.sensor_errors import SensorErrors
 
@@ -67,6 +66,94 @@ class CompareResult:
         return {"results": self.results, "settings": self.settings}
 
 
+def available_cpus() -> int:
+    """CPUs this process may run on (its affinity where the system reports one, else the machine's count):
+    the command line's default ``workers``."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # no affinity on this system (macOS, Windows)
+        return os.cpu_count() or 1
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """What every cell of a comparison shares (picklable: worker processes get a copy)."""
+
+    env_kwargs: dict[str, Any]
+    configs: dict[str, Any]  # scenario name -> its DisturbanceConfig
+    policy: str | os.PathLike[str] | None
+    extra: dict[str, Any]  # arguments every controller gets (the in-situ calibration)
+    options: dict[str, dict[str, Any]]  # per controller
+    episodes: int
+    seed: int
+    keep_traces: bool
+
+
+class _CellRunner:
+    """Runs cells (one controller on one scenario's seeded episodes), keeping one environment per
+    scenario and one prepared controller factory per name, as a plain comparison does."""
+
+    def __init__(self, plan: _Plan) -> None:
+        self.plan = plan
+        self._envs: dict[str, gym.Env] = {}
+        self._factories: dict[str, Any] = {}
+
+    def env(self, scenario: str) -> gym.Env:
+        if scenario not in self._envs:
+            self._envs[scenario] = gym.make(phasing_env.ENV_ID, scenario=self.plan.configs[scenario],
+                                            **self.plan.env_kwargs)
+        return self._envs[scenario]
+
+    def run(self, scenario: str, name: str, recorder: Any = None, image_every: int = 0
+            ) -> tuple[dict[str, Any], Episode | None]:
+        p = self.plan
+        if name not in self._factories:
+            self._factories[name] = builder(name, p.policy if entry(name).learned else None, **p.extra,
+                                            **p.options.get(name, {}))
+        env = self.env(scenario)
+        controller = self._factories[name](env)
+        eps = rollouts(controller, env, p.episodes, p.seed)
+        if recorder is not None:
+            recorder.record(f"{name}/{scenario}", controller, env, p.seed, image_every=image_every)
+        return metrics(eps), (eps[0] if p.keep_traces else None)
+
+    def close(self) -> None:
+        for env in self._envs.values():
+            env.close()
+        self._envs.clear()
+
+
+_WORKER_RUNNER: _CellRunner | None = None
+
+
+def _start_worker(plan: _Plan) -> None:
+    """Initialiser of a worker process: one torch thread (the workers share the cores), its runner."""
+    global _WORKER_RUNNER
+    import torch
+
+    torch.set_num_threads(1)
+    _WORKER_RUNNER = _CellRunner(plan)
+
+
+def _worker_cell(scenario: str, name: str) -> tuple[dict[str, Any], Episode | None]:
+    assert _WORKER_RUNNER is not None, "a worker runs cells only after _start_worker"
+    return _WORKER_RUNNER.run(scenario, name)
+
+
+def _run_in_processes(plan: _Plan, cells: list[tuple[str, str]], workers: int,
+                      finished: Any) -> None:
+    """Run ``cells`` in ``workers`` spawned processes (each takes the next cell when it is free), calling
+    ``finished(cell, result)`` here as each completes."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    with ProcessPoolExecutor(max_workers=min(workers, len(cells)), mp_context=multiprocessing.get_context("spawn"),
+                             initializer=_start_worker, initargs=(plan,)) as pool:
+        futures = {pool.submit(_worker_cell, *cell): cell for cell in cells}
+        for future in as_completed(futures):
+            finished(futures[future], future.result())
+
+
 def compare(
     controllers: Sequence[str] = CONTROLLER_NAMES,
     scenarios: Sequence[str] = tuple(phasing_env.PRESETS),
@@ -87,6 +174,7 @@ def compare(
     image_motion: ImageMotionConfig | Mapping[str, Any] | None = None,
     flux_split: float | None = None,
     controller_options: Mapping[str, Mapping[str, Any]] | None = None,
+    workers: int = 1,
 ) -> CompareResult:
     """Evaluate every controller on every scenario.
 
@@ -123,6 +211,11 @@ def compare(
         flux_split: For a two-wavelength sensor, the design band's share of the light (None: half).
         controller_options: ``{controller: {argument: value}}``, arguments of the named controllers'
             classes (e.g. ``{"integrator": {"readout": "fit"}}``); recorded in the settings.
+        workers: Processes that run the cells (one controller on one scenario each): 1 runs them here;
+            more start that many worker processes (``spawn``: a script that calls this needs the usual
+            ``if __name__ == "__main__":`` guard), each with one torch thread. The results are the
+            same either way except the measured compute times (``tests/agents/test_compare_cli.py``);
+            ``rerun_path`` needs ``workers=1`` (the recording is written by this process).
     """
     import sys
 
@@ -141,6 +234,10 @@ def compare(
     if calibration not in CALIBRATIONS:
         raise out_of_range("calibration", calibration, f"one of {list(CALIBRATIONS)}",
                            "pass 'design' (the design's response) or 'in-situ' (measured by agents.calibrate)")
+    workers = require_int("workers", workers, 1, 4096, "pass the number of worker processes (1: this process)")
+    if rerun_path is not None and workers > 1:
+        raise ValueError(f"rerun_path needs workers=1, got workers={workers}: the recording is written by this "
+                         "process; drop rerun_path or run with one worker")
     errors = SensorErrors.coerce(sensor_errors)
     start = time.perf_counter()
     env_kwargs: dict[str, Any] = {"sensor": None if sensor is None else str(sensor)}
@@ -169,39 +266,43 @@ def compare(
         measured = calibrate(scan_env, SCAN_WAVES, SCAN_FRAMES, seed=calibration_seed, scenario=quiet)
         scan_env.close()
     extra = {} if measured is None else {"calibration": measured}
-    factories = {name: builder(name, policy if entry(name).learned else None, **extra, **options.get(name, {}))
-                 for name in controllers}
-    recorder = None
-    if rerun_path is not None:
-        from .rerun_logger import RerunRecorder
-
-        recorder = RerunRecorder(path=rerun_path, runs=[f"{c}/{s}" for c in controllers for s in scenarios])
+    plan = _Plan(env_kwargs, {s: configs[s] for s in scenarios}, policy, extra, options, int(episodes), int(seed),
+                 keep_traces)
+    cells = [(scenario, name) for scenario in scenarios for name in controllers]
     results: dict[str, dict[str, dict[str, Any]]] = {c: {} for c in controllers}
     traces: dict[str, dict[str, Episode]] = {c: {} for c in controllers}
-    wavelength = math.nan
-    flux = math.nan
-    config = bands = None
-    for scenario in scenarios:
-        base_env = gym.make(phasing_env.ENV_ID, scenario=configs[scenario], **env_kwargs)
-        wavelength = base_env.unwrapped.wavelength_m
-        flux = base_env.unwrapped.photon_flux
-        config = base_env.unwrapped.config
-        bands = [b.wavelength_m for b in base_env.unwrapped.plant.bands]
-        for name in controllers:
-            controller = factories[name](base_env)
-            eps = rollouts(controller, base_env, episodes, seed)
-            if recorder is not None:
-                recorder.record(f"{name}/{scenario}", controller, base_env, seed, image_every=rerun_image_every)
-            results[name][scenario] = metrics(eps)
-            if keep_traces:
-                traces[name][scenario] = eps[0]
-            if progress:
-                m = results[name][scenario]
-                print(f"  {name:<11} {scenario:<11} residual RMS {m['residual_rms_waves']:.4f} waves "
-                      f"({time.perf_counter() - start:.0f} s)", file=sys.stderr)
-        base_env.close()
-    if recorder is not None:
-        recorder.close()
+    done: dict[tuple[str, str], tuple[dict[str, Any], Episode | None]] = {}
+
+    def finished(cell: tuple[str, str], out: tuple[dict[str, Any], Episode | None]) -> None:
+        done[cell] = out
+        if progress:
+            scenario, name = cell
+            print(f"  {name:<11} {scenario:<11} residual RMS {out[0]['residual_rms_waves']:.4f} waves "
+                  f"({time.perf_counter() - start:.0f} s)", file=sys.stderr)
+
+    runner = _CellRunner(plan)
+    recorder = None
+    try:
+        if workers == 1:
+            if rerun_path is not None:
+                from .rerun_logger import RerunRecorder
+
+                recorder = RerunRecorder(path=rerun_path, runs=[f"{c}/{s}" for c in controllers for s in scenarios])
+            for cell in cells:
+                finished(cell, runner.run(*cell, recorder=recorder, image_every=rerun_image_every))
+        else:
+            _run_in_processes(plan, cells, workers, finished)
+        env = runner.env(scenarios[-1])  # what reached the environments, for the settings
+        wavelength, flux, config = env.unwrapped.wavelength_m, env.unwrapped.photon_flux, env.unwrapped.config
+        bands = [b.wavelength_m for b in env.unwrapped.plant.bands]
+    finally:
+        runner.close()
+        if recorder is not None:
+            recorder.close()
+    for scenario, name in cells:
+        results[name][scenario], trace = done[(scenario, name)]
+        if trace is not None:
+            traces[name][scenario] = trace
     settings = {
         "episodes": int(episodes), "seed": int(seed), "photon_flux": flux, "wavelength_m": wavelength,
         "sensor": "shipped" if sensor is None else str(sensor),
@@ -220,6 +321,7 @@ def compare(
         "image_motion": None if image_motion is None else dataclasses.asdict(motion),
         "policy": str(policy_path(policy)) if any(entry(c).learned for c in controllers) else None,
         "controller_options": options or None,
+        "workers": workers,
         "lock_threshold_waves": 0.05, "loss_of_lock_threshold_waves": 0.5,
     }
     return CompareResult(results, traces if keep_traces else {}, settings, time.perf_counter() - start)
@@ -273,5 +375,5 @@ def write_plot(result: CompareResult, path: str | os.PathLike[str]) -> None:
     save_figure(comparison_figure(result.results, result.traces), Path(path))
 
 
-__all__ = ["CALIBRATIONS", "CALIBRATION_SEED_OFFSET", "DEFAULT_EPISODES", "METRIC_KEYS", "CompareResult", "compare",
-           "format_table", "write_json", "write_plot"]
+__all__ = ["CALIBRATIONS", "CALIBRATION_SEED_OFFSET", "DEFAULT_EPISODES", "METRIC_KEYS", "CompareResult",
+           "available_cpus", "compare", "format_table", "write_json", "write_plot"]

@@ -57,6 +57,9 @@ INCREMENT_SCALE_WAVES = 0.01
 SPREAD_SCALE_WAVES = 0.05
 #: Number of telemetry statistics.
 TELEMETRY_SIZE = 3
+#: The episode frame from which each running mean of :meth:`PolicyFeatures._telemetry` counts (p, p^2,
+#: the first and the second difference squared).
+_TELEMETRY_STARTS = np.array([1, 1, 2, 3])
 
 
 @dataclass(frozen=True)
@@ -169,10 +172,10 @@ class PolicyFeatures:
         d1 = hist[:, 0] - hist[:, 1] if hist.shape[1] > 1 else zero
         d2 = hist[:, 0] - 2 * hist[:, 1] + hist[:, 2] if hist.shape[1] > 2 else zero
         a, m, w = self._alpha, self._moments, self._weights
-        for j, (x, start) in enumerate(((p, 1), (p * p, 1), (d1 * d1, 2), (d2 * d2, 3))):
-            live = frames >= start  # a difference counts from the frame that has its predecessors
-            m[live, j] += a * (x[live] - m[live, j])
-            w[live, j] += a * (1.0 - w[live, j])
+        x = np.stack([p, p * p, d1 * d1, d2 * d2], axis=1)
+        live = frames[:, None] >= _TELEMETRY_STARTS  # a difference counts from the frame that has its predecessors
+        np.copyto(m, m + a * (x - m), where=live)
+        np.copyto(w, w + a * (1.0 - w), where=live)
         mean = np.divide(m, w, out=np.zeros_like(m), where=w > 0)
         out = np.empty((self.n, TELEMETRY_SIZE))
         out[:, 0] = np.sqrt(np.maximum(mean[:, 1] - mean[:, 0] * mean[:, 0], 0.0)) / SPREAD_SCALE_WAVES

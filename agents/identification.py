@@ -27,6 +27,7 @@ identified numbers). Units: waves and frames; frequencies in hertz.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -156,13 +157,36 @@ def _design(t: np.ndarray, omega: float) -> np.ndarray:
     return np.stack([np.cos(omega * t), np.sin(omega * t), np.ones_like(t), u, u * u], axis=1)
 
 
+def _line_cost(x: np.ndarray, t: np.ndarray) -> Callable[[float], float]:
+    """``cost(omega)``: the residual sum of squares of the least-squares fit of :func:`_design`'s five
+    columns to ``x`` at the frequency ``omega`` (rad per frame), in closed form.
+
+    With ``q`` an orthonormal basis of the baseline columns and ``r``, ``c``, ``s`` the data, cosine and
+    sine with the baseline projected out, it is ``|r|^2 - g^T G^-1 g`` (``G`` the 2 x 2 Gram matrix of
+    ``c, s``, ``g`` their products with ``r``): no solve of the whole design per trial frequency. Where
+    ``G`` is near singular (a frequency the baseline nearly spans) it falls back to that solve.
+    """
+    q = np.linalg.qr(_design(t, 0.0)[:, 2:])[0]
+    r = x - q @ (q.T @ x)
+    rr = float(r @ r)
+
+    def cost(omega: float) -> float:
+        cs = np.stack([np.cos(omega * t), np.sin(omega * t)])
+        cs -= (cs @ q) @ q.T
+        gram = cs @ cs.T
+        g = cs @ r
+        det = gram[0, 0] * gram[1, 1] - gram[0, 1] ** 2
+        if det <= 1e-9 * gram[0, 0] * gram[1, 1]:
+            a = _design(t, omega)
+            return float(np.sum((x - a @ np.linalg.lstsq(a, x, rcond=None)[0]) ** 2))
+        return rr - (gram[1, 1] * g[0] ** 2 - 2 * gram[0, 1] * g[0] * g[1] + gram[0, 0] * g[1] ** 2) / det
+
+    return cost
+
+
 def _fit_line(x: np.ndarray, t: np.ndarray, omega0: float, half_width: float) -> tuple[float, np.ndarray, float]:
     """Least-squares sinusoid near ``omega0`` (rad per frame): frequency, coefficients, residual power."""
-    def cost(omega: float) -> float:
-        a = _design(t, omega)
-        coef, *_ = np.linalg.lstsq(a, x, rcond=None)
-        return float(np.sum((x - a @ coef) ** 2))
-
+    cost = _line_cost(x, t)
     lo, hi = max(omega0 - half_width, 1e-6), min(omega0 + half_width, math.pi - 1e-6)
     best = scipy.optimize.minimize_scalar(cost, bounds=(lo, hi), method="bounded", options={"xatol": 1e-7})
     omega = float(best.x)
@@ -278,25 +302,35 @@ def _significant(x: np.ndarray, t: np.ndarray, baseline: np.ndarray, lines: list
     return lines
 
 
+def _increment_autocovariance(p: np.ndarray, lags: int) -> tuple[np.ndarray, np.ndarray]:
+    """Autocovariances at lags ``0 .. lags`` of the increments of an integrated AR(1) process
+    ``(phi, var_u)`` seen through white noise ``var_n``, ``p = (phi, var_u, var_n)``, and their
+    ``(lags + 1, 3)`` Jacobian in ``p``: ``phi^k var_u``, plus ``2 var_n`` at lag 0 and ``-var_n`` at lag 1."""
+    phi, var_u, var_n = (float(v) for v in p)
+    k = np.arange(lags + 1)
+    powers = phi**k
+    model = powers * var_u
+    model[0] += 2 * var_n
+    model[1] -= var_n
+    jac = np.zeros((lags + 1, 3))
+    jac[1:, 0] = k[1:] * powers[:-1] * var_u
+    jac[:, 1] = powers
+    jac[0, 2], jac[1, 2] = 2.0, -1.0
+    return model, jac
+
+
 def _walk_and_noise(x: np.ndarray) -> tuple[float, float, float]:
     """``(sqrt(var(u)), phi, sigma_n)`` of an integrated AR(1) process seen through white noise,
-    from the autocovariances of the increments of ``x`` at lags ``0 .. MAX_LAG``."""
+    from the autocovariances of the increments of ``x`` at lags ``0 .. MAX_LAG`` (a bounded least-squares
+    fit of :func:`_increment_autocovariance` with its analytic Jacobian)."""
     d = np.diff(x)
     d = d - d.mean()
     lags = min(MAX_LAG, d.shape[0] // 4)
     g = np.array([np.mean(d[k:] * d[:d.shape[0] - k]) for k in range(lags + 1)])
-    k = np.arange(lags + 1)
-
-    def model(p: np.ndarray) -> np.ndarray:
-        phi, var_u, var_n = p
-        out = phi**k * var_u
-        out[0] += 2 * var_n
-        out[1] -= var_n
-        return out
-
     scale = max(g[0], 1e-30)
     start = np.array([0.5, 0.5 * scale, 0.25 * scale])
-    fit = scipy.optimize.least_squares(lambda p: (model(p) - g) / scale, start,
+    fit = scipy.optimize.least_squares(lambda p: (_increment_autocovariance(p, lags)[0] - g) / scale, start,
+                                       jac=lambda p: _increment_autocovariance(p, lags)[1] / scale,
                                        bounds=([0.0, 0.0, 0.0], [0.995, np.inf, np.inf]))
     phi, var_u, var_n = (float(v) for v in fit.x)
     return math.sqrt(var_u), phi, math.sqrt(var_n)

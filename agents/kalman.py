@@ -58,6 +58,7 @@ import gymnasium as gym
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter, KalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
 from filterpy.kalman import update as kalman_update
+from filterpy.kalman.unscented_transform import unscented_transform
 
 from odnn.checks import require_int
 from phasing_env.exposure import phase_and_contrast
@@ -196,6 +197,52 @@ class KalmanController(_LoopFilterController):
         return f"KalmanController(piston_step_waves={self.piston_step_waves}, rate_step_waves={self.rate_step_waves})"
 
 
+class LinearProcessUKF(UnscentedKalmanFilter):
+    """filterpy's ``UnscentedKalmanFilter`` for a linear process ``x' = F x`` and a measurement
+    function of all sigma points at once: the same filter, faster.
+
+    The prediction is ``F x`` and ``F P F^T + Q``, which is what the unscented transform of the
+    sigma points moved through a linear ``F`` returns (exactly, for any sigma-point weights that
+    filterpy's points satisfy); the update passes the sigma points through ``h`` in one vectorised
+    call, with filterpy's sigma points and unscented transform, instead of a Python loop over the
+    ``2 n + 1`` points. ``tests/agents/test_controllers.py`` checks it against the stock filter.
+
+    Args:
+        F: ``(n, n)`` state transition.
+        hx_points: ``hx_points(points (S, n), **hx_args) -> (S, dim_z)``.
+        dim_z: Measurement size.
+        points: filterpy sigma points (e.g. ``MerweScaledSigmaPoints``).
+    """
+
+    def __init__(self, F: np.ndarray, hx_points: Any, dim_z: int, points: Any) -> None:
+        self._F = np.asarray(F, dtype=np.float64)
+        self._hx_points = hx_points
+        super().__init__(dim_x=self._F.shape[0], dim_z=dim_z, dt=1.0, fx=lambda x, dt: self._F @ x,
+                         hx=lambda x, **kw: hx_points(x[None, :], **kw)[0], points=points)
+
+    def predict(self, dt: float | None = None, UT: Any = None, fx: Any = None, **fx_args: Any) -> None:
+        """The prior ``F x``, ``F P F^T + Q`` and its sigma points (the arguments are filterpy's, unused)."""
+        self.x = self._F @ self.x
+        self.P = self._F @ self.P @ self._F.T + self.Q
+        self.sigmas_f = self.points_fn.sigma_points(self.x, self.P)
+        self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
+
+    def update(self, z: np.ndarray, R: np.ndarray | None = None, **hx_args: Any) -> None:  # type: ignore[override]
+        """The UKF update with the measurement ``z`` ``(dim_z,)``; ``hx_args`` go to ``hx_points``."""
+        R = self.R if R is None else R
+        self.sigmas_h = self._hx_points(self.sigmas_f, **hx_args)
+        zp, self.S = unscented_transform(self.sigmas_h, self.Wm, self.Wc, R)
+        self.SI = self.inv(self.S)
+        pxz = ((self.sigmas_f - self.x) * self.Wc[:, None]).T @ (self.sigmas_h - zp)
+        self.K = pxz @ self.SI
+        self.y = np.asarray(z, dtype=np.float64) - zp
+        self.x = self.x + self.K @ self.y
+        self.P = self.P - self.K @ self.S @ self.K.T
+        self.z = np.array(z, dtype=np.float64)
+        self.x_post, self.P_post = self.x.copy(), self.P.copy()
+        self._log_likelihood = self._likelihood = self._mahalanobis = None
+
+
 class _CalibratedResponse:
     """The measurement model of the EKF and UKF: the ten expected readings of a loop state."""
 
@@ -221,6 +268,14 @@ class _CalibratedResponse:
     def hx(self, x: np.ndarray, m0: float, m1: float) -> np.ndarray:
         phi, contrast, scale, _ = self.terms(x, m0, m1)
         return self.plant.expected_readings(phi, contrast, scale)
+
+    def hx_points(self, points: np.ndarray, m0: float, m1: float) -> np.ndarray:
+        """``(S, K)``: :meth:`hx` of each row of ``points`` ``(S, N)`` in one vectorised call."""
+        psi1 = math.pi * (points @ self.row - m1)
+        psi0 = math.pi * (points[:, self.prev] - m0)
+        phi, contrast = phase_and_contrast(psi0, psi1)
+        scale = points[:, self.scale, None] if self.scale is not None else 1.0
+        return self.plant.expected_readings(phi[:, None], contrast[:, None], scale)
 
     def jacobian(self, x: np.ndarray, m0: float, m1: float) -> np.ndarray:
         """``(K, N)``: through the mid-frame phase ``phi = pi (r0 + r1)``, the contrast
@@ -399,9 +454,7 @@ class UKFController(EKFController):
         m = self.model
         self.response = _CalibratedResponse(self)
         points = MerweScaledSigmaPoints(m.n, alpha=0.3, beta=2.0, kappa=0.0)
-        F = m.F
-        self.filter = UnscentedKalmanFilter(dim_x=m.n, dim_z=self.plant.n_regions, dt=1.0,
-                                            hx=self.response.hx, fx=lambda x, dt: F @ x, points=points)
+        self.filter = LinearProcessUKF(m.F, self.response.hx_points, dim_z=self.plant.n_regions, points=points)
         self.filter.Q = m.Q
 
     def _get(self) -> tuple[np.ndarray, np.ndarray]:

@@ -180,9 +180,21 @@ def markdown(report: dict[str, Any]) -> str:
     if by["controllers"]:
         out += ["", "## Controllers: compute time per step (`mixed` preset, torch on one thread)", "",
                 "| controller | predict us/step | env step us | predict / env step |", "| --- | --- | --- | --- |"]
-        for r in by["controllers"]:
+        predicts = [r for r in by["controllers"] if r["name"].endswith(" predict")]
+        for r in predicts:
             out.append(f"| {r['name'].removesuffix(' predict')} | {_value(r)} | {_f(r['baseline_value'])} | "
                        f"{_ratio(r)} |")
+        others = [r for r in by["controllers"] if not r["name"].endswith(" predict")]
+        if others:
+            out += ["", "The UKF's filter against filterpy's stock one (the same filter, tested), and `piston compare` "
+                    "(its default controllers and scenarios, the episodes below) in worker processes against one "
+                    "process, each run from the start:", "",
+                    "| figure | value | baseline | baseline value | ratio | ratio means | sizes |",
+                    "| --- | --- | --- | --- | --- | --- | --- |"]
+            for r in others:
+                sizes = ", ".join(f"{k} {v}" for k, v in r["params"].items())
+                out.append(f"| {r['name']} | {_value(r)} {r['unit']} | {r['baseline']} | {_f(r['baseline_value'])} | "
+                           f"{_ratio(r)} | {r['ratio_meaning']} | {sizes} |")
     if by["rl"]:
         out += ["", "## RL training: SB3 PPO on the batched kernel against DummyVecEnv", "",
                 "The same PPO (`piston train-rl`'s settings: 256 steps per rollout and env, minibatch 512, 10 "

@@ -48,14 +48,19 @@ def test_bench_writes_json_and_markdown_and_regenerates_the_markdown(tmp_path: P
     report = read_json(js)
     assert report["sections"] == ["controllers", "rl"] and report["quick"]
     names = [r["name"] for r in report["records"]]
-    assert names == [f"{n} predict" for n in CONTROLLER_NAMES] + ["SB3 PPO training, phasing_env.sb3 adapter"]
+    # --quick leaves out the piston compare timing (minutes)
+    assert names == [f"{n} predict" for n in CONTROLLER_NAMES] + ["ukf filter frame, vectorised sigma points",
+                                                                  "SB3 PPO training, phasing_env.sb3 adapter"]
     assert report["records"][-1]["ratio"] > 0 and report["records"][-1]["params"] == {"envs": 8, "timesteps": 4096}
-    for r in report["records"][:-1]:
+    for r in report["records"][:-2]:
         assert r["value"] > 0 and r["spread"][0] <= r["value"] <= r["spread"][1]
         assert r["ratio"] > 0 and r["baseline"] == "Piston-v0 step"
+    ukf = report["records"][-2]
+    assert ukf["ratio"] > 0 and ukf["baseline"] == "filterpy UnscentedKalmanFilter" and ukf["unit"] == "us/frame"
     text = md.read_text()
     assert "## Controllers" in text and "## RL training" in text and report["machine"]["cpu"] in text
     assert all(f"| {n} |" in text for n in CONTROLLER_NAMES)
+    assert "| ukf filter frame, vectorised sigma points |" in text
     assert main(["bench", "--from-json", str(js), "--markdown", str(md2)]) == 0
     assert md2.read_text() == text
     assert not list(tmp_path.glob(".*.tmp"))  # atomic writes leave nothing behind

@@ -6,6 +6,7 @@ import json
 import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from agents.cli import main
@@ -49,11 +50,40 @@ def test_compare_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     (["--scenarios", "windy"], "not a preset"),
     (["--episodes", "0"], "--episodes"),
     (["--rerun", "x.txt"], ".rrd"),
+    (["--workers", "0"], "--workers must be >= 1"),
+    (["--workers", "2", "--rerun", "x.rrd"], "--rerun needs --workers 1"),
 ])
 def test_compare_user_errors_exit_2(args: list[str], message: str, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["compare", *args, *SENSOR_ARGS]) == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
+
+
+def test_worker_processes_give_the_results_of_one_process() -> None:
+    import dataclasses
+
+    from agents.comparison import compare
+
+    kwargs = {"controllers": ["ekf", "ppo"], "scenarios": ["static", "vibration"], "episodes": 2,
+              "seed": 3, "keep_traces": True, "sensor": SENSOR}
+    here, spawned = compare(**kwargs), compare(**kwargs, workers=2)
+    assert spawned.settings == {**here.settings, "workers": 2}
+    assert list(spawned.results) == list(here.results)
+    timing = {"compute_us_per_step"}
+    timed = {"compute_s", "env_step_s"}
+    for name, per in here.results.items():
+        assert list(spawned.results[name]) == list(per)
+        for scenario, cell in per.items():
+            assert {k: v for k, v in spawned.results[name][scenario].items() if k not in timing} == {
+                k: v for k, v in cell.items() if k not in timing}, (name, scenario)
+            ours, theirs = here.traces[name][scenario], spawned.traces[name][scenario]
+            for f in dataclasses.fields(ours):
+                if f.name not in timed:
+                    np.testing.assert_array_equal(getattr(theirs, f.name), getattr(ours, f.name), err_msg=f.name)
+    with pytest.raises(ValueError, match="rerun_path needs workers=1"):
+        compare(["integrator"], ["static"], episodes=1, workers=2, rerun_path="x.rrd")
+    with pytest.raises(ValueError, match="workers"):
+        compare(["integrator"], ["static"], episodes=1, workers=0)
 
 
 #: Layer 1 a fifth of a neuron along the baseline: the fringes move as a 0.05-wave piston does.

@@ -113,3 +113,45 @@ def test_calibrated_filters_meet_their_targets_and_beat_the_bin_controllers() ->
         if scenario == "drift":
             assert rms["ekf-oracle"] <= 1.1 * floor_third, (scenario, rms)
         assert runs["ekf"]["steady_rms_waves"] <= 1.5 * runs["ekf-oracle"]["steady_rms_waves"], (scenario, rms)
+
+
+def test_linear_process_ukf_is_filterpys_unscented_filter() -> None:
+    """The UKF's vectorised sigma-point filter against filterpy's stock ``UnscentedKalmanFilter``
+    (a loop over the points) on the real measurement model, a vibration model and noisy readings."""
+    from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+
+    from agents.kalman import LinearProcessUKF, UKFController
+
+    env = gym.make("Piston-v0", scenario="vibration", sensor=SENSOR)
+    model, response = (c := UKFController(env, disturbance="scenario")).model, c.response
+    n, k = model.n, c.plant.n_regions
+
+    def points() -> MerweScaledSigmaPoints:
+        return MerweScaledSigmaPoints(n, alpha=0.3, beta=2.0, kappa=0.0)
+
+    fast = LinearProcessUKF(model.F, response.hx_points, dim_z=k, points=points())
+    stock = UnscentedKalmanFilter(dim_x=n, dim_z=k, dt=1.0, hx=response.hx, fx=lambda x, dt: model.F @ x,
+                                  points=points())
+    rng = np.random.default_rng(7)
+    truth = model.x0 + rng.normal(0.0, np.sqrt(np.diag(model.P0)))
+    truth[model.previous_index] = float(model.disturbance_row @ truth)  # held during the first frame
+
+    def read(expected: np.ndarray) -> np.ndarray:  # the environment's noise at the expected readings
+        return expected + rng.normal(0.0, np.sqrt(c.plant.observation_variance(expected)))
+
+    x, P = c._initial_state(read(response.hx(truth, 0.0, 0.0)))  # as the controller starts an episode
+    for f in (fast, stock):
+        f.x, f.P, f.Q = x.ravel().copy(), P.copy(), model.Q
+    mirror = 0.0
+    for frame in range(300):
+        truth = model.F @ truth + rng.multivariate_normal(np.zeros(n), model.Q + 1e-18 * np.eye(n))
+        m0, mirror = mirror, 0.9 * mirror + 0.1 * float(model.disturbance_row @ truth)
+        z = read(response.hx(truth, m0, mirror))
+        for f in (fast, stock):
+            f.predict()
+            f.R = np.diag(c.plant.observation_variance(response.hx(f.x, m0, mirror)))
+            f.update(z, m0=m0, m1=mirror)
+        np.testing.assert_allclose(fast.x, stock.x, rtol=1e-9, atol=1e-12, err_msg=f"frame {frame}")
+        np.testing.assert_allclose(fast.P, stock.P, rtol=1e-7, atol=1e-15, err_msg=f"frame {frame}")
+    np.testing.assert_allclose(response.hx_points(stock.sigmas_f, m0, mirror), stock.sigmas_h, rtol=1e-12)
+    assert abs(float(model.disturbance_row @ (fast.x - truth))) < 0.05  # it tracked the vibrating piston

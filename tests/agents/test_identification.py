@@ -131,3 +131,30 @@ def test_the_running_median_is_the_median_of_each_mirrored_window() -> None:
     padded = np.pad(p, half, mode="reflect")  # the ends mirrored without repeating the edge
     direct = np.median(np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1), axis=1)
     assert np.array_equal(_local_median(p, half), direct)
+
+
+def test_the_line_cost_in_closed_form_is_the_least_squares_residual() -> None:
+    from agents.identification import _design, _line_cost
+
+    rng = np.random.default_rng(4)
+    t = np.arange(600, dtype=np.float64)
+    x = 0.05 * np.sin(0.11 * t + 0.3) + np.cumsum(rng.normal(0.0, 2e-3, t.size)) + rng.normal(0.0, 0.01, t.size)
+    cost = _line_cost(x, t)
+    # from below the lowest frequency searched (1.5 bins of 600 frames: 0.0157 rad per frame) to Nyquist
+    for omega in (2e-3, 0.0157, 0.1, 0.11, 0.7, 2.0, np.pi - 1e-6):
+        a = _design(t, omega)
+        direct = float(np.sum((x - a @ np.linalg.lstsq(a, x, rcond=None)[0]) ** 2))
+        assert cost(omega) == pytest.approx(direct, rel=1e-9, abs=1e-14), omega
+
+
+def test_the_walk_fit_jacobian_is_the_finite_difference_one() -> None:
+    from agents.identification import _increment_autocovariance
+
+    for p in (np.array([0.3, 2e-5, 1e-4]), np.array([0.9, 1e-6, 3e-6]), np.array([0.0, 1e-5, 0.0])):
+        _, jac = _increment_autocovariance(p, 8)
+        h = np.array([1e-6, 1e-11, 1e-11])
+        for i in range(3):
+            step = np.eye(3)[i] * h[i]
+            up, down = _increment_autocovariance(p + step, 8)[0], _increment_autocovariance(p - step, 8)[0]
+            numeric = (up - down) / (2 * h[i])
+            np.testing.assert_allclose(jac[:, i], numeric, rtol=1e-6, atol=1e-12, err_msg=f"parameter {i} at {p}")
