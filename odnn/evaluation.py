@@ -30,7 +30,7 @@ from .checks import require_in_range, require_int, require_non_negative, require
 from .data import bin_center_waves, label_of, wrap_waves
 from .perturbation import Perturbation
 from .readout import cramer_rao_rms_waves, fit_phase, fit_region_gains, poisson_weights
-from .sensor import PistonSensor, brightest_region
+from .sensor import PistonSensor, SensorResponse, brightest_region
 
 BIN_FLOOR_RMSE_WAVES = 0.1 / math.sqrt(12)
 
@@ -155,17 +155,20 @@ def draw_test_pistons(samples: int, n_subranges: int, generator: torch.Generator
 
 @torch.no_grad()
 def region_energies_for(sensor: PistonSensor, waves: torch.Tensor, aberration_waves: float,
-                        generator: torch.Generator, batch: int, per_aberration: int = 1) -> torch.Tensor:
+                        generator: torch.Generator, batch: int, per_aberration: int = 1,
+                        response: SensorResponse | None = None) -> torch.Tensor:
     """Region energies ``(S, K)`` (fractions of the incoming light) for pistons in waves.
 
     Without aberration: exact from one calibration (two passes). With aberration drawn per sample
     (``per_aberration`` 1): brute force, one pass per sample (cheaper than two passes per distinct
     realisation). With ``per_aberration`` k > 1: one realisation for every k pistons, assigned at
     random (two passes per realisation, exact for each of its pistons by the linearity theorem).
+    ``response``: ``sensor.calibrate()`` when the caller has it already (used without aberration).
     """
     phase = sensor.phase_rad(waves * sensor.wavelength_m)
     if aberration_waves == 0:
-        return sensor.calibrate().energies(phase.to(sensor.device)).cpu()
+        response = sensor.calibrate() if response is None else response
+        return response.energies(phase.to(sensor.device)).cpu()
     if per_aberration > 1:
         owner = torch.randperm(waves.numel(), generator=generator) // per_aberration  # (S,) realisation of each
         aberr = sensor.telescope.random_aberrations(int(owner.max()) + 1, aberration_waves, generator)
@@ -204,18 +207,27 @@ def classification_metrics(true_waves: torch.Tensor, energies: torch.Tensor,
     }
 
 
-def measured_piston_bias_waves(sensor: PistonSensor, device_under_test: PistonSensor, waves: torch.Tensor) -> float:
+def measured_piston_bias_waves(sensor: PistonSensor, device_under_test: PistonSensor, waves: torch.Tensor,
+                               response: SensorResponse | None = None,
+                               design_response: SensorResponse | None = None) -> float:
     """Zero-point error of a perturbed sensor: the circular mean, over ``waves``, of what the design's
-    calibration reads from the perturbed sensor's (noise-free, unaberrated) energies, minus the truth."""
-    nominal = sensor.calibrate()
+    calibration reads from the perturbed sensor's (noise-free, unaberrated) energies, minus the truth.
+    ``response`` and ``design_response``: ``device_under_test.calibrate()`` and ``sensor.calibrate()`` when
+    the caller has them already."""
+    nominal = sensor.calibrate() if design_response is None else design_response
     nominal = type(nominal)(nominal.a.cpu(), nominal.b.cpu(), nominal.c.cpu())
-    energies = device_under_test.calibrate().energies(device_under_test.phase_rad(waves * sensor.wavelength_m)).cpu()
+    response = device_under_test.calibrate() if response is None else response
+    energies = response.energies(device_under_test.phase_rad(waves * sensor.wavelength_m)).cpu()
     error = fit_phase(energies, nominal) - 2 * math.pi * waves
     return math.atan2(torch.sin(error).mean().item(), torch.cos(error).mean().item()) / (2 * math.pi)
 
 
-def evaluate(sensor: PistonSensor, config: EvalConfig | None = None) -> EvalResult:
+def evaluate(sensor: PistonSensor, config: EvalConfig | None = None,
+             design_response: SensorResponse | None = None) -> EvalResult:
     """Evaluate ``sensor`` on a freshly drawn test set; see the module docstring.
+
+    ``design_response``: ``sensor.calibrate()``, when the caller evaluates one sensor on many benches and
+    has it already (it is the same for every bench; read for the piston bias of a perturbed one).
 
     Besides the paper's metrics, ``metrics`` holds the photon budget of the device under test:
     ``light_on_regions`` (fraction of the entering light on the photodiodes), ``modulation_mean``,
@@ -233,9 +245,13 @@ def evaluate(sensor: PistonSensor, config: EvalConfig | None = None) -> EvalResu
     device_under_test = configure_misalignment(sensor, config)
     k = device_under_test.n_regions
     waves = draw_test_pistons(config.samples, k, gen)
+    # its noise-free, unaberrated response (the design's on the design's bench), read three times below
+    response = (design_response if device_under_test is sensor and design_response is not None
+                else device_under_test.calibrate())
     energies = region_energies_for(device_under_test, waves, config.aberration_waves, gen, config.batch,
-                                   config.pistons_per_aberration)
-    bias = 0.0 if device_under_test is sensor else measured_piston_bias_waves(sensor, device_under_test, waves)
+                                   config.pistons_per_aberration, response)
+    bias = (0.0 if device_under_test is sensor
+            else measured_piston_bias_waves(sensor, device_under_test, waves, response, design_response))
     truth = wrap_waves(waves + bias) if config.rezero else waves
     gains = sensor.region_gains
     predicted = sensor.brightest(energies)
@@ -245,8 +261,7 @@ def evaluate(sensor: PistonSensor, config: EvalConfig | None = None) -> EvalResu
     metrics["accuracy_rezeroed"] = (predicted == rezeroed_labels).double().mean().item()
     metrics["accuracy_raw"] = (predicted == label_of(waves, k)).double().mean().item()
     metrics["accuracy_equal_gains"] = (energies.argmax(-1) == label_of(truth, k)).double().mean().item()
-    calibration = device_under_test.calibrate()  # calibrated in place: the bias is part of it
-    calibration = type(calibration)(calibration.a.cpu(), calibration.b.cpu(), calibration.c.cpu())
+    calibration = type(response)(response.a.cpu(), response.b.cpu(), response.c.cpu())  # in place: the bias is in it
     in_place = torch.tensor(fit_region_gains(calibration, bias), dtype=torch.float64)  # at the design wavelength
     metrics["accuracy_in_place"] = (brightest_region(energies, in_place) == rezeroed_labels).double().mean().item()
     metrics["region_gains"] = gains.tolist()

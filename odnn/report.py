@@ -114,17 +114,18 @@ def _tolerances(column: Column, samples: int, aberrated_samples: int) -> dict:
     """Every metric of one column: clean, aberrated, each shift and gap, image motion, the lens."""
     s = column.sensor
     n_layers = s.network.config.n_layers
+    design = s.calibrate()  # the same for every bench below
 
     def run(**kw: object) -> dict:
         kw.setdefault("photon_counts", ())
-        return evaluate(s, EvalConfig(samples=samples, seed=11, **kw)).metrics
+        return evaluate(s, EvalConfig(samples=samples, seed=11, **kw), design).metrics
 
     out: dict = {"model": s.network.config.describe()}
-    clean = evaluate(s, EvalConfig(samples=samples, seed=11))
+    clean = evaluate(s, EvalConfig(samples=samples, seed=11), design)
     out["clean"] = {k: v for k, v in clean.metrics.items() if k != "config"}
     out["_clean_result"] = clean
     aberrated = evaluate(s, EvalConfig(samples=aberrated_samples, seed=12, aberration_waves=0.05,
-                                       pistons_per_aberration=PISTONS_PER_ABERRATION))
+                                       pistons_per_aberration=PISTONS_PER_ABERRATION), design)
     out["aberrated"] = {k: v for k, v in aberrated.metrics.items() if k != "config"}
     out["_aberrated_result"] = aberrated
     keep = ("accuracy", "accuracy_rezeroed", "accuracy_in_place", "piston_bias_waves", "light_on_regions",
@@ -176,7 +177,7 @@ def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, device: str 
 
     Full run: the shipped sensors (or the files given), and two more point-model networks trained
     with the paper-model sensor's recipe at 4 and 8 cm spacing for the axial rows (Fig. 6).
-    ``quick`` trains small sensors (100 x 100 neurons, two epochs; the robust one vaccinated) and
+    ``quick`` trains small sensors (100 x 100 neurons, one epoch of 1000 pistons; the robust one vaccinated) and
     evaluates 300 pistons: it checks the pipeline end to end (CI), not the paper's numbers.
     """
     t0 = time.perf_counter()
@@ -187,7 +188,7 @@ def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, device: str 
     grid = 100 if quick else 400
 
     if quick:
-        recipe = TrainConfig(epochs=2, samples_per_subrange=200)
+        recipe = TrainConfig(epochs=1, samples_per_subrange=100)
         telescope, net_cfg = _point_model_configs(grid, 0.11)
         paper_net = train(telescope, net_cfg, recipe, device=device, progress=progress).network
         robust_recipe = replace(recipe, init_phase_range=0.25, aberration_waves=0.05, aberration_groups=2,
@@ -196,8 +197,8 @@ def reproduce(out_dir: str | os.PathLike[str], quick: bool = False, device: str 
                                 shift_neurons=robust_recipe.shift_neurons)
         robust_cfg = replace(net_cfg, pixels="square", subpixels=1, pad_factor=pad)
         robust_net = train(telescope, robust_cfg, robust_recipe, device=device, progress=progress).network
-        sources = {"paper-model": "trained here (quick: 100 x 100 neurons, 2 epochs, point model)",
-                   "robust": "trained here (quick: 100 x 100 neurons, 2 epochs, square pixels m = 1, vaccinated)"}
+        sources = {"paper-model": "trained here (quick: 100 x 100 neurons, 1 epoch, point model)",
+                   "robust": "trained here (quick: 100 x 100 neurons, 1 epoch, square pixels m = 1, vaccinated)"}
     else:
         paper_sensor, robust_sensor = paper_sensor or "paper-model", robust_sensor or "robust"
         paper_meta, robust_meta = sensor_metadata(paper_sensor), sensor_metadata(robust_sensor)

@@ -215,3 +215,15 @@ def test_square_model_refuses_what_would_wrap_round_its_window_and_takes_odd_siz
         tight.set_perturbation(Perturbation(layer_shifts_neurons=((0.0, 5.0), (0.0, -5.0), (0.0, 0.0))))
     with pytest.raises(ValueError, match="increase pad_factor"):  # a longer wavelength diffracts further
         _small("square", 1, pad=1.65).set_perturbation(Perturbation(wavelength_m=690e-9))
+
+
+def test_evaluate_with_the_design_response_given_is_evaluate_without_it() -> None:
+    from odnn.evaluation import EvalConfig, evaluate
+
+    sensor = PistonSensor(_small("square", 2, seed=3))
+    design = sensor.calibrate()
+    for bench in ({}, {"shift_neurons": 1.0, "shift_layer": 1, "shift_axis": "y"},
+                  {"aberration_waves": 0.05, "pistons_per_aberration": 8}):
+        config = EvalConfig(samples=80, seed=2, photon_counts=(1e4,), **bench)
+        plain, reused = evaluate(sensor, config).metrics, evaluate(sensor, config, design).metrics
+        assert reused == plain, bench
