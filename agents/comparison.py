@@ -18,7 +18,7 @@ import dataclasses
 import json
 import os
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -35,7 +35,7 @@ from .evaluation import METRIC_KEYS, Episode, metrics, rollouts
 from .policy import policy_path
 from .registry import CONTROLLER_NAMES, builder, check_arguments, entry
 
-#: Episodes per controller and scenario of a plain ``piston compare`` (fits its two-minute budget).
+#: Episodes per controller and scenario of a plain ``piston compare`` (about 80 s on two cores, with two workers).
 DEFAULT_EPISODES = 8
 #: How the controllers get the sensor's response: the design's, or measured on the bench (:func:`agents.calibrate`).
 CALIBRATIONS = ("design", "in-situ")
@@ -141,17 +141,22 @@ def _worker_cell(scenario: str, name: str) -> tuple[dict[str, Any], Episode | No
 
 
 def _run_in_processes(plan: _Plan, cells: list[tuple[str, str]], workers: int,
-                      finished: Any) -> None:
+                      finished: Callable[[tuple[str, str], tuple[dict[str, Any], Episode | None]], None]) -> None:
     """Run ``cells`` in ``workers`` spawned processes (each takes the next cell when it is free), calling
-    ``finished(cell, result)`` here as each completes."""
+    ``finished(cell, result)`` here as each completes. A cell that fails cancels the cells not started."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    with ProcessPoolExecutor(max_workers=min(workers, len(cells)), mp_context=multiprocessing.get_context("spawn"),
-                             initializer=_start_worker, initargs=(plan,)) as pool:
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(cells)), mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_start_worker, initargs=(plan,))
+    try:
         futures = {pool.submit(_worker_cell, *cell): cell for cell in cells}
         for future in as_completed(futures):
             finished(futures[future], future.result())
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown()
 
 
 def compare(

@@ -22,7 +22,7 @@ def test_compare_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     controllers, scenarios = ["bang-bang", "ekf", "ppo"], ["static", "vibration"]
     status = main(["compare", "--controllers", ",".join(controllers), "--scenarios", ",".join(scenarios),
                    "--episodes", "1", "--seed", "3", "--flux", "5e4", "--json", str(out_json), "--plot", str(out_png),
-                   "--rerun", str(out_rrd), "--rerun-image-every", "500", *SENSOR_ARGS])
+                   "--rerun", str(out_rrd), "--rerun-image-every", "0", *SENSOR_ARGS])
     assert status == 0
     printed = capsys.readouterr().out
     assert "scenario static" in printed and "scenario vibration" in printed and "ekf" in printed
@@ -42,7 +42,8 @@ def test_compare_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     assert out_png.stat().st_size > 10_000
     counts = read_recording(out_rrd)
     assert counts["/ekf/vibration/piston/residual"] == 1001  # one episode, reset frame included
-    assert counts["/ppo/static/output_plane/intensity"] == 3  # frames 0, 500 and 1000
+    # --rerun-image-every 0: no output-plane images (tests/agents/test_rerun_logger.py counts them when asked)
+    assert not any(n for key, n in counts.items() if key.endswith("/output_plane/intensity"))
 
 
 @pytest.mark.parametrize(("args", "message"), [

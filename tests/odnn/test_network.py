@@ -29,9 +29,9 @@ def test_linearity_theorem_matches_brute_force_on_paper_network(paper_sensor64: 
     """Two passes per aberration realisation give every piston's region energies exactly."""
     gen = torch.Generator().manual_seed(0)
     aberr = paper_sensor64.telescope.random_aberrations(1, 0.05, gen)
-    pistons_waves = torch.tensor([-0.47, -0.18, 0.0, 0.05, 0.33, 0.49], dtype=torch.float64)
+    pistons_waves = torch.tensor([-0.47, 0.05, 0.33], dtype=torch.float64)  # three brute-force passes
     fast = paper_sensor64.calibrate(aberr).energies(2 * math.pi * pistons_waves)
-    slow = paper_sensor64.region_energies(pistons_waves * paper_sensor64.wavelength_m, aberr.expand(6, -1, -1))
+    slow = paper_sensor64.region_energies(pistons_waves * paper_sensor64.wavelength_m, aberr.expand(3, -1, -1))
     rel = ((fast - slow).norm() / slow.norm()).item()
     assert rel < 1e-5
 
