@@ -202,10 +202,11 @@ class LinearProcessUKF(UnscentedKalmanFilter):
     function of all sigma points at once: the same filter, faster.
 
     The prediction is ``F x`` and ``F P F^T + Q``, which is what the unscented transform of the
-    sigma points moved through a linear ``F`` returns (exactly, for any sigma-point weights that
-    filterpy's points satisfy); the update passes the sigma points through ``h`` in one vectorised
-    call, with filterpy's sigma points and unscented transform, instead of a Python loop over the
-    ``2 n + 1`` points. ``tests/agents/test_controllers.py`` checks it against the stock filter.
+    sigma points moved through a linear ``F`` returns (exactly: filterpy's points are symmetric about
+    ``x`` and reproduce ``P``); the update passes the sigma points through ``h`` in one vectorised
+    call, with filterpy's sigma points and unscented transform (plain means and residuals), instead of
+    a Python loop over the ``2 n + 1`` points. ``tests/agents/test_controllers.py`` checks it against
+    the stock filter.
 
     Args:
         F: ``(n, n)`` state transition.
