@@ -197,6 +197,11 @@ class KalmanController(_LoopFilterController):
         return f"KalmanController(piston_step_waves={self.piston_step_waves}, rate_step_waves={self.rate_step_waves})"
 
 
+def sigma_points(n: int) -> MerweScaledSigmaPoints:
+    """The UKF's sigma points for ``n`` states: Merwe's scaled points, alpha 0.3, beta 2, kappa 0."""
+    return MerweScaledSigmaPoints(n, alpha=0.3, beta=2.0, kappa=0.0)
+
+
 class LinearProcessUKF(UnscentedKalmanFilter):
     """filterpy's ``UnscentedKalmanFilter`` for a linear process ``x' = F x`` and a measurement
     function of all sigma points at once: the same filter, faster.
@@ -212,7 +217,7 @@ class LinearProcessUKF(UnscentedKalmanFilter):
         F: ``(n, n)`` state transition.
         hx_points: ``hx_points(points (S, n), **hx_args) -> (S, dim_z)``.
         dim_z: Measurement size.
-        points: filterpy sigma points (e.g. ``MerweScaledSigmaPoints``).
+        points: filterpy sigma points (e.g. :func:`sigma_points`).
     """
 
     def __init__(self, F: np.ndarray, hx_points: Any, dim_z: int, points: Any) -> None:
@@ -454,8 +459,8 @@ class UKFController(EKFController):
     def _make_filter(self) -> None:
         m = self.model
         self.response = _CalibratedResponse(self)
-        points = MerweScaledSigmaPoints(m.n, alpha=0.3, beta=2.0, kappa=0.0)
-        self.filter = LinearProcessUKF(m.F, self.response.hx_points, dim_z=self.plant.n_regions, points=points)
+        self.filter = LinearProcessUKF(m.F, self.response.hx_points, dim_z=self.plant.n_regions,
+                                       points=sigma_points(m.n))
         self.filter.Q = m.Q
 
     def _get(self) -> tuple[np.ndarray, np.ndarray]:

@@ -59,9 +59,9 @@ def ukf_filter(sensor: Path | None, repeats: int, calls: int = 300) -> Record:
     :class:`agents.kalman.LinearProcessUKF` (sigma points as arrays) against filterpy's
     ``UnscentedKalmanFilter`` (a Python loop over them), the same filter (tested), alternating blocks."""
     import numpy as np
-    from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+    from filterpy.kalman import UnscentedKalmanFilter
 
-    from agents.kalman import LinearProcessUKF, UKFController
+    from agents.kalman import LinearProcessUKF, UKFController, sigma_points
 
     env = gym.make(phasing_env.ENV_ID, scenario="mixed", sensor=sensor)
     controller = UKFController(env, disturbance="scenario")
@@ -70,12 +70,9 @@ def ukf_filter(sensor: Path | None, repeats: int, calls: int = 300) -> Record:
     x0, p0 = controller._initial_state(obs[:controller.plant.n_regions])
     k = controller.plant.n_regions
 
-    def points() -> MerweScaledSigmaPoints:
-        return MerweScaledSigmaPoints(model.n, alpha=0.3, beta=2.0, kappa=0.0)
-
-    fast = LinearProcessUKF(model.F, response.hx_points, dim_z=k, points=points())
+    fast = LinearProcessUKF(model.F, response.hx_points, dim_z=k, points=sigma_points(model.n))
     stock = UnscentedKalmanFilter(dim_x=model.n, dim_z=k, dt=1.0, hx=response.hx, fx=lambda x, dt: model.F @ x,
-                                  points=points())
+                                  points=sigma_points(model.n))
     readings = np.asarray(obs[:k], dtype=np.float64)
 
     def frame(f: UnscentedKalmanFilter) -> None:  # the same frame again from the same state

@@ -118,20 +118,17 @@ def test_calibrated_filters_meet_their_targets_and_beat_the_bin_controllers() ->
 def test_linear_process_ukf_is_filterpys_unscented_filter() -> None:
     """The UKF's vectorised sigma-point filter against filterpy's stock ``UnscentedKalmanFilter``
     (a loop over the points) on the real measurement model, a vibration model and noisy readings."""
-    from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+    from filterpy.kalman import UnscentedKalmanFilter
 
-    from agents.kalman import LinearProcessUKF, UKFController
+    from agents.kalman import LinearProcessUKF, UKFController, sigma_points
 
     env = gym.make("Piston-v0", scenario="vibration", sensor=SENSOR)
     model, response = (c := UKFController(env, disturbance="scenario")).model, c.response
     n, k = model.n, c.plant.n_regions
 
-    def points() -> MerweScaledSigmaPoints:
-        return MerweScaledSigmaPoints(n, alpha=0.3, beta=2.0, kappa=0.0)
-
-    fast = LinearProcessUKF(model.F, response.hx_points, dim_z=k, points=points())
+    fast = LinearProcessUKF(model.F, response.hx_points, dim_z=k, points=sigma_points(n))
     stock = UnscentedKalmanFilter(dim_x=n, dim_z=k, dt=1.0, hx=response.hx, fx=lambda x, dt: model.F @ x,
-                                  points=points())
+                                  points=sigma_points(n))
     rng = np.random.default_rng(7)
     truth = model.x0 + rng.normal(0.0, np.sqrt(np.diag(model.P0)))
     truth[model.previous_index] = float(model.disturbance_row @ truth)  # held during the first frame
