@@ -169,13 +169,13 @@ def markdown(report: dict[str, Any]) -> str:
     if pixel_rows:
         out += ["", "## Training with physical pixels against the paper's point model", "",
                 "One training step (batch 64, the two passes of the linearity theorem, loss and gradient) with "
-                "the layers read as square pixels, against the same step in the point model; the environment's "
-                "calibration of the shipped sensor in its own model against the point model is in the "
-                "environment table.", "",
-                "| figure | grid | value | point model | ratio | ratio means |",
-                "| --- | --- | --- | --- | --- | --- |"]
+                "the layers read as square pixels, against the same step in the point model and without huge "
+                "pages; the environment's calibration of the shipped sensor in its own model against the point "
+                "model is in the environment table.", "",
+                "| figure | grid | value | baseline | baseline value | ratio | ratio means |",
+                "| --- | --- | --- | --- | --- | --- | --- |"]
         for r in pixel_rows:
-            out.append(f"| {r['name']} | {r['params']['grid']} | {_value(r)} {r['unit']} | "
+            out.append(f"| {r['name']} | {r['params']['grid']} | {_value(r)} {r['unit']} | {r['baseline']} | "
                        f"{_f(r['baseline_value'])} | {_ratio(r)} | {r['ratio_meaning']} |")
     if by["controllers"]:
         out += ["", "## Controllers: compute time per step (`mixed` preset, torch on one thread)", "",

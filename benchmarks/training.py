@@ -9,8 +9,13 @@ loss and gradient; the record carries their agreement.
 
 from __future__ import annotations
 
+import json
 import math
+import os
+import subprocess
+import sys
 from collections.abc import Callable
+from pathlib import Path
 
 import torch
 
@@ -29,8 +34,14 @@ def run(grids: tuple[int, ...], batch: int, repeats: int, device: torch.device,
     for n in grids:
         records.append(_grid(n, batch, repeats, device))
         log(records[-1])
-    records.append(pixels(max(g for g in grids if g <= 400), batch, repeats, device))
+    paper = max(g for g in grids if g <= 400)
+    records.append(pixels(paper, batch, repeats, device))
     log(records[-1])
+    records.append(square_pass(paper, batch, repeats, device))
+    log(records[-1])
+    if device.type == "cpu":  # huge pages are a CPU-memory setting
+        records.append(huge_pages(paper, batch, repeats))
+        log(records[-1])
     return records
 
 
@@ -61,6 +72,95 @@ def pixels(n: int, batch: int, repeats: int, device: torch.device, subpixels: in
                   baseline_value=median_spread([batch / t for t in pt])[0], ratio=rmed, ratio_spread=rspread,
                   ratio_meaning="time / point model's time", params={"grid": n, "batch": batch,
                                                                       "subpixels": subpixels})
+
+
+def square_pass(n: int, batch: int, repeats: int, device: torch.device, subpixels: int = 2) -> Record:
+    """The square-pixel training step through the network's pass (no field rolled, the spectra cropped and padded
+    in autograd functions of their own) against the same step through its plain formulation
+    (``DiffractiveNetwork.square_pass_reference``, which the tests hold it equal to)."""
+    cfg = TrainConfig()
+    gen = torch.Generator().manual_seed(1)
+    waves = (torch.rand(batch, generator=gen, dtype=torch.float64) - 0.5).to(device)
+    labels = torch.randint(0, 10, (batch,), generator=gen).to(device)
+    group = torch.zeros(batch, dtype=torch.long, device=device)
+    net = paper_network(n, device, "square", subpixels)
+    sensor = PistonSensor(net, device=device)
+    fields = sensor.subaperture_fields()
+    losses = {}
+
+    def step(name: str, network_pass: Callable[[torch.Tensor], torch.Tensor]) -> Callable[[], None]:
+        def run() -> None:
+            net.zero_grad(set_to_none=True)
+            loss, _ = batch_loss(sensor, network_pass(fields), 2 * math.pi * waves, labels, group, cfg)
+            loss.backward()
+            losses[name] = loss.item()
+        return run
+
+    ft, rt, ratios = paired(step("pass", net), step("reference", net.square_pass_reference), 1, 1, repeats, device)
+    med, spread = median_spread([batch / t for t in ft])
+    rmed, rspread = median_spread([1 / r for r in ratios])
+    return Record("training", f"training step, square pixels (m = {subpixels}), the network's pass", med, "samples/s",
+                  spread, baseline="the same step through the plain formulation (square_pass_reference)",
+                  baseline_value=median_spread([batch / t for t in rt])[0], ratio=rmed, ratio_spread=rspread,
+                  ratio_meaning="time of the plain formulation / time of the pass",
+                  params={"grid": n, "batch": batch, "subpixels": subpixels},
+                  extra={"loss, pass": losses["pass"], "loss, plain formulation": losses["reference"]})
+
+
+def huge_pages(n: int, batch: int, repeats: int, subpixels: int = 2, steps: int = 3) -> Record:
+    """The square-pixel training step with transparent huge pages for torch's CPU buffers (what importing odnn
+    sets, odnn/__init__.py) against the same step without them. The setting is read once per process, so each
+    side runs in its own process, the two alternating; each reports the median of ``steps`` timed steps after a
+    warm-up, and its loss (the same arithmetic: the two must agree exactly)."""
+    root = Path(__file__).resolve().parent.parent
+    code = (f"from benchmarks.training import _huge_page_worker; _huge_page_worker({n}, {batch}, {subpixels}, "
+            f"{steps})")
+    times: dict[str, list[float]] = {"1": [], "0": []}
+    losses: dict[str, float] = {}
+    for _ in range(repeats):
+        for flag in ("1", "0"):
+            env = {**os.environ, "THP_MEM_ALLOC_ENABLE": flag}
+            done = subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True, text=True,
+                                  check=True)
+            result = json.loads(done.stdout.strip().splitlines()[-1])
+            times[flag].append(result["seconds"])
+            losses[flag] = result["loss"]
+    ratios = [off / on for on, off in zip(times["1"], times["0"], strict=True)]
+    med, spread = median_spread([batch / t for t in times["1"]])
+    rmed, rspread = median_spread(ratios)
+    return Record("training", f"training step, square pixels (m = {subpixels}), huge pages", med, "samples/s", spread,
+                  baseline="the same step without huge pages (THP_MEM_ALLOC_ENABLE=0)",
+                  baseline_value=median_spread([batch / t for t in times["0"]])[0], ratio=rmed, ratio_spread=rspread,
+                  ratio_meaning="time without / time with", params={"grid": n, "batch": batch, "subpixels": subpixels},
+                  extra={"loss with": losses["1"], "loss without": losses["0"]})
+
+
+def _huge_page_worker(n: int, batch: int, subpixels: int, steps: int) -> None:
+    """One side of :func:`huge_pages`, in its own process: prints ``{"seconds": median step, "loss": ...}``."""
+    import statistics
+    import time
+
+    import odnn  # noqa: F401  (sets the huge-page default before torch allocates, unless the caller set it)
+
+    torch.set_num_threads(max(1, len(os.sched_getaffinity(0))))
+    device = torch.device("cpu")
+    net = paper_network(n, device, "square", subpixels)
+    sensor = PistonSensor(net, device=device)
+    cfg = TrainConfig()
+    gen = torch.Generator().manual_seed(1)
+    waves = torch.rand(batch, generator=gen, dtype=torch.float64) - 0.5
+    labels = torch.randint(0, 10, (batch,), generator=gen)
+    group = torch.zeros(batch, dtype=torch.long)
+    fields = sensor.subaperture_fields()
+    seconds, loss = [], None
+    for i in range(steps + 1):
+        t0 = time.perf_counter()
+        net.zero_grad(set_to_none=True)
+        loss, _ = batch_loss(sensor, net(fields), 2 * math.pi * waves, labels, group, cfg)
+        loss.backward()
+        if i:  # the first step warms up
+            seconds.append(time.perf_counter() - t0)
+    print(json.dumps({"seconds": statistics.median(seconds), "loss": float(loss)}))
 
 
 def _grid(n: int, batch: int, repeats: int, device: torch.device) -> Record:

@@ -40,6 +40,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import torch
 from torch import nn
@@ -258,6 +259,8 @@ class DiffractiveNetwork(nn.Module):
             k = torch.fft.fftfreq(self.product_n, dtype=torch.float64) * self.product_n  # signed index, FFT order
             self.register_buffer("_frequency_index", k, persistent=False)
             self.register_buffer("_pixel_sinc", torch.sinc(k / self.window_neurons), persistent=False)
+            sign = 1 - 2 * torch.remainder(torch.round(k), 2)  # (-1)^k; k from fftfreq is an integer only to rounding
+            self.register_buffer("_pixel_sinc_centred", self._pixel_sinc * sign, persistent=False)
         h = self._transfer_functions(self.gaps_m, self.telescope.wavelength_m, cached=True)
         self.register_buffer("transfer", h.to(torch.complex64), persistent=False)
         self.register_buffer("transfer_double", h, persistent=False)
@@ -421,12 +424,13 @@ class DiffractiveNetwork(nn.Module):
         amp = torch.ones_like(phase) if self.amplitude_logit is None else torch.sigmoid(self.amplitude_logit)
         return torch.polar(amp, phase)
 
-    def layer_transmissions(self, perturbation: Perturbation | None = None) -> torch.Tensor:
+    def layer_transmissions(self, perturbation: Perturbation | None = None, centred: bool = False) -> torch.Tensor:
         """``(M, n, n)`` transmissions on the grid where the model multiplies field and plate.
 
         Point and block: the neurons (as ``m x m`` blocks), shifted by whole samples, dark where
-        the plate left. Square: the plate band-limited to the product grid, in FFT order (origin at
-        index 0), from its exact spectrum, with any shift as a phase ramp.
+        the plate left. Square: the plate band-limited to the product grid, from its exact spectrum, with
+        any shift as a phase ramp, in FFT order (origin at index 0), or with ``centred`` in the order of the
+        focal field (origin at index ``n / 2``: the same samples, rolled by half the grid).
         """
         p = self.perturbation if perturbation is None else perturbation
         t = self.neuron_transmissions(p)
@@ -443,7 +447,8 @@ class DiffractiveNetwork(nn.Module):
         # the frequency index with period n_l, so the product grid's spectrum is its tiling.
         spectrum = torch.fft.fft2(torch.fft.ifftshift(pad_to(t, n_l), dim=(-2, -1)))
         spectrum = spectrum.repeat(1, q // n_l, q // n_l)  # (M, Q, Q)
-        sinc = self._pixel_sinc.to(spectrum.real.dtype)
+        # Rolling the plate by half the (even) grid multiplies its spectrum by (-1)^(ky + kx): folded into the sinc.
+        sinc = (self._pixel_sinc_centred if centred else self._pixel_sinc).to(spectrum.real.dtype)
         spectrum = spectrum * (sinc[:, None] * sinc[None, :])
         if p.layer_shifts_neurons:
             k = self._frequency_index
@@ -491,7 +496,7 @@ class DiffractiveNetwork(nn.Module):
             p = self.perturbation if perturbation is None else perturbation
             if p is not self.perturbation:
                 self.check_perturbation(p)
-            t = self.layer_transmissions(p).to(field.dtype)
+            t = self.layer_transmissions(p, centred=True).to(field.dtype)
             h = self.transfer_functions(p, double).to(field.dtype)
             flat = field.reshape(-1, n_in, n_in)
             chunk = self._cpu_chunk(field.device, max(h.shape[-1], n_in), field.element_size())
@@ -508,7 +513,7 @@ class DiffractiveNetwork(nn.Module):
                              "of the field's first dimension")
         for p in draws:
             self.check_perturbation(p)
-        t = torch.stack([self.layer_transmissions(p) for p in draws]).to(field.dtype)  # (G, M, n, n)
+        t = torch.stack([self.layer_transmissions(p, centred=True) for p in draws]).to(field.dtype)  # (G, M, n, n)
         h = torch.stack([self.transfer_functions(p, double) for p in draws]).to(field.dtype)  # (G, M, P, P)
         extra = (1,) * (field.ndim - 3)  # broadcast each draw over the field's middle dimensions
         return self._propagate(field, t.reshape(t.shape[0], *extra, *t.shape[1:]).movedim(-3, 0),
@@ -520,17 +525,36 @@ class DiffractiveNetwork(nn.Module):
             for i in range(self.config.n_layers):
                 field = apply_transfer_function(field * t[i], h[i])
             return field
+        # Every field stays in the focal field's centred order (origin at index n / 2) and the plates come
+        # centred too (layer_transmissions(centred=True)): rolling a field by half the even grid multiplies its
+        # spectrum by (-1)^(ky + kx), and the factor that a roll before each FFT would put in cancels the one
+        # that the roll after the next inverse FFT would, so no field is ever rolled.
         q, p = self.product_n, self.propagation_n
-        u = torch.fft.ifftshift(field, dim=(-2, -1))  # product grid in FFT order (origin at index 0)
+        u = field
         spectrum = None
         for i in range(self.config.n_layers):
             if spectrum is not None:  # band-limited field of the last gap, interpolated exactly
-                u = torch.fft.ifft2(_pad_spectrum(spectrum, q))
-            spectrum = _crop_spectrum(torch.fft.fft2(u * t[i]), p) * h[i]
+                u = _BandToGrid.apply(spectrum, q)
+            spectrum = _GridToBand.apply(u * t[i], p) * h[i]
         # The spectrum is Q-normalised: ifft2 on the P grid (which divides by P^2, not Q^2) gives the field's
         # samples times 4; unit energy on the P grid (a quarter of the samples of the product grid) needs x 2.
-        out = torch.fft.fftshift(torch.fft.ifft2(spectrum), dim=(-2, -1)) / 2
-        return crop_to(out, self.output_sampling.n)
+        return crop_to(torch.fft.ifft2(spectrum) / 2, self.output_sampling.n)
+
+    def square_pass_reference(self, field: torch.Tensor) -> torch.Tensor:
+        """The square model's pass written out plainly, for tests and benchmarks: plates in FFT order, every
+        field rolled to FFT order and back, the crops and the zero padding through autograd's own slicing.
+        :meth:`forward` must equal it (to the plates' complex64 rounding) and is faster."""
+        if self.config.pixels != "square":
+            raise ValueError(f"square_pass_reference is the square model's; this network is {self.config.describe()}")
+        t = self.layer_transmissions().to(field.dtype)
+        h = self.transfer_functions(double=field.dtype == torch.complex128).to(field.dtype)
+        q, p = self.product_n, self.propagation_n
+        u, spectrum = torch.fft.ifftshift(field, dim=(-2, -1)), None
+        for i in range(self.config.n_layers):
+            if spectrum is not None:
+                u = torch.fft.ifft2(_pad_spectrum(spectrum, q))
+            spectrum = _crop_spectrum(torch.fft.fft2(u * t[i]), p) * h[i]
+        return crop_to(torch.fft.fftshift(torch.fft.ifft2(spectrum), dim=(-2, -1)) / 2, self.output_sampling.n)
 
     @staticmethod
     def _cpu_chunk(device: torch.device, n_padded: int, element_bytes: int) -> int:
@@ -568,6 +592,36 @@ class DiffractiveNetwork(nn.Module):
         other.load_state_dict(self.state_dict())
         other.quantized = self.quantized
         return other.to(self.phase.device)
+
+
+class _GridToBand(torch.autograd.Function):
+    """``crop(fft2(u), p)``: the ``p x p`` lowest frequencies of fields on the product grid. Its gradient is the
+    adjoint, ``Q^2 ifft2(pad(g))``, computed directly: autograd through the crop's slices and concatenations
+    would allocate and add several full-size zero arrays per layer."""
+
+    @staticmethod
+    def forward(ctx: Any, u: torch.Tensor, p: int) -> torch.Tensor:
+        ctx.q = u.shape[-1]
+        return _crop_spectrum(torch.fft.fft2(u), p)
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor, None]:
+        return torch.fft.ifft2(_pad_spectrum(grad, ctx.q)) * ctx.q**2, None
+
+
+class _BandToGrid(torch.autograd.Function):
+    """``ifft2(pad(spectrum, q))``: a band-limited field on the product grid; its gradient is the adjoint,
+    ``crop(fft2(g)) / Q^2``."""
+
+    @staticmethod
+    def forward(ctx: Any, spectrum: torch.Tensor, q: int) -> torch.Tensor:
+        ctx.p = spectrum.shape[-1]
+        return torch.fft.ifft2(_pad_spectrum(spectrum, q))
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor, None]:
+        q = grad.shape[-1]
+        return _crop_spectrum(torch.fft.fft2(grad), ctx.p) / q**2, None
 
 
 def _crop_spectrum(spectrum: torch.Tensor, p: int) -> torch.Tensor:

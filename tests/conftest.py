@@ -7,6 +7,9 @@ import shutil
 import tempfile
 
 import pytest
+
+os.environ.setdefault("THP_MEM_ALLOC_ENABLE", "1")  # as odnn sets it, before torch loads (odnn/__init__.py)
+
 import torch
 
 from odnn.telescope import Telescope, TelescopeConfig

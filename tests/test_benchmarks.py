@@ -103,7 +103,7 @@ def test_markdown_tables_scale_with_grid_and_env_count() -> None:
     assert "| odnn, batch 1, forward (ms/pass) | 2000 | 4000 |" in text
     assert "| training ratio | 2 | 2 |" in text
     assert "| training, linearity theorem (samples/s) | 0.5 | 0.25 |" in text
-    assert "| training step, square pixels (m = 2) | 400 | 7 [6.3..7.7] u | 3.5 | 2 [1.8..2.2] | m |" in text
+    assert "| training step, square pixels (m = 2) | 400 | 7 [6.3..7.7] u | b | 3.5 | 2 [1.8..2.2] | m |" in text
     assert "| 64 | 6.4 | 3.2 | 2 |" in text
 
 

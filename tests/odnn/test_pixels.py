@@ -104,6 +104,37 @@ def test_square_model_fast_path_matches_brute_force_with_aberration_and_bench_er
     assert ((fast - slow).norm() / slow.norm()).item() < 1e-5
 
 
+def test_square_model_pass_without_rolls_is_the_rolled_pass_with_its_gradient() -> None:
+    """The pass keeps every field centred and crops and pads the spectra in autograd functions of their own: the
+    same output and the same gradient of the phases as the plain formulation (fields in complex128), on a bench
+    with shifted layers."""
+    net = _small("square", 2, seed=6)
+    net.set_perturbation(Perturbation(layer_shifts_neurons=((0.3, -0.7), (1.25, 0.0), (0.0, 0.5))))
+    sensor = PistonSensor(net, dtype=torch.complex128)
+    field = sensor.subaperture_fields(sensor.telescope.random_aberrations(1, 0.05, torch.Generator().manual_seed(2)))
+    weights = torch.rand(net.output_sampling.n, net.output_sampling.n, generator=torch.Generator().manual_seed(3),
+                         dtype=torch.float64)
+    results = []
+    for run in (net, net.square_pass_reference):
+        net.zero_grad(set_to_none=True)
+        out = run(field)
+        (weights * out.abs() ** 2).sum().backward()
+        results.append((out.detach(), net.phase.grad.clone()))
+    (fast, fast_grad), (plain, plain_grad) = results
+    # the plates are built in complex64 (float32 phases), rolled or not: their rounding differs at 1e-7
+    assert ((fast - plain).norm() / plain.norm()).item() < 1e-6
+    assert ((fast_grad - plain_grad).norm() / plain_grad.norm()).item() < 1e-5
+    # the functions' gradients are the adjoints of their forward maps
+    from odnn.network import _BandToGrid, _GridToBand
+
+    u = torch.randn(2, 16, 16, dtype=torch.complex128, requires_grad=True)
+    s = torch.randn(2, 8, 8, dtype=torch.complex128, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda x: _GridToBand.apply(x, 8), (u,))
+    assert torch.autograd.gradcheck(lambda x: _BandToGrid.apply(x, 16), (s,))
+    with pytest.raises(ValueError, match="square model's"):
+        _small("block", 2).square_pass_reference(field)
+
+
 def test_square_model_shift_is_exact_translation_and_block_model_rounds_to_its_grid() -> None:
     net = _small("square", 2, seed=5)
     m = net.subpixels
