@@ -465,9 +465,13 @@ class PistonKernel:
             alpha, kb, kc = self.alpha, self.kb, self.kc
         else:
             alpha, kb, kc = self.alpha[idx], self.kb[idx], self.kc[idx]
-        if fr.ndim == 2:
-            k = self.model.n_regions
-            return alpha + kb * np.repeat(fr, k, axis=1) + kc * np.repeat(fi, k, axis=1)
+        if fr.ndim == 2:  # each band's fringe broadcast over its K photodiodes, as the one-band sum below
+            m, bands = fr.shape
+            shape = (m, bands, self.model.n_regions)
+            mean = kb.reshape(shape) * fr[:, :, None]
+            mean += alpha.reshape(shape)
+            mean += kc.reshape(shape) * fi[:, :, None]
+            return mean.reshape(m, -1)
         mean = kb * fr[:, None]
         mean += alpha
         mean += kc * fi[:, None]

@@ -129,19 +129,21 @@ class ScalarPath:
         disturbance = kern.disturbance.values.item(row, 0)
         residual = disturbance - mirror
         psi = residual * kern.half_k
-        # 3. Exposure: the frame average of exp(i phi) (of each band's phase, for a two-wavelength sensor).
+        # 3. Exposure: the frame average of exp(i phi) (of each band's phase, for a two-wavelength sensor), one
+        # (real, imaginary) pair per photodiode, so that both sensors read their photodiodes in one loop.
         if bands is None:
             half = max(abs(psi - psi0), TINY_HALF_SPAN)
             sinc = math.sin(half) / half
-            fringes = [(math.cos(psi + psi0) * sinc, math.sin(psi + psi0) * sinc, None)]
+            n_pd = len(alpha)
+            frs, fis = [math.cos(psi + psi0) * sinc] * n_pd, [math.sin(psi + psi0) * sinc] * n_pd
         else:
-            fringes, k_band = [], len(alpha) // len(bands)
-            for b, factor in enumerate(bands):
+            frs, fis, k_band = [], [], len(alpha) // len(bands)
+            for factor in bands:
                 p1, p0 = psi * factor, psi0 * factor
                 half = max(abs(p1 - p0), TINY_HALF_SPAN)
                 sinc = math.sin(half) / half
-                part = slice(b * k_band, (b + 1) * k_band)
-                fringes.append((math.cos(p1 + p0) * sinc, math.sin(p1 + p0) * sinc, part))
+                frs += [math.cos(p1 + p0) * sinc] * k_band
+                fis += [math.sin(p1 + p0) * sinc] * k_band
         # 4. Photodiodes: expected count, Poisson (Giles's expansion), read noise, ADC.
         pd = kern.photodiodes
         counts = []
@@ -152,45 +154,40 @@ class ScalarPath:
         if self._block is None:
             self._block = kern.noise.first_env_rows()
         block = self._block
-        for fr, fi, part in fringes:
-            if part is None:  # one band: the lists as they are
-                terms = zip(alpha, kb, kc, block[0][row], block[1][row], block[2][row], block[3][row], block[4][row],
-                            strict=True)
-            else:
-                terms = zip(alpha[part], kb[part], kc[part], block[0][row][part], block[1][row][part],
-                            block[2][row][part], block[3][row][part], block[4][row][part], strict=True)
-            if pd.photon_noise and pd.read_noise_e and inv_gain == 1.0:  # the default photodiodes
-                for al, b, c, wk, s0, s1, s2, re in terms:
-                    mean = b * fr + al + c * fi
+        terms = zip(alpha, kb, kc, frs, fis, block[0][row], block[1][row], block[2][row], block[3][row], block[4][row],
+                    strict=True)
+        if pd.photon_noise and pd.read_noise_e and inv_gain == 1.0:  # the default photodiodes
+            for al, b, c, fr, fi, wk, s0, s1, s2, re in terms:
+                mean = b * fr + al + c * fi
+                root = sqrt(mean)
+                n_e = floor((((s2 / root + s1) / root + s0) + mean) + root * wk)
+                if n_e < 0:
+                    n_e = 0
+                counts.append(n_e)
+                dn = round(n_e + re)
+                if dn >= dn_clip:  # dn_clip <= the ADC's full scale: saturation is only possible here
+                    saturated = saturated or dn >= max_dn
+                    dn = dn_clip
+                elif dn < 0:
+                    dn = 0
+                obs.append(dn * scale)
+        else:
+            for al, b, c, fr, fi, wk, s0, s1, s2, re in terms:
+                n_e = mean = b * fr + al + c * fi
+                if pd.photon_noise:
                     root = sqrt(mean)
                     n_e = floor((((s2 / root + s1) / root + s0) + mean) + root * wk)
                     if n_e < 0:
                         n_e = 0
-                    counts.append(n_e)
-                    dn = round(n_e + re)
-                    if dn >= dn_clip:  # dn_clip <= the ADC's full scale: saturation is only possible here
-                        saturated = saturated or dn >= max_dn
-                        dn = dn_clip
-                    elif dn < 0:
-                        dn = 0
-                    obs.append(dn * scale)
-            else:
-                for al, b, c, wk, s0, s1, s2, re in terms:
-                    n_e = mean = b * fr + al + c * fi
-                    if pd.photon_noise:
-                        root = sqrt(mean)
-                        n_e = floor((((s2 / root + s1) / root + s0) + mean) + root * wk)
-                        if n_e < 0:
-                            n_e = 0
-                    counts.append(n_e)
-                    electrons = n_e + re if pd.read_noise_e else n_e
-                    dn = round(electrons * inv_gain if inv_gain != 1.0 else electrons)
-                    if dn >= dn_clip:
-                        saturated = saturated or dn >= max_dn
-                        dn = dn_clip
-                    elif dn < 0:
-                        dn = 0
-                    obs.append(dn * scale)
+                counts.append(n_e)
+                electrons = n_e + re if pd.read_noise_e else n_e
+                dn = round(electrons * inv_gain if inv_gain != 1.0 else electrons)
+                if dn >= dn_clip:
+                    saturated = saturated or dn >= max_dn
+                    dn = dn_clip
+                elif dn < 0:
+                    dn = 0
+                obs.append(dn * scale)
         if kern.config.observe_command:
             obs.append(action)
         # 5. Reward and loss of lock.
