@@ -29,7 +29,8 @@ test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q --durations=15 --timeout=1200
 
-# About ten minutes: regenerates docs/performance.json and docs/PERFORMANCE.md on this machine.
+# About half an hour on the 2-core machine (docs/PERFORMANCE.md records each run's duration): regenerates
+# docs/performance.json and docs/PERFORMANCE.md.
 bench: $(STAMP)
 	$(BIN)/piston bench --json docs/performance.json --markdown docs/PERFORMANCE.md
 

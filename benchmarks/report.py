@@ -167,11 +167,11 @@ def markdown(report: dict[str, Any]) -> str:
                        f"{_f(e['gradient relative difference'], 2)} |")
     pixel_rows = [r for r in by["training"] if "subpixels" in r["params"]]
     if pixel_rows:
-        out += ["", "## Training with physical pixels against the paper's point model", "",
+        out += ["", "## Training with physical pixels", "",
                 "One training step (batch 64, the two passes of the linearity theorem, loss and gradient) with "
-                "the layers read as square pixels, against the same step in the point model and without huge "
-                "pages; the environment's calibration of the shipped sensor in its own model against the point "
-                "model is in the environment table.", "",
+                "the layers read as square pixels, against the same step in the point model, through the plain "
+                "formulation of the square model's pass, and without huge pages; the environment's calibration "
+                "of the shipped sensor in its own model against the point model is in the environment table.", "",
                 "| figure | grid | value | baseline | baseline value | ratio | ratio means |",
                 "| --- | --- | --- | --- | --- | --- | --- |"]
         for r in pixel_rows:

@@ -39,7 +39,7 @@ def run(grids: tuple[int, ...], batch: int, repeats: int, device: torch.device,
     log(records[-1])
     records.append(square_pass(paper, batch, repeats, device))
     log(records[-1])
-    if device.type == "cpu":  # huge pages are a CPU-memory setting
+    if device.type == "cpu" and sys.platform.startswith("linux"):  # transparent huge pages: Linux CPU memory
         records.append(huge_pages(paper, batch, repeats))
         log(records[-1])
     return records
@@ -110,39 +110,44 @@ def square_pass(n: int, batch: int, repeats: int, device: torch.device, subpixel
 def huge_pages(n: int, batch: int, repeats: int, subpixels: int = 2, steps: int = 3) -> Record:
     """The square-pixel training step with transparent huge pages for torch's CPU buffers (what importing odnn
     sets, odnn/__init__.py) against the same step without them. The setting is read once per process, so each
-    side runs in its own process, the two alternating; each reports the median of ``steps`` timed steps after a
-    warm-up, and its loss (the same arithmetic: the two must agree exactly)."""
+    side runs in its own process (with this process's torch threads), the two alternating; each reports the
+    median of ``steps`` timed steps after a warm-up, and its loss (the same arithmetic: the record carries
+    their difference). Linux only."""
     root = Path(__file__).resolve().parent.parent
     code = (f"from benchmarks.training import _huge_page_worker; _huge_page_worker({n}, {batch}, {subpixels}, "
-            f"{steps})")
+            f"{steps}, {torch.get_num_threads()})")
     times: dict[str, list[float]] = {"1": [], "0": []}
     losses: dict[str, float] = {}
     for _ in range(repeats):
         for flag in ("1", "0"):
-            env = {**os.environ, "THP_MEM_ALLOC_ENABLE": flag}
+            path = os.pathsep.join(filter(None, [str(root), os.environ.get("PYTHONPATH", "")]))
+            env = {**os.environ, "THP_MEM_ALLOC_ENABLE": flag, "PYTHONPATH": path}
             done = subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True, text=True,
-                                  check=True)
+                                  check=False)
+            if done.returncode:
+                raise RuntimeError(f"the huge-page benchmark's worker (THP_MEM_ALLOC_ENABLE={flag}) failed with "
+                                   f"status {done.returncode}:\n{done.stderr[-2000:]}")
             result = json.loads(done.stdout.strip().splitlines()[-1])
             times[flag].append(result["seconds"])
             losses[flag] = result["loss"]
     ratios = [off / on for on, off in zip(times["1"], times["0"], strict=True)]
     med, spread = median_spread([batch / t for t in times["1"]])
     rmed, rspread = median_spread(ratios)
+    thp = Path("/sys/kernel/mm/transparent_hugepage/enabled")
     return Record("training", f"training step, square pixels (m = {subpixels}), huge pages", med, "samples/s", spread,
                   baseline="the same step without huge pages (THP_MEM_ALLOC_ENABLE=0)",
                   baseline_value=median_spread([batch / t for t in times["0"]])[0], ratio=rmed, ratio_spread=rspread,
                   ratio_meaning="time without / time with", params={"grid": n, "batch": batch, "subpixels": subpixels},
-                  extra={"loss with": losses["1"], "loss without": losses["0"]})
+                  extra={"loss with": losses["1"], "loss difference without - with": losses["0"] - losses["1"],
+                         "kernel transparent_hugepage": thp.read_text().strip() if thp.exists() else "absent"})
 
 
-def _huge_page_worker(n: int, batch: int, subpixels: int, steps: int) -> None:
+def _huge_page_worker(n: int, batch: int, subpixels: int, steps: int, threads: int) -> None:
     """One side of :func:`huge_pages`, in its own process: prints ``{"seconds": median step, "loss": ...}``."""
     import statistics
     import time
 
-    import odnn  # noqa: F401  (sets the huge-page default before torch allocates, unless the caller set it)
-
-    torch.set_num_threads(max(1, len(os.sched_getaffinity(0))))
+    torch.set_num_threads(threads)
     device = torch.device("cpu")
     net = paper_network(n, device, "square", subpixels)
     sensor = PistonSensor(net, device=device)

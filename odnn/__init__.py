@@ -17,12 +17,13 @@ from __future__ import annotations
 
 import os
 
-# Transparent huge pages for PyTorch's large CPU buffers. A field of the square-pixel model is 60 MB or
-# more, and a fresh buffer of that size paged in 4 KiB at a time costs as much as an FFT of it: the
-# training step at m = 2 runs about 3x faster with it on this project's 2-core machine (`piston bench`,
-# "training step, huge pages"). PyTorch reads the variable once, when it first allocates, so it must be set
-# before torch is imported (as here, when odnn is imported first); an explicit THP_MEM_ALLOC_ENABLE=0 wins.
-# The arithmetic is unchanged: only where the memory comes from.
+# Transparent huge pages for PyTorch's large CPU buffers. A field of the square-pixel model is tens of MB
+# (82 MB on the 3200 x 3200 product grid at m = 2), and a fresh buffer of that size paged in 4 KiB at a
+# time costs as much as an FFT of it: the training step at m = 2 runs about 3x faster with it on this
+# project's 2-core machine (`piston bench`, "training step, ..., huge pages"). PyTorch reads the variable
+# once, when it first allocates, so it must be set before torch is imported (as here, when odnn is imported
+# first); an explicit THP_MEM_ALLOC_ENABLE=0 wins. The arithmetic is unchanged, only where the memory comes
+# from. Child processes inherit the setting.
 os.environ.setdefault("THP_MEM_ALLOC_ENABLE", "1")
 
 from importlib.metadata import PackageNotFoundError, version

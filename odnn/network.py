@@ -540,14 +540,15 @@ class DiffractiveNetwork(nn.Module):
         # samples times 4; unit energy on the P grid (a quarter of the samples of the product grid) needs x 2.
         return crop_to(torch.fft.ifft2(spectrum) / 2, self.output_sampling.n)
 
-    def square_pass_reference(self, field: torch.Tensor) -> torch.Tensor:
-        """The square model's pass written out plainly, for tests and benchmarks: plates in FFT order, every
-        field rolled to FFT order and back, the crops and the zero padding through autograd's own slicing.
-        :meth:`forward` must equal it (to the plates' complex64 rounding) and is faster."""
+    def square_pass_reference(self, field: torch.Tensor, perturbation: Perturbation | None = None) -> torch.Tensor:
+        """The square model's pass on one bench state (default :attr:`perturbation`) written out plainly, for
+        tests and benchmarks: plates in FFT order, every field rolled to FFT order and back, the crops and the
+        zero padding through autograd's own slicing. :meth:`forward` must equal it (to the plates' complex64
+        rounding) and is faster."""
         if self.config.pixels != "square":
             raise ValueError(f"square_pass_reference is the square model's; this network is {self.config.describe()}")
-        t = self.layer_transmissions().to(field.dtype)
-        h = self.transfer_functions(double=field.dtype == torch.complex128).to(field.dtype)
+        t = self.layer_transmissions(perturbation).to(field.dtype)
+        h = self.transfer_functions(perturbation, double=field.dtype == torch.complex128).to(field.dtype)
         q, p = self.product_n, self.propagation_n
         u, spectrum = torch.fft.ifftshift(field, dim=(-2, -1)), None
         for i in range(self.config.n_layers):
@@ -597,7 +598,7 @@ class DiffractiveNetwork(nn.Module):
 class _GridToBand(torch.autograd.Function):
     """``crop(fft2(u), p)``: the ``p x p`` lowest frequencies of fields on the product grid. Its gradient is the
     adjoint, ``Q^2 ifft2(pad(g))``, computed directly: autograd through the crop's slices and concatenations
-    would allocate and add several full-size zero arrays per layer."""
+    would allocate and add several full-size zero arrays per layer. (Reverse mode only: no ``jvp``, no vmap.)"""
 
     @staticmethod
     def forward(ctx: Any, u: torch.Tensor, p: int) -> torch.Tensor:
@@ -606,7 +607,7 @@ class _GridToBand(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor, None]:
-        return torch.fft.ifft2(_pad_spectrum(grad, ctx.q)) * ctx.q**2, None
+        return torch.fft.ifft2(_pad_spectrum(grad, ctx.q), norm="forward"), None  # the unscaled inverse: Q^2 ifft2
 
 
 class _BandToGrid(torch.autograd.Function):
@@ -620,8 +621,7 @@ class _BandToGrid(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor, None]:
-        q = grad.shape[-1]
-        return _crop_spectrum(torch.fft.fft2(grad), ctx.p) / q**2, None
+        return _crop_spectrum(torch.fft.fft2(grad, norm="forward"), ctx.p), None  # fft2 / Q^2
 
 
 def _crop_spectrum(spectrum: torch.Tensor, p: int) -> torch.Tensor:

@@ -124,6 +124,20 @@ def test_square_model_pass_without_rolls_is_the_rolled_pass_with_its_gradient() 
     # the plates are built in complex64 (float32 phases), rolled or not: their rounding differs at 1e-7
     assert ((fast - plain).norm() / plain.norm()).item() < 1e-6
     assert ((fast_grad - plain_grad).norm() / plain_grad.norm()).item() < 1e-5
+    # one bench state per aberration draw, as training passes them: each draw's output is the reference's
+    draws = [Perturbation(layer_shifts_neurons=((0.0, 0.4), (0.0, 0.0), (-0.6, 0.0)), gap_errors_m=(1e-3, 0.0, 0.0)),
+             Perturbation(level_scale=(1.02, 0.99, 1.0))]
+    fields = sensor.subaperture_fields(sensor.telescope.random_aberrations(2, 0.05, torch.Generator().manual_seed(4)),
+                                       draws)
+    net.zero_grad(set_to_none=True)
+    out = net(fields, draws)
+    (weights * out.abs() ** 2).sum().backward()
+    batched_grad = net.phase.grad.clone()
+    net.zero_grad(set_to_none=True)
+    plain = torch.cat([net.square_pass_reference(fields[i:i + 1], d) for i, d in enumerate(draws)])
+    (weights * plain.abs() ** 2).sum().backward()
+    assert ((out.detach() - plain.detach()).norm() / plain.norm()).item() < 1e-6
+    assert ((batched_grad - net.phase.grad).norm() / net.phase.grad.norm()).item() < 1e-5
     # the functions' gradients are the adjoints of their forward maps
     from odnn.network import _BandToGrid, _GridToBand
 
