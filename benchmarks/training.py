@@ -45,26 +45,35 @@ def run(grids: tuple[int, ...], batch: int, repeats: int, device: torch.device,
     return records
 
 
+def _training_step(net: torch.nn.Module, batch: int, device: torch.device,
+                   network_pass: Callable[[torch.Tensor], torch.Tensor] | None = None) -> Callable[[], float]:
+    """One training step of ``net`` (the two passes of the linearity theorem, the default loss and its gradient)
+    on a seeded batch, the same in every figure of this module that times one; ``network_pass`` replaces
+    ``net``'s forward (e.g. its plain formulation). The step returns its loss."""
+    cfg = TrainConfig()
+    gen = torch.Generator().manual_seed(1)
+    waves = (torch.rand(batch, generator=gen, dtype=torch.float64) - 0.5).to(device)
+    labels = torch.randint(0, 10, (batch,), generator=gen).to(device)
+    group = torch.zeros(batch, dtype=torch.long, device=device)
+    sensor = PistonSensor(net, device=device)
+    fields = sensor.subaperture_fields()
+    forward = net if network_pass is None else network_pass
+
+    def step() -> float:
+        net.zero_grad(set_to_none=True)
+        loss, _ = batch_loss(sensor, forward(fields), 2 * math.pi * waves, labels, group, cfg)
+        loss.backward()
+        return loss.item()
+
+    return step
+
+
 def pixels(n: int, batch: int, repeats: int, device: torch.device, subpixels: int = 2) -> Record:
     """A training step (two passes, loss, gradient) with square pixels at ``subpixels`` against the same
     step in the paper's point model: the price of the physical model."""
-    cfg = TrainConfig()
-    gen = torch.Generator().manual_seed(1)
-    waves = torch.rand(batch, generator=gen, dtype=torch.float64) - 0.5
-    labels = torch.randint(0, 10, (batch,), generator=gen).to(device)
-    group = torch.zeros(batch, dtype=torch.long, device=device)
-    steps = {}
-    for name, net in (("square", paper_network(n, device, "square", subpixels)), ("point", paper_network(n, device))):
-        sensor = PistonSensor(net, device=device)
-        fields = sensor.subaperture_fields()
-
-        def step(net=net, sensor=sensor, fields=fields) -> None:
-            net.zero_grad(set_to_none=True)
-            loss, _ = batch_loss(sensor, net(fields), (2 * math.pi * waves).to(device), labels, group, cfg)
-            loss.backward()
-
-        steps[name] = step
-    st, pt, ratios = paired(steps["square"], steps["point"], 1, 3, repeats, device)
+    square = _training_step(paper_network(n, device, "square", subpixels), batch, device)
+    point = _training_step(paper_network(n, device), batch, device)
+    st, pt, ratios = paired(square, point, 1, 3, repeats, device)
     med, spread = median_spread([batch / t for t in st])
     rmed, rspread = median_spread(ratios)
     return Record("training", f"training step, square pixels (m = {subpixels})", med, "samples/s", spread,
@@ -78,25 +87,9 @@ def square_pass(n: int, batch: int, repeats: int, device: torch.device, subpixel
     """The square-pixel training step through the network's pass (no field rolled, the spectra cropped and padded
     in autograd functions of their own) against the same step through its plain formulation
     (``DiffractiveNetwork.square_pass_reference``, which the tests hold it equal to)."""
-    cfg = TrainConfig()
-    gen = torch.Generator().manual_seed(1)
-    waves = (torch.rand(batch, generator=gen, dtype=torch.float64) - 0.5).to(device)
-    labels = torch.randint(0, 10, (batch,), generator=gen).to(device)
-    group = torch.zeros(batch, dtype=torch.long, device=device)
     net = paper_network(n, device, "square", subpixels)
-    sensor = PistonSensor(net, device=device)
-    fields = sensor.subaperture_fields()
-    losses = {}
-
-    def step(name: str, network_pass: Callable[[torch.Tensor], torch.Tensor]) -> Callable[[], None]:
-        def run() -> None:
-            net.zero_grad(set_to_none=True)
-            loss, _ = batch_loss(sensor, network_pass(fields), 2 * math.pi * waves, labels, group, cfg)
-            loss.backward()
-            losses[name] = loss.item()
-        return run
-
-    ft, rt, ratios = paired(step("pass", net), step("reference", net.square_pass_reference), 1, 1, repeats, device)
+    fast, plain = _training_step(net, batch, device), _training_step(net, batch, device, net.square_pass_reference)
+    ft, rt, ratios = paired(fast, plain, 1, 1, repeats, device)
     med, spread = median_spread([batch / t for t in ft])
     rmed, rspread = median_spread([1 / r for r in ratios])
     return Record("training", f"training step, square pixels (m = {subpixels}), the network's pass", med, "samples/s",
@@ -104,7 +97,7 @@ def square_pass(n: int, batch: int, repeats: int, device: torch.device, subpixel
                   baseline_value=median_spread([batch / t for t in rt])[0], ratio=rmed, ratio_spread=rspread,
                   ratio_meaning="time of the plain formulation / time of the pass",
                   params={"grid": n, "batch": batch, "subpixels": subpixels},
-                  extra={"loss, pass": losses["pass"], "loss, plain formulation": losses["reference"]})
+                  extra={"loss, pass": fast(), "loss, plain formulation": plain()})
 
 
 def huge_pages(n: int, batch: int, repeats: int, subpixels: int = 2, steps: int = 3) -> Record:
@@ -118,9 +111,9 @@ def huge_pages(n: int, batch: int, repeats: int, subpixels: int = 2, steps: int 
             f"{steps}, {torch.get_num_threads()})")
     times: dict[str, list[float]] = {"1": [], "0": []}
     losses: dict[str, float] = {}
+    path = os.pathsep.join(filter(None, [str(root), os.environ.get("PYTHONPATH", "")]))
     for _ in range(repeats):
         for flag in ("1", "0"):
-            path = os.pathsep.join(filter(None, [str(root), os.environ.get("PYTHONPATH", "")]))
             env = {**os.environ, "THP_MEM_ALLOC_ENABLE": flag, "PYTHONPATH": path}
             done = subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True, text=True,
                                   check=False)
@@ -148,24 +141,14 @@ def _huge_page_worker(n: int, batch: int, subpixels: int, steps: int, threads: i
     import time
 
     torch.set_num_threads(threads)
-    device = torch.device("cpu")
-    net = paper_network(n, device, "square", subpixels)
-    sensor = PistonSensor(net, device=device)
-    cfg = TrainConfig()
-    gen = torch.Generator().manual_seed(1)
-    waves = torch.rand(batch, generator=gen, dtype=torch.float64) - 0.5
-    labels = torch.randint(0, 10, (batch,), generator=gen)
-    group = torch.zeros(batch, dtype=torch.long)
-    fields = sensor.subaperture_fields()
+    step = _training_step(paper_network(n, torch.device("cpu"), "square", subpixels), batch, torch.device("cpu"))
     seconds, loss = [], None
     for i in range(steps + 1):
         t0 = time.perf_counter()
-        net.zero_grad(set_to_none=True)
-        loss, _ = batch_loss(sensor, net(fields), 2 * math.pi * waves, labels, group, cfg)
-        loss.backward()
+        loss = step()
         if i:  # the first step warms up
             seconds.append(time.perf_counter() - t0)
-    print(json.dumps({"seconds": statistics.median(seconds), "loss": float(loss)}))
+    print(json.dumps({"seconds": statistics.median(seconds), "loss": loss}))
 
 
 def _grid(n: int, batch: int, repeats: int, device: torch.device) -> Record:
