@@ -186,9 +186,9 @@ def add_compare_command(sub: argparse._SubParsersAction) -> None:
                         "where an in-situ calibration is exact; 0: a fresh one at every reset; default "
                         f"{EnvConfig.aberration_pool_size})")
     p.add_argument("--workers", type=int, default=None, metavar="N",
-                   help="processes that run the cells (one controller on one scenario each; the same results, "
-                        "only the compute times are measured in the workers): default, every CPU this process may "
-                        "use, or 1 with --rerun (the recording is written by this process); 1: this process")
+                   help="processes that run the cells (one controller on one scenario each): this one and N - 1 "
+                        "spawned ones (the same results; only the measured compute times differ); default, every "
+                        "CPU this process may use, or 1 with --rerun (the recording is written by this process)")
     p.add_argument("--json", type=Path, default=None, help="write the results as JSON")
     p.add_argument("--plot", type=Path, default=None, help="write residual traces and the RMS table (PNG/PDF/SVG)")
     p.add_argument("--rerun", type=Path, default=None, help="write a rerun recording of every run (.rrd)")

@@ -140,22 +140,82 @@ def _worker_cell(scenario: str, name: str) -> tuple[dict[str, Any], Episode | No
     return _WORKER_RUNNER.run(scenario, name)
 
 
-def _run_in_processes(plan: _Plan, cells: list[tuple[str, str]], workers: int,
+def _run_in_processes(plan: _Plan, cells: list[tuple[str, str]], workers: int, runner: _CellRunner,
                       finished: Callable[[tuple[str, str], tuple[dict[str, Any], Episode | None]], None]) -> None:
-    """Run ``cells`` in ``workers`` spawned processes (each takes the next cell when it is free), calling
-    ``finished(cell, result)`` here as each completes. A cell that fails cancels the cells not started."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    """Run ``cells`` on ``workers`` processes: this one (with ``runner``) and ``workers - 1`` spawned ones.
 
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(cells)), mp_context=multiprocessing.get_context("spawn"),
+    Every process takes the next cell of one shared queue when it is free, so this process, whose
+    imports and controllers are ready, starts at once while the spawned ones import. Each spawned
+    process is fed by a thread of this one that submits a cell and waits for it; ``finished(cell,
+    result)`` is called here, in this thread. This process runs its cells on one torch thread, as the
+    spawned ones do (the processes share the cores). A cell that fails stops the cells not started.
+    """
+    import multiprocessing
+    import queue
+    import threading
+    from collections import deque
+    from concurrent.futures import ProcessPoolExecutor
+
+    import torch
+
+    pending = deque(cells)
+    lock = threading.Lock()
+    outcomes: queue.SimpleQueue = queue.SimpleQueue()  # (cell, result, exception)
+
+    def take() -> tuple[str, str] | None:
+        with lock:
+            return pending.popleft() if pending else None
+
+    def stop() -> None:
+        with lock:
+            pending.clear()
+
+    spawned = min(workers - 1, len(cells) - 1)
+    pool = ProcessPoolExecutor(max_workers=spawned, mp_context=multiprocessing.get_context("spawn"),
                                initializer=_start_worker, initargs=(plan,))
+
+    def feed(cell: tuple[str, str] | None) -> None:  # one spawned process's cells, one at a time
+        while cell is not None:
+            try:
+                outcomes.put((cell, pool.submit(_worker_cell, *cell).result(), None))
+            except BaseException as error:  # reported (and raised) by the main thread
+                stop()
+                outcomes.put((cell, None, error))
+                return
+            cell = take()
+
+    def drain(block: bool) -> None:
+        while True:
+            try:
+                cell, result, error = outcomes.get(block=block)
+            except queue.Empty:
+                return
+            if error is not None:
+                raise error
+            finished(cell, result)
+            block = False
+
+    # Each feeder holds its first cell before this process takes any, so every spawned process works.
+    feeders = [threading.Thread(target=feed, args=(take(),), daemon=True) for _ in range(spawned)]
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
     try:
-        futures = {pool.submit(_worker_cell, *cell): cell for cell in cells}
-        for future in as_completed(futures):
-            finished(futures[future], future.result())
+        for feeder in feeders:
+            feeder.start()
+        while (cell := take()) is not None:
+            finished(cell, runner.run(*cell))
+            drain(block=False)
+        for feeder in feeders:
+            while feeder.is_alive():
+                feeder.join(timeout=0.1)
+                drain(block=False)
+        drain(block=False)
     except BaseException:
+        stop()
         pool.shutdown(wait=False, cancel_futures=True)
         raise
+    finally:
+        torch.set_num_threads(threads)
     pool.shutdown()
 
 
@@ -217,8 +277,8 @@ def compare(
         controller_options: ``{controller: {argument: value}}``, arguments of the named controllers'
             classes (e.g. ``{"integrator": {"readout": "fit"}}``); recorded in the settings.
         workers: Processes that run the cells (one controller on one scenario each): 1 runs them here;
-            more start that many worker processes (``spawn``: a script that calls this needs the usual
-            ``if __name__ == "__main__":`` guard), each with one torch thread. The results are the
+            more run them here and in ``workers - 1`` spawned processes (``spawn``: a script that calls
+            this needs the usual ``if __name__ == "__main__":`` guard), each on one torch thread. The results are the
             same either way except the measured compute times (``tests/agents/test_compare_cli.py``);
             ``rerun_path`` needs ``workers=1`` (the recording is written by this process).
     """
@@ -296,7 +356,7 @@ def compare(
             for cell in cells:
                 finished(cell, runner.run(*cell, recorder=recorder, image_every=rerun_image_every))
         else:
-            _run_in_processes(plan, cells, workers, finished)
+            _run_in_processes(plan, cells, workers, runner, finished)
         env = runner.env(scenarios[-1])  # what reached the environments, for the settings
         wavelength, flux, config = env.unwrapped.wavelength_m, env.unwrapped.photon_flux, env.unwrapped.config
         bands = [b.wavelength_m for b in env.unwrapped.plant.bands]

@@ -87,6 +87,17 @@ def test_worker_processes_give_the_results_of_one_process() -> None:
         compare(["integrator"], ["static"], episodes=1, workers=0)
 
 
+@pytest.mark.parametrize("controllers", [["integrator", "bang-bang"], ["bang-bang", "integrator"]],
+                         ids=["fails-in-the-spawned-process", "fails-here"])
+def test_a_failing_cell_raises_from_either_process(controllers: list[str]) -> None:
+    """The first cell goes to the spawned process, the second is run here: either failure reaches the caller."""
+    from agents.comparison import compare
+
+    with pytest.raises(ValueError, match=r"ki must lie in \(0.0, 2.0\], got -1.0"):
+        compare(controllers, ["static"], episodes=1, controller_options={"integrator": {"ki": -1.0}}, workers=2,
+                sensor=SENSOR)
+
+
 #: Layer 1 a fifth of a neuron along the baseline: the fringes move as a 0.05-wave piston does.
 BIASED = '{"layer_shifts_neurons": [[0.2, 0], [0, 0], [0, 0]]}'
 #: A bench with fixed aberrations (one realisation: the pool builds in seconds, the scan is exact).
