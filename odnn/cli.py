@@ -97,6 +97,11 @@ def add_sensor_commands(sub: argparse._SubParsersAction) -> None:
                    help="weight of the subrange-edge placement term (0: off)")
     t.add_argument("--efficiency-weight", type=float, default=d.efficiency_weight,
                    help="weight of the light-on-photodiodes term")
+    t.add_argument("--train-gains", action="store_true",
+                   help="train the photodiode gains of the brightest-region decision with the layers (ce loss, "
+                        "one band); the file keeps them")
+    t.add_argument("--gain-lr", type=float, default=d.gain_learning_rate,
+                   help="learning rate of the log-gains with --train-gains")
     t.add_argument("--init-phase-range", type=float, default=d.init_phase_range,
                    help="initial phases uniform in [0, R * 2 pi); 0 starts from flat layers")
     t.add_argument("--aberration-waves", type=float, default=d.aberration_waves,
@@ -338,7 +343,8 @@ def run_train(args: argparse.Namespace) -> None:
         shift_neurons=args.shift_neurons, gap_error_m=args.gap_error_m,
         image_motion_neurons=args.image_motion_neurons, level_error=args.level_error,
         phase_noise_rad=args.phase_noise_rad, wavelength_error_m=args.wavelength_error_m,
-        perturbation_probability=args.perturbation_probability,
+        perturbation_probability=args.perturbation_probability, train_gains=args.train_gains,
+        gain_learning_rate=args.gain_lr,
     )
     result = train(telescope, net_cfg, cfg, device=device, checkpoint=checkpoint, resume=args.resume,
                    progress=not args.no_progress)

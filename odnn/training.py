@@ -25,6 +25,11 @@ on the step's aberrations and bench states, each band on its own piston phase (:
 Every loss adds ``efficiency_weight * -log(sum_k E_k)``, which keeps light on the photodiodes,
 and ``edge_weight * edge_offset_loss``, which places each subrange edge where its two regions'
 responses cross (it took a 3-epoch run from 98.6 % to 99.9 % here).
+
+With ``train_gains`` the photodiode gains of the brightest-region decision
+(:attr:`odnn.regions.RegionLayout.gains`) are trained with the layers: the ``"ce"`` logits and the edge
+term read the weighted energies ``g_k E_k`` (the light term reads the light), and the trained gains
+are written into the network's region layout after every epoch.
 """
 
 from __future__ import annotations
@@ -46,7 +51,7 @@ from .data import PistonDataset, label_of, make_dataset
 from .io import atomic_path
 from .network import DiffractiveNetwork, NetworkConfig
 from .perturbation import Perturbation, PerturbationRanges, draw_perturbations, predicted_piston_bias_waves
-from .sensor import PistonSensor, SensorResponse
+from .sensor import PistonSensor, SensorResponse, brightest_region
 from .telescope import TelescopeConfig
 
 
@@ -85,6 +90,11 @@ class TrainConfig:
         wavelength_error_m: ... the wavelength detuned by up to this many metres.
         perturbation_probability: Chance that each kind of error is present in a draw (1: every
             kind at once; smaller values mix single errors, combinations and the design).
+        train_gains: Train the photodiode gains with the layers (``"ce"`` loss, one band), from the
+            warm start's gains or equal gains, at ``gain_learning_rate``.
+        gain_learning_rate: Learning rate of the log-gains (on the same cosine as the layers'). A
+            crossing moves by a bin when the gains of two neighbours differ by about the modulation
+            times pi / K, so the gains move by a few per cent at most: a tenth of the layers' rate.
 
     A shift of layer 1 or of the image along the baseline reads as a piston (docs/PHYSICS.md); for
     those draws the target subrange is that of the piston plus its predicted bias, so the network
@@ -113,6 +123,8 @@ class TrainConfig:
     phase_noise_rad: float = 0.0
     wavelength_error_m: float = 0.0
     perturbation_probability: float = 1.0
+    train_gains: bool = False
+    gain_learning_rate: float = 0.001
 
     def __post_init__(self) -> None:
         require_int("epochs", self.epochs, minimum=1)
@@ -133,6 +145,10 @@ class TrainConfig:
         require_int("samples_per_subrange", self.samples_per_subrange, minimum=2)
         require_in_range("init_phase_range", self.init_phase_range, 0.0, 1.0)
         _ = self.perturbation_ranges  # validates the vaccination ranges
+        require_positive("gain_learning_rate", self.gain_learning_rate)
+        if self.train_gains and self.loss != "ce":
+            raise ValueError(f"train_gains needs loss='ce' (the gains weigh the cross-entropy's energies), got "
+                             f"loss={self.loss!r}; drop train_gains or use the 'ce' loss")
         if self.init_sensor is not None and self.init_phase_range != 1.0:
             raise ValueError(f"init_phase_range={self.init_phase_range} has no effect with init_sensor (the warm "
                              "start sets every phase); drop one of the two")
@@ -183,6 +199,7 @@ def batch_loss(
     config: TrainConfig,
     progress: float = 1.0,
     edges_rad: torch.Tensor | None = None,
+    gains: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Loss and region energies of a batch from the sub-aperture outputs (linearity theorem).
 
@@ -196,16 +213,24 @@ def batch_loss(
         progress: Fraction of the run done, in [0, 1] (ramps the edge term).
         edges_rad: ``(G, K)`` phase of the light at each subrange's upper edge for each group's
             bench state (default: the design's, :func:`subrange_edges_rad`).
+        gains: ``(K,)`` photodiode gains that weigh the energies of the ``"ce"`` logits and of the edge
+            term (None: equal gains); the returned energies are the light's.
     """
     response = sensor.response_from_outputs(outputs)
     a, b, c = response.a[group], response.b[group], response.c[group]  # (B, K)
     cos, sin = torch.cos(phi_rad)[:, None], torch.sin(phi_rad)[:, None]
     energies = a + b * cos + c * sin  # (B, K), exact
     efficiency = -config.efficiency_weight * torch.log(energies.sum(-1).clamp_min(1e-12)).mean()
+    weighted, decided = energies, response
+    if gains is not None:
+        if config.loss != "ce":
+            raise ValueError(f"gains weigh the 'ce' loss only, got loss={config.loss!r}")
+        g = gains.to(energies.dtype)
+        weighted, decided = energies * g, SensorResponse(response.a * g, response.b * g, response.c * g)
     if config.edge_weight:
-        efficiency = efficiency + config.edge_weight * progress * edge_offset_loss(response, edges_rad)
+        efficiency = efficiency + config.edge_weight * progress * edge_offset_loss(decided, edges_rad)
     if config.loss == "ce":
-        logits = region_logits(energies, config.ce_temperature)
+        logits = region_logits(weighted, config.ce_temperature)
         loss = torch.nn.functional.cross_entropy(logits.float(), labels)
         return loss + efficiency, energies
     if config.loss == "template":
@@ -302,8 +327,9 @@ def band_loss(sensor: PistonSensor, band: int, aberrations_m: torch.Tensor | Non
     return loss
 
 
-def initial_phases(path: str, network: DiffractiveNetwork) -> torch.Tensor:
-    """The design phases of a sensor file, for a warm start of ``network`` (same grid and layers)."""
+def initial_phases(path: str, network: DiffractiveNetwork) -> tuple[torch.Tensor, tuple[float, ...] | None]:
+    """The design phases and photodiode gains (None: equal) of a sensor file, for a warm start of
+    ``network`` (same grid and layers)."""
     from .sensor_io import load_network
 
     source = load_network(path)
@@ -314,7 +340,14 @@ def initial_phases(path: str, network: DiffractiveNetwork) -> torch.Tensor:
     if source.telescope != network.telescope or (source.amplitude_logit is None) != (network.amplitude_logit is None):
         raise ValueError(f"init_sensor {path} was built for another telescope or amplitude setting than this "
                          "network; warm-start from a sensor of the same geometry")
-    return source.phase.detach()
+    return source.phase.detach(), source.config.regions.gains
+
+
+def _with_gains(network: DiffractiveNetwork, log_gains: torch.Tensor) -> None:
+    """Write the gains ``exp(log_gains)``, scaled to geometric mean 1, into the network's region layout."""
+    centred = (log_gains - log_gains.mean()).detach().cpu().double()
+    gains = tuple(float(g) for g in torch.exp(centred))
+    network.config = replace(network.config, regions=replace(network.config.regions, gains=gains))
 
 
 @torch.no_grad()
@@ -329,7 +362,7 @@ def accuracy_no_aberration(sensor: PistonSensor, waves: torch.Tensor, labels: to
 def _save_checkpoint(path: Path, network: DiffractiveNetwork, optimizer: torch.optim.Optimizer,
                      scheduler: torch.optim.lr_scheduler.LRScheduler | None, epoch: int, history: list[dict],
                      telescope: TelescopeConfig, net_cfg: NetworkConfig, train_cfg: TrainConfig,
-                     seconds: float) -> None:
+                     seconds: float, log_gains: torch.Tensor | None = None) -> None:
     payload = {
         "format": "odnn-checkpoint",
         "epoch": epoch,
@@ -341,6 +374,7 @@ def _save_checkpoint(path: Path, network: DiffractiveNetwork, optimizer: torch.o
         "network_config": asdict(net_cfg),
         "train_config": asdict(train_cfg),
         "seconds": seconds,
+        "log_gains": None if log_gains is None else log_gains.detach().cpu(),
     }
     with atomic_path(path) as tmp:
         torch.save(payload, tmp)
@@ -400,14 +434,26 @@ def train(
         raise ValueError("dataset labels exceed the number of regions")
     torch.manual_seed(config.seed)  # entry point: also seeds any library-internal randomness
     network = DiffractiveNetwork(telescope, net_config, torch.Generator().manual_seed(config.seed))
+    if config.train_gains and len(network.wavelengths_m) > 1:
+        raise ValueError("train_gains trains the gains of one band's photodiodes; this network reads "
+                         f"{len(network.wavelengths_m)} bands: drop train_gains")
+    start_gains = None
     with torch.no_grad():
         if config.init_sensor is not None:
-            network.phase.copy_(initial_phases(config.init_sensor, network))
+            phases, start_gains = initial_phases(config.init_sensor, network)
+            network.phase.copy_(phases)
         else:
             network.phase.mul_(config.init_phase_range)
     network = network.to(dev)
     sensor = PistonSensor(network, device=dev)
-    optimizer = torch.optim.Adam(network.parameters(), lr=config.learning_rate, amsgrad=True)
+    groups_of_parameters: list[dict] = [{"params": list(network.parameters())}]
+    log_gains = None
+    if config.train_gains:
+        start = torch.zeros(net_config.regions.n_regions, dtype=torch.float64) if start_gains is None else \
+            torch.log(torch.tensor(start_gains, dtype=torch.float64))
+        log_gains = torch.nn.Parameter(start.to(dev))
+        groups_of_parameters.append({"params": [log_gains], "lr": config.gain_learning_rate})
+    optimizer = torch.optim.Adam(groups_of_parameters, lr=config.learning_rate, amsgrad=True)
     n_train = data.train_waves.numel()
     steps_per_epoch = math.ceil(n_train / config.batch_size)
     total_steps = steps_per_epoch * config.epochs
@@ -419,14 +465,20 @@ def train(
     seconds_before = 0.0
     if resume and checkpoint is not None and Path(checkpoint).exists():
         state = load_checkpoint(checkpoint)
-        wanted = {"telescope": asdict(telescope), "network_config": asdict(net_config), "train_config": asdict(config)}
-        # a field added since the checkpoint was written reads as unset (None: e.g. material, second band)
-        differ = [f"{part}.{k}" for part, now in wanted.items() for k in sorted(set(now) | set(state[part]))
-                  if state[part].get(k, None if k in now else "(absent)") != now.get(k, "(absent)")]
+        wanted = {"telescope": (asdict(telescope), asdict(TelescopeConfig())),
+                  "network_config": (asdict(net_config), asdict(NetworkConfig())),
+                  "train_config": (asdict(config), asdict(TrainConfig()))}
+        # a field added since the checkpoint was written reads as its default (e.g. material, train_gains)
+        differ = [f"{part}.{k}" for part, (now, default) in wanted.items() for k in sorted(set(now) | set(state[part]))
+                  if state[part].get(k, default.get(k, "(absent)")) != now.get(k, "(absent)")]
         if differ:
             raise ValueError(f"checkpoint {checkpoint} was written with other settings ({', '.join(differ)} "
                              "differ); resume with the same options or start afresh")
         network.load_state_dict(state["network_state"])
+        if log_gains is not None:
+            with torch.no_grad():
+                log_gains.copy_(state["log_gains"].to(dev))
+            _with_gains(network, log_gains)
         optimizer.load_state_dict(state["optimizer_state"])
         if scheduler is not None and state["scheduler_state"] is not None:
             scheduler.load_state_dict(state["scheduler_state"])
@@ -474,8 +526,9 @@ def train(
                 aberr, draws = None, None
                 outputs = network(fixed_fields)
                 group = torch.zeros(idx.numel(), dtype=torch.long)
+            gains = None if log_gains is None else torch.exp(log_gains - log_gains.mean())
             loss, energies = batch_loss(sensor, outputs, phi.to(dev), labels, group.to(dev), config,
-                                        progress_fraction, None if edges is None else edges.to(dev))
+                                        progress_fraction, None if edges is None else edges.to(dev), gains)
             for band in range(1, len(bands)):
                 loss = loss + band_loss(sensor, band, aberr, draws, waves, group, config, progress_fraction)
             optimizer.zero_grad(set_to_none=True)
@@ -484,9 +537,12 @@ def train(
             if scheduler is not None:
                 scheduler.step()
             epoch_loss += loss.item() * idx.numel()
-            epoch_correct += int((sensor.brightest(energies) == labels).sum())
+            decided = sensor.brightest(energies) if gains is None else brightest_region(energies, gains.detach())
+            epoch_correct += int((decided == labels).sum())
             bar.update(1)
         network.eval()
+        if log_gains is not None:
+            _with_gains(network, log_gains)
         record = {
             "epoch": epoch,
             "loss": epoch_loss / n_train,
@@ -502,7 +558,7 @@ def train(
         bar.set_postfix(loss=f"{record['loss']:.4f}", test=f"{record['test_accuracy_no_aberration']:.4f}")
         if checkpoint is not None:
             _save_checkpoint(Path(checkpoint), network, optimizer, scheduler, epoch, history, telescope,
-                             net_config, config, record["seconds"])
+                             net_config, config, record["seconds"], log_gains)
         if on_epoch is not None:
             on_epoch(record)
     bar.close()

@@ -68,6 +68,18 @@ def tiny_sensor(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+def test_train_gains_writes_the_trained_gains(tmp_path: Path) -> None:
+    from odnn.sensor_io import load_network, sensor_metadata
+
+    out = tmp_path / "gains.pt"
+    assert main(["train-odnn", "--out", str(out), "--grid", "64", "--epochs", "1", "--samples-per-subrange", "20",
+                 "--eval-samples", "0", "--eval-aberrated-samples", "0", "--no-progress", "--device", "cpu",
+                 "--train-gains", "--gain-lr", "0.01"]) == 0
+    gains = load_network(out).config.regions.gains
+    assert len(gains) == 10 and math.prod(gains) == pytest.approx(1.0) and len(set(gains)) > 1
+    assert sensor_metadata(out)["training"]["train_config"]["train_gains"] is True
+
+
 def test_train_then_evaluate_then_export(tiny_sensor: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     report = tmp_path / "eval.json"
     figures = tmp_path / "figs"

@@ -104,3 +104,56 @@ def test_same_seed_trains_bit_identical_sensors() -> None:
     assert torch.equal(a.network.phase, b.network.phase)
     assert torch.equal(a.network.level_maps(), b.network.level_maps())
     assert not torch.equal(a.network.phase, c.network.phase)
+
+
+def test_gains_weigh_the_cross_entropy_and_the_edge_term_only() -> None:
+    """batch_loss with gains is the loss of the weighted energies g_k E_k; the light term reads the light."""
+    from odnn.sensor import SensorResponse
+    from odnn.training import edge_offset_loss, region_logits
+
+    net = DiffractiveNetwork(SMALL_TEL, SMALL_NET, torch.Generator().manual_seed(0))
+    sensor = PistonSensor(net, dtype=torch.complex128)
+    gen = torch.Generator().manual_seed(2)
+    waves = torch.rand(16, generator=gen, dtype=torch.float64) - 0.5
+    labels = torch.randint(0, 10, (16,), generator=gen)
+    group = torch.zeros(16, dtype=torch.long)
+    outputs = net(sensor.subaperture_fields())
+    cfg = TrainConfig()
+    gains = 1 + torch.rand(10, generator=gen, dtype=torch.float64)
+    plain, energies = batch_loss(sensor, outputs, 2 * math.pi * waves, labels, group, cfg)
+    equal, _ = batch_loss(sensor, outputs, 2 * math.pi * waves, labels, group, cfg, gains=torch.ones(10))
+    weighted, same = batch_loss(sensor, outputs, 2 * math.pi * waves, labels, group, cfg, gains=gains)
+    assert torch.equal(same, energies) and equal.item() == pytest.approx(plain.item(), rel=1e-12)
+    r = sensor.response_from_outputs(outputs)
+    expected = (torch.nn.functional.cross_entropy(region_logits(energies * gains, cfg.ce_temperature).float(), labels)
+                - cfg.efficiency_weight * torch.log(energies.sum(-1)).mean()
+                + cfg.edge_weight * edge_offset_loss(SensorResponse(r.a * gains, r.b * gains, r.c * gains)))
+    assert weighted.item() == pytest.approx(expected.item(), rel=1e-6)
+    assert abs(weighted.item() - plain.item()) > 1e-3
+    with pytest.raises(ValueError, match="train_gains needs loss='ce'"):
+        TrainConfig(loss="mse", train_gains=True)
+
+
+def test_trained_gains_reach_the_network_its_record_and_a_resume(tmp_path: Path) -> None:
+    from odnn.training import accuracy_no_aberration
+
+    cfg = TrainConfig(epochs=2, samples_per_subrange=40, batch_size=32, train_gains=True, gain_learning_rate=0.01)
+    full = train(SMALL_TEL, SMALL_NET, cfg, device="cpu", progress=False)
+    gains = full.network.config.regions.gains
+    assert gains is not None and len(gains) == 10
+    assert math.prod(gains) == pytest.approx(1.0, rel=1e-9) and max(abs(g - 1) for g in gains) > 1e-3
+    data = __import__("odnn.data", fromlist=["make_dataset"]).make_dataset(40, 0.8, 10, cfg.seed)
+    assert full.history[-1]["test_accuracy_no_aberration"] == accuracy_no_aberration(
+        PistonSensor(full.network), data.test_waves, data.test_labels)
+    ckpt = tmp_path / "run.ckpt"
+    with pytest.raises(_Stop):
+        train(SMALL_TEL, SMALL_NET, cfg, device="cpu", progress=False, checkpoint=ckpt,
+              on_epoch=lambda r: _stop_after(r, 0))
+    assert load_checkpoint(ckpt)["log_gains"].shape == (10,)
+    resumed = train(SMALL_TEL, SMALL_NET, cfg, device="cpu", progress=False, checkpoint=ckpt, resume=True)
+    assert torch.equal(resumed.network.phase, full.network.phase)
+    assert resumed.network.config.regions.gains == gains
+    # Without train_gains the layout keeps equal gains.
+    plain = train(SMALL_TEL, SMALL_NET, TrainConfig(epochs=1, samples_per_subrange=40, batch_size=32), device="cpu",
+                  progress=False)
+    assert plain.network.config.regions.gains is None
