@@ -142,5 +142,7 @@ def advance(k: ActuatorConstants, command: np.ndarray | float, mirror: np.ndarra
 
 
 def queued_drives(queue: np.ndarray, slot: int) -> np.ndarray:
-    """The drives in a latency ring, oldest first (the order they reach the mirror)."""
-    return np.roll(queue, -slot, axis=-1)
+    """The drives in a latency ring, oldest first (the order they reach the mirror): ``np.roll(queue,
+    -slot, axis=-1)``, without its general-axis bookkeeping (read every frame by the model-based
+    controllers)."""
+    return np.concatenate((queue[..., slot:], queue[..., :slot]), axis=-1)

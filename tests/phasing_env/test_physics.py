@@ -109,6 +109,16 @@ def test_actuator_latency_and_first_order_lag() -> None:
     assert np.allclose(instant, [30e-9, 60e-9], rtol=1e-12)
 
 
+def test_queued_drives_reads_the_latency_ring_oldest_first() -> None:
+    from phasing_env.actuator import queued_drives
+
+    rng = np.random.default_rng(0)
+    for shape in [(3,), (4, 5), (2, 1)]:
+        queue = rng.normal(size=shape)
+        for slot in range(shape[-1]):
+            np.testing.assert_array_equal(queued_drives(queue, slot), np.roll(queue, -slot, axis=-1))
+
+
 def test_actuator_stroke_limit_and_dac_quantisation() -> None:
     mirror, command = mirror_trace([1] * 6 + [-1], stroke_limit_m=100e-9, latency_frames=0,
                                    lag_time_constant_s=0.0, dac_bits=None)
