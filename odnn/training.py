@@ -92,9 +92,10 @@ class TrainConfig:
             kind at once; smaller values mix single errors, combinations and the design).
         train_gains: Train the photodiode gains with the layers (``"ce"`` loss, one band), from the
             warm start's gains or equal gains, at ``gain_learning_rate``.
-        gain_learning_rate: Learning rate of the log-gains (on the same cosine as the layers'). A
-            crossing moves by a bin when the gains of two neighbours differ by about the modulation
-            times pi / K, so the gains move by a few per cent at most: a tenth of the layers' rate.
+        gain_learning_rate: Learning rate of the log-gains (on the same cosine as the layers'). The
+            relative slope of ``E_k`` at a crossing is about ``m pi / K`` (``m`` the modulation), so a
+            1.5 % change of one gain moves its crossings by a tenth of a bin: the gains need steps far
+            smaller than the phases' (default a tenth of the layers' default rate).
 
     A shift of layer 1 or of the image along the baseline reads as a piston (docs/PHYSICS.md); for
     those draws the target subrange is that of the piston plus its predicted bias, so the network
