@@ -35,7 +35,7 @@ from .evaluation import METRIC_KEYS, Episode, metrics, rollouts
 from .policy import policy_path
 from .registry import CONTROLLER_NAMES, builder, check_arguments, entry
 
-#: Episodes per controller and scenario of a plain ``piston compare`` (about 70 s on two cores, with two workers).
+#: Episodes per controller and scenario of a plain ``piston compare`` (about 57 s on two cores, with two workers).
 DEFAULT_EPISODES = 8
 #: How the controllers get the sensor's response: the design's, or measured on the bench (:func:`agents.calibrate`).
 CALIBRATIONS = ("design", "in-situ")
