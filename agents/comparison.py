@@ -171,6 +171,9 @@ def _run_in_processes(plan: _Plan, cells: list[tuple[str, str]], workers: int, r
             pending.clear()
 
     spawned = min(workers - 1, len(cells) - 1)
+    if spawned < 1:
+        raise ValueError(f"{len(cells)} cell(s) on {workers} worker(s) leave no cell for a spawned process; "
+                         "run them here")
     pool = ProcessPoolExecutor(max_workers=spawned, mp_context=multiprocessing.get_context("spawn"),
                                initializer=_start_worker, initargs=(plan,))
 
@@ -348,7 +351,7 @@ def compare(
     runner = _CellRunner(plan)
     recorder = None
     try:
-        if workers == 1:
+        if workers == 1 or len(cells) == 1:  # one cell: nothing to share, no process to spawn
             if rerun_path is not None:
                 from .rerun_logger import RerunRecorder
 
