@@ -187,16 +187,15 @@ def _run_in_processes(plan: _Plan, cells: list[tuple[str, str]], workers: int, r
                 return
             cell = take()
 
-    def drain(block: bool) -> None:
+    def drain() -> None:  # the spawned processes' results so far, here
         while True:
             try:
-                cell, result, error = outcomes.get(block=block)
+                cell, result, error = outcomes.get_nowait()
             except queue.Empty:
                 return
             if error is not None:
                 raise error
             finished(cell, result)
-            block = False
 
     # Each feeder holds its first cell before this process takes any, so every spawned process works.
     feeders = [threading.Thread(target=feed, args=(take(),), daemon=True) for _ in range(spawned)]
@@ -207,12 +206,12 @@ def _run_in_processes(plan: _Plan, cells: list[tuple[str, str]], workers: int, r
             feeder.start()
         while (cell := take()) is not None:
             finished(cell, runner.run(*cell))
-            drain(block=False)
+            drain()
         for feeder in feeders:
             while feeder.is_alive():
                 feeder.join(timeout=0.1)
-                drain(block=False)
-        drain(block=False)
+                drain()
+        drain()
     except BaseException:
         stop()
         pool.shutdown(wait=False, cancel_futures=True)
