@@ -142,7 +142,8 @@ def _worker_cell(scenario: str, name: str) -> tuple[dict[str, Any], Episode | No
 
 def _run_in_processes(plan: _Plan, cells: list[tuple[str, str]], workers: int, runner: _CellRunner,
                       finished: Callable[[tuple[str, str], tuple[dict[str, Any], Episode | None]], None]) -> None:
-    """Run ``cells`` on ``workers`` processes: this one (with ``runner``) and ``workers - 1`` spawned ones.
+    """Run ``cells`` (at least two) on ``workers`` (at least two) processes: this one (with ``runner``) and
+    ``workers - 1`` spawned ones.
 
     Every process takes the next cell of one shared queue when it is free, so this process, whose
     imports and controllers are ready, starts at once while the spawned ones import. Each spawned
@@ -170,10 +171,7 @@ def _run_in_processes(plan: _Plan, cells: list[tuple[str, str]], workers: int, r
         with lock:
             pending.clear()
 
-    spawned = min(workers - 1, len(cells) - 1)
-    if spawned < 1:
-        raise ValueError(f"{len(cells)} cell(s) on {workers} worker(s) leave no cell for a spawned process; "
-                         "run them here")
+    spawned = min(workers - 1, len(cells) - 1)  # >= 1: compare runs one worker or one cell here
     pool = ProcessPoolExecutor(max_workers=spawned, mp_context=multiprocessing.get_context("spawn"),
                                initializer=_start_worker, initargs=(plan,))
 

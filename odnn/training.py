@@ -344,10 +344,15 @@ def initial_phases(path: str, network: DiffractiveNetwork) -> tuple[torch.Tensor
     return source.phase.detach(), source.config.regions.gains
 
 
+def _gains(log_gains: torch.Tensor) -> torch.Tensor:
+    """The photodiode gains ``exp(log_gains)`` scaled to geometric mean 1 (as :func:`odnn.readout.fit_region_gains`
+    returns them)."""
+    return torch.exp(log_gains - log_gains.mean())
+
+
 def _with_gains(network: DiffractiveNetwork, log_gains: torch.Tensor) -> None:
-    """Write the gains ``exp(log_gains)``, scaled to geometric mean 1, into the network's region layout."""
-    centred = (log_gains - log_gains.mean()).detach().cpu().double()
-    gains = tuple(float(g) for g in torch.exp(centred))
+    """Write :func:`_gains` into the network's region layout."""
+    gains = tuple(float(g) for g in _gains(log_gains.detach().cpu().double()))
     network.config = replace(network.config, regions=replace(network.config.regions, gains=gains))
 
 
@@ -527,7 +532,7 @@ def train(
                 aberr, draws = None, None
                 outputs = network(fixed_fields)
                 group = torch.zeros(idx.numel(), dtype=torch.long)
-            gains = None if log_gains is None else torch.exp(log_gains - log_gains.mean())
+            gains = None if log_gains is None else _gains(log_gains)
             loss, energies = batch_loss(sensor, outputs, phi.to(dev), labels, group.to(dev), config,
                                         progress_fraction, None if edges is None else edges.to(dev), gains)
             for band in range(1, len(bands)):
