@@ -108,6 +108,8 @@ def add_sensor_commands(sub: argparse._SubParsersAction) -> None:
                    help="RMS Zernike aberration drawn during training (waves)")
     t.add_argument("--aberration-groups", type=int, default=d.aberration_groups,
                    help="distinct aberration realisations per batch")
+    t.add_argument("--aberration-rms-uniform", action="store_true",
+                   help="draw each realisation's RMS uniformly in [0, --aberration-waves) instead of exactly it")
     t.add_argument("--samples-per-subrange", type=int, default=d.samples_per_subrange)
     t.add_argument("--init-sensor", default=None,
                    help="warm start from this sensor file's layers (a path or a shipped name, e.g. paper-model)")
@@ -339,7 +341,8 @@ def run_train(args: argparse.Namespace) -> None:
         loss=args.loss, ce_temperature=args.ce_temperature, edge_weight=args.edge_weight,
         efficiency_weight=args.efficiency_weight, init_phase_range=args.init_phase_range,
         init_sensor=init_sensor, aberration_waves=args.aberration_waves,
-        aberration_groups=args.aberration_groups, samples_per_subrange=args.samples_per_subrange, seed=args.seed,
+        aberration_groups=args.aberration_groups, aberration_rms_uniform=args.aberration_rms_uniform,
+        samples_per_subrange=args.samples_per_subrange, seed=args.seed,
         shift_neurons=args.shift_neurons, gap_error_m=args.gap_error_m,
         image_motion_neurons=args.image_motion_neurons, level_error=args.level_error,
         phase_noise_rad=args.phase_noise_rad, wavelength_error_m=args.wavelength_error_m,

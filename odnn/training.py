@@ -72,6 +72,9 @@ class TrainConfig:
         aberration_waves: RMS Zernike aberration per sub-aperture drawn during training.
         aberration_groups: Distinct aberration realisations per batch (each shared by
             ``batch_size / aberration_groups`` pistons; costs two passes each).
+        aberration_rms_uniform: Scale each realisation's RMS by a factor uniform in [0, 1), so that
+            training sees every strength from the clean bench up to ``aberration_waves``, instead of
+            exactly ``aberration_waves`` in every draw (the default).
         samples_per_subrange: Pistons per subrange before the split (paper: 1000).
         train_fraction: Training share of each subrange (paper: 0.8).
         init_phase_range: Initial phases are uniform in ``[0, init_phase_range * 2 pi)``: 1 is
@@ -112,6 +115,7 @@ class TrainConfig:
     edge_weight: float = 100.0
     aberration_waves: float = 0.0
     aberration_groups: int = 4
+    aberration_rms_uniform: bool = False
     samples_per_subrange: int = 1000
     train_fraction: float = 0.8
     init_phase_range: float = 1.0
@@ -143,6 +147,9 @@ class TrainConfig:
                 f"batch_size {self.batch_size} must be a multiple of aberration_groups "
                 f"{self.aberration_groups}"
             )
+        if self.aberration_rms_uniform and self.aberration_waves == 0:
+            raise ValueError("aberration_rms_uniform needs aberration_waves > 0 (the largest RMS of the draws); "
+                             "set aberration_waves or drop aberration_rms_uniform")
         require_int("samples_per_subrange", self.samples_per_subrange, minimum=2)
         require_in_range("init_phase_range", self.init_phase_range, 0.0, 1.0)
         _ = self.perturbation_ranges  # validates the vaccination ranges
@@ -521,6 +528,8 @@ def train(
                 groups = min(config.aberration_groups, idx.numel())
                 aberr = (sensor.telescope.random_aberrations(groups, config.aberration_waves, gen)
                          if config.aberration_waves else None)
+                if config.aberration_rms_uniform:  # drawn after the modes: the fixed-RMS stream is unchanged
+                    aberr = aberr * torch.rand(groups, 1, 1, generator=gen, dtype=aberr.dtype)
                 group = torch.arange(idx.numel()) % groups
                 draws = draw_perturbations(ranges, groups, net_config.n_layers, telescope.wavelength_m, gen,
                                            step_size) if vaccinated else None

@@ -37,6 +37,7 @@ def test_psf_writes_a_png(tmp_path: Path) -> None:
     (["train-odnn", "--out", "x.pt", "--grid", "8"], "--grid must be >= 32"),
     (["train-odnn", "--out", "x.pt", "--epochs", "0"], "epochs must be >= 1"),
     (["train-odnn", "--out", "x.pt", "--resume", "--checkpoint", "/nonexistent.ckpt"], "does not exist"),
+    (["train-odnn", "--out", "x.pt", "--aberration-rms-uniform"], "aberration_rms_uniform needs aberration_waves > 0"),
     (["fit-gains", "--out", "x.txt"], "--out must end in .pt"),
     (["fit-gains", "--out", "x.pt", "--eval-samples", "5"], "--eval-samples must be 0 (no evaluation) or at least 10"),
     (["fit-gains", "--sensor", "/nonexistent/s.pt", "--out", "x.pt"], "does not exist"),

@@ -157,3 +157,31 @@ def test_trained_gains_reach_the_network_its_record_and_a_resume(tmp_path: Path)
     plain = train(SMALL_TEL, SMALL_NET, TrainConfig(epochs=1, samples_per_subrange=40, batch_size=32), device="cpu",
                   progress=False)
     assert plain.network.config.regions.gains is None
+
+
+def test_uniform_aberration_rms_spans_the_clean_bench_to_the_set_rms(monkeypatch: pytest.MonkeyPatch) -> None:
+    seen: dict[bool, list[torch.Tensor]] = {False: [], True: []}
+    original = PistonSensor.subaperture_fields
+    for uniform in (False, True):
+        def record(self, aberrations_m=None, *args, _uniform=uniform, **kwargs):
+            if aberrations_m is not None:  # the training draws (the epoch's test reads the clean bench)
+                seen[_uniform].append(aberrations_m.clone())
+            return original(self, aberrations_m, *args, **kwargs)
+
+        monkeypatch.setattr(PistonSensor, "subaperture_fields", record)
+        cfg = TrainConfig(epochs=1, samples_per_subrange=40, batch_size=20, aberration_waves=0.05,
+                          aberration_groups=4, aberration_rms_uniform=uniform)
+        train(SMALL_TEL, SMALL_NET, cfg, device="cpu", progress=False)
+    rms = {u: torch.cat(seen[u]).norm(dim=-1) / SMALL_TEL.wavelength_m for u in seen}
+    assert torch.allclose(rms[False], torch.full_like(rms[False], 0.05))  # the default: exactly the set RMS
+    scale = rms[True] / 0.05
+    assert scale.max() < 1 and scale.min() < 0.2 and scale.max() > 0.8  # 64 draws spread over [0, 1)
+    assert torch.allclose(scale[:, 0], scale[:, 1], rtol=1e-12)  # one factor per realisation, both sub-apertures
+    # the modes are the fixed-RMS stream's, only their strength is drawn on top of it
+    first, first_uniform = seen[False][0], seen[True][0]
+    assert torch.allclose(first_uniform, first * scale[:4, :1, None], rtol=1e-12, atol=0)
+
+
+def test_uniform_aberration_rms_needs_an_rms() -> None:
+    with pytest.raises(ValueError, match="aberration_rms_uniform needs aberration_waves > 0"):
+        TrainConfig(aberration_rms_uniform=True)
