@@ -98,7 +98,7 @@ def test_calibrated_filters_meet_their_targets_and_beat_the_bin_controllers() ->
     floor_third = 0.1 / np.sqrt(12) / 3
     for scenario in phasing_env.PRESETS:
         env = gym.make(phasing_env.ENV_ID, scenario=scenario, sensor=SENSOR)
-        runs = {name: agents.evaluate(agents.make(name, env), env, episodes=4, seed=0)
+        runs = {name: agents.evaluate(agents.make(name, env), env, episodes=8, seed=0)
                 for name in ("bang-bang", "integrator", "ekf-oracle", "ekf")}
         rms = {name: r["residual_rms_waves"] for name, r in runs.items()}
         # "Beats", with a margin: on static the shared first frames of a 0.4-wave offset (the

@@ -93,8 +93,8 @@ def test_robust_sensor_keeps_its_accuracy_on_a_misaligned_bench(robust: PistonSe
 
 #: Largest accuracy lost to one bench error of the test above, measured plus 3 binomial sigma.
 ROBUST_LOSS = {"shift": 0.10, "gap": 0.10}
-#: The same benches with the gains calibrated in place: 97.75-98.8 % over every one-neuron shift, 1.25 mm gap
-#: error and image motion (`piston evaluate-odnn --seed 11 ...`, 2000 pistons; README).
+#: The same benches with the gains calibrated in place: 97.6 % on the worst one-neuron shift or 1.25 mm gap
+#: error (docs/reproduction, 2000 pistons on seed 11; README).
 IN_PLACE_ACCURACY = 0.95
 
 
@@ -110,7 +110,7 @@ def test_shipped_sensors_with_aberration(robust: PistonSensor, paper_model: Pist
 
 @pytest.mark.slow
 def test_dual_sensor_reads_two_bands_and_the_fringe_order_on_a_fresh_seed() -> None:
-    """The two-wavelength sensor: the robust layers fine-tuned for 560 nm beside 600 nm (fused silica)."""
+    """The two-wavelength sensor: the first robust layers fine-tuned for 560 nm beside 600 nm (fused silica)."""
     from odnn.two_wavelength import FringeEvalConfig, evaluate_two_wavelength
 
     dual = load_sensor("dual", expect_telescope=TelescopeConfig())
@@ -118,7 +118,10 @@ def test_dual_sensor_reads_two_bands_and_the_fringe_order_on_a_fresh_seed() -> N
     assert (dual.network.config.pixels, dual.network.config.subpixels) == ("square", 2)
     meta = sensor_metadata("dual")
     assert "--second-wavelength-m 560e-9" in meta["training"]["command"]
-    assert meta["training"]["init_sensor"]["sha256"] == sensor_metadata("robust")["sha256"]
+    # its warm start is the first robust sensor (README: V2), from which the shipped robust one descends too
+    warm_start = meta["training"]["init_sensor"]
+    assert warm_start["command"].startswith("piston train-odnn --out /tmp/robust/V2.pt ")
+    assert "--init-sensor /tmp/robust/V2.pt " in sensor_metadata("robust")["training"]["init_sensor"]["command"]
     # +-5 waves at 1e5 photons per band: photon noise alone never slips an order (0 of 100 000 in the README) ...
     clean = evaluate_two_wavelength(dual, FringeEvalConfig(samples=2000, aberration_waves=0, seed=2026))
     assert clean["fringe_order_errors"] == 0 and clean["piston_rmse_waves"] <= 0.003

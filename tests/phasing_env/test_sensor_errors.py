@@ -87,10 +87,11 @@ def test_unknown_sensor_error_field_names_the_fields() -> None:
 
 
 def test_ranges_are_checked_at_their_worst_slip_and_a_fixed_etch_keeps_its_plate() -> None:
-    # Each plate within +-6 neurons is fine alone, but two neighbours at opposite ends slip by 12.
+    # Each plate within +-60 neurons fits the robust sensor's 800-neuron window alone, but two neighbours at
+    # opposite ends slip by 120, more than the window leaves beside the steepest light.
     with pytest.raises(ValueError, match=r"sensor_errors: .*would wrap"):
         gym.make("Piston-v0", sensor=SENSOR, aberration_rms_waves=0.0,
-                 sensor_errors={"layer_shifts_neurons": (((-6, 6), 0), ((-6, 6), 0), (0, 0))})
+                 sensor_errors={"layer_shifts_neurons": (((-60, 60), 0), ((-60, 60), 0), (0, 0))})
     errors = SensorErrors(layer_shifts_neurons=((0, 0), ((-0.5, 0.5), 0), (0, 0)), phase_error_rms_rad=0.05,
                           phase_error_seed=7)
     rng = np.random.default_rng(0)
