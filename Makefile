@@ -4,7 +4,7 @@ VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 
-.PHONY: demo docs test bench setup clean
+.PHONY: demo docs numbers test bench setup clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -24,6 +24,10 @@ demo: $(STAMP)
 # Regenerates the committed comparison (docs/compare.json, docs/compare.png) that README quotes.
 docs: $(STAMP)
 	$(BIN)/piston compare --json docs/compare.json --plot docs/compare.png
+
+# Reruns every command whose numbers the README quotes for the default sensor (about an hour; outputs in runs/regenerate/).
+numbers: $(STAMP)
+	scripts/regenerate_numbers.sh
 
 test: $(STAMP)
 	$(BIN)/ruff check .
