@@ -74,8 +74,8 @@ class PhaseReadout:
 
     def phase_rad(self, readings: np.ndarray) -> np.ndarray | float:
         """Residual phase in (-pi, pi] of readings ``(..., K)``."""
-        _, u, v = np.moveaxis(self.solve(readings), -1, 0)
-        return np.arctan2(v, u)
+        suv = self.solve(readings)
+        return np.arctan2(suv[..., 2], suv[..., 1])
 
     def phase_waves(self, readings: np.ndarray) -> np.ndarray | float:
         """Residual in waves, in (-0.5, 0.5]."""

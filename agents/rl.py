@@ -179,6 +179,8 @@ class TrainRLConfig:
         history_frames: Frames of readout history in the features.
         action_frames: Past actions in the features.
         telemetry_frames: Time constant of the features' telemetry statistics (0: none).
+        predictor_order: Order of the features' autoregressive predictor of the piston (0: none).
+        predictor_frames: The predictor's forgetting time constant, frames.
         reward: ``log`` (shaped) or ``strehl`` (the environment's).
         normalize_reward: Scale the reward by the running spread of the discounted return (SB3's
             ``VecNormalize``, rewards only: the policy's inputs stay the features), so the value
@@ -215,6 +217,8 @@ class TrainRLConfig:
     history_frames: int = 16
     action_frames: int = 2
     telemetry_frames: int = 200
+    predictor_order: int = 0
+    predictor_frames: int = 200
     reward: str = "log"
     normalize_reward: bool = True
     learning_rate: float = 3e-4
@@ -271,7 +275,8 @@ class TrainRLConfig:
     @property
     def features(self) -> FeatureConfig:
         """The feature layout."""
-        return FeatureConfig(self.history_frames, self.action_frames, self.telemetry_frames)
+        return FeatureConfig(self.history_frames, self.action_frames, self.telemetry_frames, self.predictor_order,
+                             self.predictor_frames)
 
     def to_dict(self) -> dict:
         """Plain values for JSON."""

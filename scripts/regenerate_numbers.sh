@@ -9,7 +9,7 @@ O=runs/regenerate; mkdir -p $O
 
 run() { name=$1; shift; echo "== $name: $*" ; start=$(date +%s); "$@" > $O/$name.txt 2>&1; echo "   rc=$? $(( $(date +%s) - start )) s"; }
 run golden python -m tests.phasing_env.golden
-run ppo piston train-rl --timesteps 600000 --history-frames 32 --eval-every 100000 --eval-episodes 2 --checkpoint-every 300000 --out runs/ppo --ship
+run ppo piston train-rl --timesteps 600000 --history-frames 32 --predictor-order 32 --eval-every 100000 --eval-episodes 2 --checkpoint-every 300000 --out runs/ppo --ship
 run docs make docs
 run randomised piston compare --controllers integrator,ekf,ppo --scenarios randomised --seed 50000
 run insitu_pool1_design piston compare --controllers bang-bang,integrator,kalman --scenarios static,drift,vibration --aberration-pool-size 1

@@ -38,12 +38,14 @@ class Scripted:
         return np.array([self.actions[len(self.seen) - 1]], dtype=np.float32), None
 
 
-def test_training_features_equal_the_deployed_controllers() -> None:
+@pytest.mark.parametrize("layout", [FeatureConfig(history_frames=5, action_frames=2),
+                                    FeatureConfig(history_frames=5, action_frames=2, predictor_order=3,
+                                                  predictor_frames=50)], ids=["history", "predictor"])
+def test_training_features_equal_the_deployed_controllers(layout: FeatureConfig) -> None:
     """Loop i of the training batch and a PolicyController on a single env seeded alike see the
     same features, frame for frame, across an episode boundary (the batch's terminal observation
-    included)."""
+    included); with the predictor, which fits from the seventh frame of each episode, too."""
     n, length, steps = 2, 20, 45
-    layout = FeatureConfig(history_frames=5, action_frames=2)
     train = FeatureVecEnv(make_vec_env(n, max_episode_steps=length, scenario="mixed", sensor=SENSOR), layout)
     train.seed(3)
     actions = np.random.default_rng(2).uniform(-1, 1, (steps, n)).astype(np.float32)
