@@ -286,7 +286,9 @@ def read_out(counts: np.ndarray, read_e: np.ndarray, pd: PhotodiodeConfig, dn_cl
     whether any photodiode reached the ADC's full scale (``2**adc_bits - 1`` DN, saturation)."""
     electrons = counts + read_e if pd.read_noise_e else counts
     dn = np.rint(electrons * (1.0 / pd.gain_e_per_dn) if pd.gain_e_per_dn != 1.0 else electrons)
-    saturated = (dn >= pd.max_dn).any(axis=1)
+    full = dn >= pd.max_dn
+    # one pass over the batch first: a reduction along the short photodiode axis costs more than the rest
+    saturated = full.any(axis=1) if full.any() else np.zeros(dn.shape[0], dtype=bool)
     np.maximum(dn, 0.0, out=dn)
     np.minimum(dn, dn_clip, out=dn)
     np.multiply(dn, obs_scale, out=out)
