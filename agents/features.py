@@ -261,7 +261,7 @@ class PolicyFeatures:
             y = np.where(finite, piston - self._origin, 0.0) * (1.0 / INCREMENT_SCALE_WAVES)
             fit = finite & (self._ar_frames >= p)
         if steady or fit.any():  # recursive least squares with forgetting, on the regressors of this frame's piston
-            px = np.matmul(cov, x[:, :, None])[:, :, 0]  # cov x (cov is symmetric)
+            px = add(cov * x[:, None, :], axis=2)  # cov x (cov is symmetric); no BLAS, whose sums may follow alignment
             denom = lam + add(x * px, axis=1)
             gain = px * ((y - add(x * theta, axis=1)) / denom)[:, None]
             update = px[:, :, None] * px[:, None, :] / denom[:, None, None]  # symmetric to the last bit

@@ -75,7 +75,7 @@ def test_a_loop_does_not_depend_on_its_batch() -> None:
     rng = np.random.default_rng(0)
     y = np.cumsum(rng.normal(0, 0.003, (300, 5)), axis=0)
     batch = _run(_features(8, 5), y)
-    for i in (0, 3):
+    for i in range(5):
         alone = _run(_features(8, 1), y[:, i:i + 1])
         np.testing.assert_array_equal(alone[:, 0], batch[:, i])
 
