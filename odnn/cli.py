@@ -110,6 +110,9 @@ def add_sensor_commands(sub: argparse._SubParsersAction) -> None:
                    help="distinct aberration realisations per batch")
     t.add_argument("--aberration-rms-uniform", action="store_true",
                    help="draw each realisation's RMS uniformly in [0, --aberration-waves) instead of exactly it")
+    t.add_argument("--aberration-rms-uniform-fraction", type=float, default=d.aberration_rms_uniform_fraction,
+                   help="with --aberration-rms-uniform, the share of realisations whose RMS is drawn (the others "
+                        "keep exactly --aberration-waves)")
     t.add_argument("--samples-per-subrange", type=int, default=d.samples_per_subrange)
     t.add_argument("--init-sensor", default=None,
                    help="warm start from this sensor file's layers (a path or a shipped name, e.g. paper-model)")
@@ -342,6 +345,7 @@ def run_train(args: argparse.Namespace) -> None:
         efficiency_weight=args.efficiency_weight, init_phase_range=args.init_phase_range,
         init_sensor=init_sensor, aberration_waves=args.aberration_waves,
         aberration_groups=args.aberration_groups, aberration_rms_uniform=args.aberration_rms_uniform,
+        aberration_rms_uniform_fraction=args.aberration_rms_uniform_fraction,
         samples_per_subrange=args.samples_per_subrange, seed=args.seed,
         shift_neurons=args.shift_neurons, gap_error_m=args.gap_error_m,
         image_motion_neurons=args.image_motion_neurons, level_error=args.level_error,

@@ -75,6 +75,8 @@ class TrainConfig:
         aberration_rms_uniform: Scale each realisation's RMS by a factor uniform in [0, 1), so that
             training sees every strength from the clean bench up to ``aberration_waves``, instead of
             exactly ``aberration_waves`` in every draw (the default).
+        aberration_rms_uniform_fraction: With ``aberration_rms_uniform``, the share of realisations
+            so scaled; the others keep exactly ``aberration_waves`` (1: all scaled).
         samples_per_subrange: Pistons per subrange before the split (paper: 1000).
         train_fraction: Training share of each subrange (paper: 0.8).
         init_phase_range: Initial phases are uniform in ``[0, init_phase_range * 2 pi)``: 1 is
@@ -116,6 +118,7 @@ class TrainConfig:
     aberration_waves: float = 0.0
     aberration_groups: int = 4
     aberration_rms_uniform: bool = False
+    aberration_rms_uniform_fraction: float = 1.0
     samples_per_subrange: int = 1000
     train_fraction: float = 0.8
     init_phase_range: float = 1.0
@@ -150,6 +153,11 @@ class TrainConfig:
         if self.aberration_rms_uniform and self.aberration_waves == 0:
             raise ValueError("aberration_rms_uniform needs aberration_waves > 0 (the largest RMS of the draws); "
                              "set aberration_waves or drop aberration_rms_uniform")
+        require_in_range("aberration_rms_uniform_fraction", self.aberration_rms_uniform_fraction, 0.0, 1.0,
+                         "", "pass the share of realisations whose RMS is drawn (1: all)", low_open=True)
+        if self.aberration_rms_uniform_fraction < 1 and not self.aberration_rms_uniform:
+            raise ValueError("aberration_rms_uniform_fraction < 1 needs aberration_rms_uniform (it says which share "
+                             "of the realisations has its RMS drawn); set both or drop the fraction")
         require_int("samples_per_subrange", self.samples_per_subrange, minimum=2)
         require_in_range("init_phase_range", self.init_phase_range, 0.0, 1.0)
         _ = self.perturbation_ranges  # validates the vaccination ranges
@@ -529,7 +537,11 @@ def train(
                 aberr = (sensor.telescope.random_aberrations(groups, config.aberration_waves, gen)
                          if config.aberration_waves else None)
                 if config.aberration_rms_uniform:  # drawn after the modes: the fixed-RMS stream is unchanged
-                    aberr = aberr * torch.rand(groups, 1, 1, generator=gen, dtype=aberr.dtype)
+                    scale = torch.rand(groups, 1, 1, generator=gen, dtype=aberr.dtype)
+                    if config.aberration_rms_uniform_fraction < 1:  # the others keep the full RMS
+                        full = torch.rand(groups, 1, 1, generator=gen) >= config.aberration_rms_uniform_fraction
+                        scale = torch.where(full, torch.ones_like(scale), scale)
+                    aberr = aberr * scale
                 group = torch.arange(idx.numel()) % groups
                 draws = draw_perturbations(ranges, groups, net_config.n_layers, telescope.wavelength_m, gen,
                                            step_size) if vaccinated else None

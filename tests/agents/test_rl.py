@@ -279,3 +279,17 @@ def test_numpy_actor_equals_sb3_predict() -> None:
     ours = np.clip([act(x)[0] for x in obs], -1, 1)
     ref = np.array([trained.model.predict(x, deterministic=True)[0][0] for x in obs])
     np.testing.assert_allclose(ours, ref, atol=1e-6)
+
+
+@pytest.mark.parametrize("scenario", ["vibration", "space", "seeing"])
+def test_shipped_policy_is_within_1_5x_of_the_honest_ekf(scenario: str) -> None:
+    """The issue's target for the policy, with no oracle input: within 1.5x of the EKF that identifies
+    its model from telemetry, on the presets where the gap was widest (vibration: 2.04x before the
+    features' predictor; space 1.53x), and better than it on ``seeing`` (seeded, default flux, 2 episodes;
+    `piston compare` measures 1.36x, 1.09x and 0.93x on 8)."""
+    env = gym.make(phasing_env.ENV_ID, scenario=scenario, sensor=SENSOR)
+    rl = agents.evaluate(load_policy().controller(env), env, episodes=2, seed=0)
+    ekf = agents.evaluate(agents.make("ekf", env), env, episodes=2, seed=0)
+    bound = 1.0 if scenario == "seeing" else 1.5
+    assert rl["residual_rms_waves"] < bound * ekf["residual_rms_waves"], (rl["residual_rms_waves"],
+                                                                           ekf["residual_rms_waves"])

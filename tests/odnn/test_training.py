@@ -182,6 +182,28 @@ def test_uniform_aberration_rms_spans_the_clean_bench_to_the_set_rms(monkeypatch
     assert torch.allclose(first_uniform, first * scale[:4, :1, None], rtol=1e-12, atol=0)
 
 
+def test_a_share_of_the_realisations_keeps_the_full_rms(monkeypatch: pytest.MonkeyPatch) -> None:
+    seen: list[torch.Tensor] = []
+    original = PistonSensor.subaperture_fields
+
+    def record(self, aberrations_m=None, *args, **kwargs):
+        if aberrations_m is not None:
+            seen.append(aberrations_m.clone())
+        return original(self, aberrations_m, *args, **kwargs)
+
+    monkeypatch.setattr(PistonSensor, "subaperture_fields", record)
+    cfg = TrainConfig(epochs=1, samples_per_subrange=40, batch_size=20, aberration_waves=0.05, aberration_groups=4,
+                      aberration_rms_uniform=True, aberration_rms_uniform_fraction=0.5)
+    train(SMALL_TEL, SMALL_NET, cfg, device="cpu", progress=False)
+    scale = (torch.cat(seen).norm(dim=-1) / SMALL_TEL.wavelength_m / 0.05)[:, 0]
+    full = torch.isclose(scale, torch.ones_like(scale), rtol=1e-12)
+    assert 16 <= int(full.sum()) <= 48 and scale[~full].max() < 1  # about half of 64 at the full RMS, the rest drawn
+
+
 def test_uniform_aberration_rms_needs_an_rms() -> None:
     with pytest.raises(ValueError, match="aberration_rms_uniform needs aberration_waves > 0"):
         TrainConfig(aberration_rms_uniform=True)
+    with pytest.raises(ValueError, match="aberration_rms_uniform_fraction < 1 needs aberration_rms_uniform"):
+        TrainConfig(aberration_waves=0.05, aberration_rms_uniform_fraction=0.5)
+    with pytest.raises(ValueError, match="aberration_rms_uniform_fraction"):
+        TrainConfig(aberration_waves=0.05, aberration_rms_uniform=True, aberration_rms_uniform_fraction=0.0)
