@@ -159,19 +159,26 @@ def test_trained_gains_reach_the_network_its_record_and_a_resume(tmp_path: Path)
     assert plain.network.config.regions.gains is None
 
 
-def test_uniform_aberration_rms_spans_the_clean_bench_to_the_set_rms(monkeypatch: pytest.MonkeyPatch) -> None:
-    seen: dict[bool, list[torch.Tensor]] = {False: [], True: []}
+def _training_aberrations(monkeypatch: pytest.MonkeyPatch, **config) -> list[torch.Tensor]:
+    """The aberrations (one tensor per batch) that a small one-epoch training run with ``config`` draws."""
+    seen: list[torch.Tensor] = []
     original = PistonSensor.subaperture_fields
-    for uniform in (False, True):
-        def record(self, aberrations_m=None, *args, _uniform=uniform, **kwargs):
-            if aberrations_m is not None:  # the training draws (the epoch's test reads the clean bench)
-                seen[_uniform].append(aberrations_m.clone())
-            return original(self, aberrations_m, *args, **kwargs)
 
-        monkeypatch.setattr(PistonSensor, "subaperture_fields", record)
-        cfg = TrainConfig(epochs=1, samples_per_subrange=40, batch_size=20, aberration_waves=0.05,
-                          aberration_groups=4, aberration_rms_uniform=uniform)
-        train(SMALL_TEL, SMALL_NET, cfg, device="cpu", progress=False)
+    def record(self, aberrations_m=None, *args, **kwargs):
+        if aberrations_m is not None:  # the training draws (the epoch's test reads the clean bench)
+            seen.append(aberrations_m.clone())
+        return original(self, aberrations_m, *args, **kwargs)
+
+    monkeypatch.setattr(PistonSensor, "subaperture_fields", record)
+    cfg = TrainConfig(epochs=1, samples_per_subrange=40, batch_size=20, aberration_waves=0.05, aberration_groups=4,
+                      **config)
+    train(SMALL_TEL, SMALL_NET, cfg, device="cpu", progress=False)
+    monkeypatch.setattr(PistonSensor, "subaperture_fields", original)
+    return seen
+
+
+def test_uniform_aberration_rms_spans_the_clean_bench_to_the_set_rms(monkeypatch: pytest.MonkeyPatch) -> None:
+    seen = {u: _training_aberrations(monkeypatch, aberration_rms_uniform=u) for u in (False, True)}
     rms = {u: torch.cat(seen[u]).norm(dim=-1) / SMALL_TEL.wavelength_m for u in seen}
     assert torch.allclose(rms[False], torch.full_like(rms[False], 0.05))  # the default: exactly the set RMS
     scale = rms[True] / 0.05
@@ -183,18 +190,7 @@ def test_uniform_aberration_rms_spans_the_clean_bench_to_the_set_rms(monkeypatch
 
 
 def test_a_share_of_the_realisations_keeps_the_full_rms(monkeypatch: pytest.MonkeyPatch) -> None:
-    seen: list[torch.Tensor] = []
-    original = PistonSensor.subaperture_fields
-
-    def record(self, aberrations_m=None, *args, **kwargs):
-        if aberrations_m is not None:
-            seen.append(aberrations_m.clone())
-        return original(self, aberrations_m, *args, **kwargs)
-
-    monkeypatch.setattr(PistonSensor, "subaperture_fields", record)
-    cfg = TrainConfig(epochs=1, samples_per_subrange=40, batch_size=20, aberration_waves=0.05, aberration_groups=4,
-                      aberration_rms_uniform=True, aberration_rms_uniform_fraction=0.5)
-    train(SMALL_TEL, SMALL_NET, cfg, device="cpu", progress=False)
+    seen = _training_aberrations(monkeypatch, aberration_rms_uniform=True, aberration_rms_uniform_fraction=0.5)
     scale = (torch.cat(seen).norm(dim=-1) / SMALL_TEL.wavelength_m / 0.05)[:, 0]
     full = torch.isclose(scale, torch.ones_like(scale), rtol=1e-12)
     assert 16 <= int(full.sum()) <= 48 and scale[~full].max() < 1  # about half of 64 at the full RMS, the rest drawn
