@@ -4,10 +4,17 @@
 # runs/regenerate/NAME.txt into the README. The committed files (docs/compare.json, docs/reproduction,
 # docs/sweeps/flux, docs/two_wavelength/coarse_robust.json, the policy, the golden trajectories) are rewritten
 # in place. Set PREVIOUS_ROBUST to the previous robust file to also read it where the README compares the two.
+# Set FROM to a step's name (the word after "==" in the log) to resume an interrupted run at that step.
 cd "$(dirname "$0")/.." && source .venv/bin/activate
 O=runs/regenerate; mkdir -p $O
+if [ -n "$FROM" ] && ! grep -q "^run $FROM " "$0"; then echo "FROM=$FROM is not a step of $0" >&2; exit 2; fi
+skipping=${FROM:+yes}
 
-run() { name=$1; shift; echo "== $name: $*" ; start=$(date +%s); "$@" > $O/$name.txt 2>&1; echo "   rc=$? $(( $(date +%s) - start )) s"; }
+run() {
+  name=$1; shift
+  if [ "$skipping" = yes ]; then [ "$name" = "$FROM" ] || { echo "== $name: skipped (FROM=$FROM)"; return; }; skipping=; fi
+  echo "== $name: $*"; start=$(date +%s); "$@" > $O/$name.txt 2>&1; echo "   rc=$? $(( $(date +%s) - start )) s"
+}
 run golden python -m tests.phasing_env.golden
 run ppo piston train-rl --timesteps 600000 --history-frames 32 --predictor-order 32 --eval-every 100000 --eval-episodes 2 --checkpoint-every 300000 --out runs/ppo --ship
 run docs make docs
