@@ -5,9 +5,10 @@
 # docs/sweeps/flux, docs/two_wavelength/coarse_robust.json, the policy, the golden trajectories) are rewritten
 # in place. Set PREVIOUS_ROBUST to the previous robust file to also read it where the README compares the two.
 # Set FROM to a step's name (the word after "==" in the log) to resume an interrupted run at that step.
-cd "$(dirname "$0")/.." && source .venv/bin/activate
+SELF="$(cd "$(dirname "$0")" && pwd)/$(basename "$0")"
+cd "$(dirname "$SELF")/.." && source .venv/bin/activate
+if [ -n "$FROM" ] && ! grep -q "^ *run $FROM " "$SELF"; then echo "FROM=$FROM is not a step of $SELF" >&2; exit 2; fi
 O=runs/regenerate; mkdir -p $O
-if [ -n "$FROM" ] && ! grep -q "^run $FROM " "$0"; then echo "FROM=$FROM is not a step of $0" >&2; exit 2; fi
 skipping=${FROM:+yes}
 
 run() {
