@@ -335,9 +335,9 @@ def _report_markdown(r: dict) -> str:
     paper_axial = {"0.04": "41 %", "0.08": "61 %"}
     lines += ["## Axial tolerance at other layer spacings (the paper's Fig. 6, point model)", "",
               "Networks trained with the paper-model sensor's recipe at 4 and 8 cm, one run each; every gap "
-              "between layers lengthened by 1.25 mm (the 11 cm row is in the table above). A training run on "
-              "another machine is not bit-identical (torch's CPU kernels may sum in another order), and the "
-              "misaligned accuracy of a network trained anew moves by several per cent from run to run: read "
+              "between layers lengthened by 1.25 mm (the 11 cm row is in the table above). A training run is "
+              "bit-identical on one machine but not on another (torch's CPU kernels may sum in another order), "
+              "and the misaligned accuracy of a network trained anew there moves by several per cent: read "
               "that column as one draw, not as a figure with only its pistons' binomial spread.", "",
               "| spacing | paper | aligned | gaps +1.25 mm |", "| --- | --- | --- | --- |"]
     lines += [f"| {float(k) * 100:g} cm | {paper_axial[k]} | {_pct(v['accuracy_aligned'])} | "
