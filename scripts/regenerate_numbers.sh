@@ -9,11 +9,10 @@ SELF="$(cd "$(dirname "$0")" && pwd)/$(basename "$0")"
 cd "$(dirname "$SELF")/.." && source .venv/bin/activate
 if [ -n "$FROM" ] && ! grep -q "^ *run $FROM " "$SELF"; then echo "FROM=$FROM is not a step of $SELF" >&2; exit 2; fi
 O=runs/regenerate; mkdir -p $O
-skipping=${FROM:+yes}
 
-run() {
+run() {  # skips the steps before FROM; FROM is cleared at its step, so every later one runs
   name=$1; shift
-  if [ "$skipping" = yes ]; then [ "$name" = "$FROM" ] || { echo "== $name: skipped (FROM=$FROM)"; return; }; skipping=; fi
+  if [ -n "$FROM" ]; then [ "$name" = "$FROM" ] || { echo "== $name: skipped (FROM=$FROM)"; return; }; FROM=; fi
   echo "== $name: $*"; start=$(date +%s); "$@" > $O/$name.txt 2>&1; echo "   rc=$? $(( $(date +%s) - start )) s"
 }
 run golden python -m tests.phasing_env.golden
