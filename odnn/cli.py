@@ -460,6 +460,11 @@ def run_evaluate(args: argparse.Namespace) -> None:
           f"crb_ratio {m['crb_ratio']:.2f}")
     print(f"continuous readout RMSE {m['continuous_rmse_waves']:.2e} waves without noise; "
           f"bin-centre floor {m['bin_floor_rmse_waves']:.4f}")
+    if "lock_bias_rms_waves" in m:
+        low, high = m["lock_bias_rms_ci_waves"]
+        print(f"zero-point error on {m['lock_bias_realisations']} aberrated benches (design calibration, the loop's "
+              f"floor): RMS {m['lock_bias_rms_waves']:.2e} waves [{low:.2e}, {high:.2e}], mean "
+              f"{m['lock_bias_mean_waves']:+.2e}")
     for row in m["photon_noise"]:
         print(f"  {row['photons']:>9.0f} photons: continuous RMSE {row['continuous_rmse_waves']:.2e}  "
               f"Cramer-Rao {row['cramer_rao_rms_waves']:.2e}  accuracy {row['accuracy']:.4f}")

@@ -12,7 +12,9 @@
   below that floor, so it matches an MAE, not an RMSE.
 * Continuous readout: the ten energies fitted with the calibrated sinusoid model
   (:mod:`odnn.readout`), RMSE without noise and under Poisson photon noise at several photon
-  counts, beside the Cramer-Rao bound.
+  counts, beside the Cramer-Rao bound. Under aberration shared by several pistons, also its
+  zero-point error on each aberrated bench (:func:`lock_bias_waves`): the floor of a closed loop
+  calibrated on the design's bench.
 
 The calibration used by the continuous readout is the evaluated device's own response
 without aberration (what a lab calibration of the built sensor would measure); aberrations
@@ -165,22 +167,58 @@ def region_energies_for(sensor: PistonSensor, waves: torch.Tensor, aberration_wa
     random (two passes per realisation, exact for each of its pistons by the linearity theorem).
     ``response``: ``sensor.calibrate()`` when the caller has it already (used without aberration).
     """
+    return energies_and_realisations(sensor, waves, aberration_waves, generator, batch, per_aberration, response)[0]
+
+
+@torch.no_grad()
+def energies_and_realisations(sensor: PistonSensor, waves: torch.Tensor, aberration_waves: float,
+                              generator: torch.Generator, batch: int, per_aberration: int = 1,
+                              response: SensorResponse | None = None
+                              ) -> tuple[torch.Tensor, SensorResponse | None]:
+    """:func:`region_energies_for`'s energies and, where it calibrates the aberration realisations
+    (``per_aberration`` > 1, aberration > 0), their responses ``(R, K)`` on the CPU (else None)."""
     phase = sensor.phase_rad(waves * sensor.wavelength_m)
     if aberration_waves == 0:
         response = sensor.calibrate() if response is None else response
-        return response.energies(phase.to(sensor.device)).cpu()
+        return response.energies(phase.to(sensor.device)).cpu(), None
     if per_aberration > 1:
         owner = torch.randperm(waves.numel(), generator=generator) // per_aberration  # (S,) realisation of each
         aberr = sensor.telescope.random_aberrations(int(owner.max()) + 1, aberration_waves, generator)
         parts = [sensor.calibrate(aberr[i:i + 4]) for i in range(0, aberr.shape[0], 4)]
-        a, b, c = (torch.cat([getattr(r, k) for r in parts]).cpu()[owner] for k in ("a", "b", "c"))
-        return a + b * torch.cos(phase)[:, None] + c * torch.sin(phase)[:, None]
+        realisations = SensorResponse(*(torch.cat([getattr(r, k) for r in parts]).cpu() for k in ("a", "b", "c")))
+        a, b, c = realisations.a[owner], realisations.b[owner], realisations.c[owner]
+        return a + b * torch.cos(phase)[:, None] + c * torch.sin(phase)[:, None], realisations
     out = []
     for start in range(0, waves.numel(), batch):
         chunk = waves[start:start + batch]
         aberr = sensor.telescope.random_aberrations(chunk.numel(), aberration_waves, generator)
         out.append(sensor.region_energies(chunk * sensor.wavelength_m, aberr).double().cpu())
-    return torch.cat(out)
+    return torch.cat(out), None
+
+
+def bootstrap_rms_interval(x: torch.Tensor, seed: int, resamples: int = 2000, level: float = 0.95) -> list[float]:
+    """Percentile bootstrap interval ``[low, high]`` of the RMS of ``x`` (its own generator, seeded
+    by ``seed``: the evaluation's draws stay as they are)."""
+    gen = torch.Generator().manual_seed(seed)
+    idx = torch.randint(x.numel(), (resamples, x.numel()), generator=gen)
+    rms = x.to(torch.float64)[idx].pow(2).mean(-1).sqrt()
+    tail = (1 - level) / 2
+    return [torch.quantile(rms, tail).item(), torch.quantile(rms, 1 - tail).item()]
+
+
+def lock_bias_waves(realisations: SensorResponse, calibration: SensorResponse) -> torch.Tensor:
+    """The zero-point error ``(R,)`` (waves) of each realisation: the continuous readout with
+    ``calibration`` of its noise-free energies at zero piston, weighted by the inverse shot-noise
+    variances of the calibration's mean levels (as the environment's readout, photon-limited).
+
+    A loop that holds this readout at zero holds the true piston at minus this error: it is the
+    floor of a closed loop's residual on a bench aberrated as the realisation and calibrated as
+    ``calibration`` (the design's), whatever its controller, until the bench is calibrated in place.
+    """
+    at_zero = realisations.a + realisations.b  # E(0) = a + b
+    weights = 1.0 / calibration.a.clamp_min(1e-12).to(torch.float64)
+    phi = fit_phase(at_zero, calibration, weights.expand_as(at_zero))
+    return wrap_waves(phi / (2 * math.pi))
 
 
 def classification_metrics(true_waves: torch.Tensor, energies: torch.Tensor,
@@ -234,7 +272,10 @@ def evaluate(sensor: PistonSensor, config: EvalConfig | None = None,
     ``crb_ratio`` (the Cramer-Rao bound of the continuous readout over the ideal two-beam limit
     ``1 / (2 pi sqrt(N))`` waves; independent of N for Poisson light), ``piston_bias_waves`` (the
     zero-point error under the configured bench state, read with the design's calibration) and
-    ``accuracy_rezeroed`` (argmax accuracy against the piston plus that bias). Every accuracy uses
+    ``accuracy_rezeroed`` (argmax accuracy against the piston plus that bias). With aberration shared
+    by ``pistons_per_aberration`` > 1 pistons: ``lock_bias_rms_waves`` (with its 95 % bootstrap
+    interval ``lock_bias_rms_ci_waves``), ``lock_bias_mean_waves`` and ``lock_bias_realisations``,
+    the zero-point errors of the realisations (:func:`lock_bias_waves`). Every accuracy uses
     the sensor's photodiode gains, except ``accuracy_equal_gains`` (the paper's plain argmax) and
     ``accuracy_in_place`` (gains refit on the device under test's noise-free response, as a piston
     scan on the bench would measure it, scored against the re-zeroed piston; the gains are
@@ -248,8 +289,8 @@ def evaluate(sensor: PistonSensor, config: EvalConfig | None = None,
     # its noise-free, unaberrated response (the design's on the design's bench), read three times below
     response = (design_response if device_under_test is sensor and design_response is not None
                 else device_under_test.calibrate())
-    energies = region_energies_for(device_under_test, waves, config.aberration_waves, gen, config.batch,
-                                   config.pistons_per_aberration, response)
+    energies, realisations = energies_and_realisations(device_under_test, waves, config.aberration_waves, gen,
+                                                       config.batch, config.pistons_per_aberration, response)
     bias = (0.0 if device_under_test is sensor
             else measured_piston_bias_waves(sensor, device_under_test, waves, response, design_response))
     truth = wrap_waves(waves + bias) if config.rezero else waves
@@ -270,6 +311,12 @@ def evaluate(sensor: PistonSensor, config: EvalConfig | None = None,
     cont_err = wrap_waves(phi / (2 * math.pi) - waves)
     metrics["continuous_rmse_waves"] = cont_err.pow(2).mean().sqrt().item()
     metrics["continuous_mae_waves"] = cont_err.abs().mean().item()
+    if realisations is not None:  # the closed loop's floor on these aberrated benches with the design calibration
+        lock = lock_bias_waves(realisations, calibration)
+        metrics["lock_bias_rms_waves"] = lock.pow(2).mean().sqrt().item()
+        metrics["lock_bias_rms_ci_waves"] = bootstrap_rms_interval(lock, config.seed)
+        metrics["lock_bias_mean_waves"] = lock.mean().item()
+        metrics["lock_bias_realisations"] = int(lock.numel())
     metrics["light_on_regions"] = energies.sum(-1).mean().item()
     metrics["modulation_mean"] = calibration.modulation.mean().item()
     # Poisson light: the bound scales as 1 / sqrt(N), so its ratio to 1 / (2 pi sqrt(N)) is read at N = 1.

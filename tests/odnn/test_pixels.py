@@ -272,3 +272,7 @@ def test_evaluate_with_the_design_response_given_is_evaluate_without_it() -> Non
         config = EvalConfig(samples=80, seed=2, photon_counts=(1e4,), **bench)
         plain, reused = evaluate(sensor, config).metrics, evaluate(sensor, config, design).metrics
         assert reused == plain, bench
+        assert ("lock_bias_rms_waves" in plain) == ("pistons_per_aberration" in bench), bench
+    assert plain["lock_bias_realisations"] == 10  # 80 pistons, 8 per realisation
+    low, high = plain["lock_bias_rms_ci_waves"]
+    assert 0 < low < plain["lock_bias_rms_waves"] < high

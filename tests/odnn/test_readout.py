@@ -138,3 +138,29 @@ def test_region_layout_checks_its_gains() -> None:
         RegionLayout(gains=(1.0,) * 9 + (0.0,))
     with pytest.raises(TypeError, match="gains must be a sequence of numbers"):
         RegionLayout(gains=1.0)
+
+
+def test_lock_bias_is_the_phase_offset_of_each_bench_whatever_its_throughput() -> None:
+    """A bench whose response is the calibration's advanced by ``delta`` (``E'(phi) = s E(phi + delta)``)
+    reads ``delta`` at zero piston: its zero-point error is ``delta / 2 pi`` waves for any throughput ``s``."""
+    from odnn.evaluation import lock_bias_waves
+
+    gen = torch.Generator().manual_seed(4)
+    base = symmetric_response(0.8)
+    jitter = 1 + 0.3 * torch.rand(3, 1, 10, generator=gen, dtype=torch.float64)  # an asymmetric sensor
+    cal = SensorResponse(base.a * jitter[0], base.b * jitter[1], base.c * jitter[2])
+    delta = torch.tensor([0.0, 0.3, -1.1, 2.9], dtype=torch.float64)
+    s = torch.tensor([1.0, 0.7, 1.2, 0.95], dtype=torch.float64)[:, None]
+    cos, sin = torch.cos(delta)[:, None], torch.sin(delta)[:, None]
+    benches = SensorResponse(s * cal.a.expand(4, 10), s * (cal.b * cos + cal.c * sin), s * (cal.c * cos - cal.b * sin))
+    assert torch.allclose(lock_bias_waves(benches, cal), delta / (2 * math.pi), atol=1e-12)
+
+
+def test_bootstrap_interval_of_an_rms_holds_it_and_repeats() -> None:
+    from odnn.evaluation import bootstrap_rms_interval
+
+    x = torch.randn(250, generator=torch.Generator().manual_seed(1), dtype=torch.float64) * 0.004
+    low, high = bootstrap_rms_interval(x, seed=3)
+    rms = x.pow(2).mean().sqrt().item()
+    assert low < rms < high and (high - low) < 0.4 * rms  # about +-9 % for 250 normal draws
+    assert bootstrap_rms_interval(x, seed=3) == [low, high]
