@@ -261,6 +261,9 @@ def _rows(r: dict) -> list[dict]:
     add("accuracy, no aberration, photodiode gains calibrated in place", "-",
         lambda c: _pct(c["clean"]["accuracy_in_place"]))
     add("accuracy, 0.05 waves RMS aberration", "97 %", lambda c: _pct(c["aberrated"]["accuracy"]))
+    add("zero-point error under 0.05 waves, RMS over the realisations [95 % interval]", "-",
+        lambda c: "{:.2f} mwaves [{:.2f}, {:.2f}]".format(c["aberrated"]["lock_bias_rms_waves"] * 1e3,
+                                                          *(x * 1e3 for x in c["aberrated"]["lock_bias_rms_ci_waves"])))
     add("bin-centre RMSE, wrapped (plain)", "0.024 waves ('RMSE')",
         lambda c: f"{c['clean']['rmse_wrapped_waves']:.4f} ({c['clean']['rmse_waves']:.4f})")
     add("bin-centre MAE, wrapped (plain)", "(not reported)",
@@ -358,6 +361,10 @@ def _report_markdown(r: dict) -> str:
         "- crb_ratio: the Cramer-Rao bound of the continuous readout (the ten energies fitted with the "
         "calibrated E_k = a_k + b_k cos(phi) + c_k sin(phi)) over the shot-noise limit of an ideal two-beam "
         "phase measurement with all the light, 1 / (2 pi sqrt(N)) waves; independent of N for Poisson light.",
+        "- Zero-point error: the continuous readout, with the design's calibration, of each aberration "
+        "realisation's noise-free energies at zero piston. A loop that holds that readout at zero holds the "
+        "piston at minus this error, whatever its controller: the floor of its residual until the bench is "
+        "calibrated in place.",
         "- A shifted layer is the plate moving in its opaque holder; shifts along x are along the baseline.",
         "- Photodiode gains: every accuracy reads the brightest of g_k E_k with the sensor file's gains (equal "
         "gains where it has none, as both shipped sensors). 'Calibrated in place' sets them on the misaligned "

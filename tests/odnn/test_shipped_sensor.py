@@ -93,7 +93,7 @@ def test_robust_sensor_keeps_its_accuracy_on_a_misaligned_bench(robust: PistonSe
 
 #: Largest accuracy lost to one bench error of the test above, measured plus 3 binomial sigma.
 ROBUST_LOSS = {"shift": 0.10, "gap": 0.10}
-#: The same benches with the gains calibrated in place: 97.6 % on the worst one-neuron shift or 1.25 mm gap
+#: The same benches with the gains calibrated in place: 98.9 % on the worst one-neuron shift or 1.25 mm gap
 #: error (docs/reproduction, 2000 pistons on seed 11; README).
 IN_PLACE_ACCURACY = 0.95
 
@@ -118,12 +118,12 @@ def test_dual_sensor_reads_two_bands_and_the_fringe_order_on_a_fresh_seed() -> N
     assert (dual.network.config.pixels, dual.network.config.subpixels) == ("square", 2)
     meta = sensor_metadata("dual")
     assert "--second-wavelength-m 560e-9" in meta["training"]["command"]
-    # its warm start is an earlier robust sensor (README: V2); the shipped robust one descends from it through
-    # four more stages, of which its file keeps the last warm start (README: R11, two epochs at m = 1)
+    # its warm start is an earlier robust sensor (README: V2); the shipped robust one is a chain of its own from
+    # flat layers, of which its file keeps the last warm start (README: B, four epochs at m = 1)
     warm_start = meta["training"]["init_sensor"]
     assert warm_start["command"].startswith("piston train-odnn --out /tmp/robust/V2.pt ")
     robust_start = sensor_metadata("robust")["training"]["init_sensor"]["command"]
-    assert robust_start.startswith("piston train-odnn --out /tmp/robust/R11.pt ") and "--subpixels 1 " in robust_start
+    assert robust_start.startswith("piston train-odnn --out /tmp/short/B.pt ") and "--subpixels 1 " in robust_start
     # +-5 waves at 1e5 photons per band: photon noise alone never slips an order (0 of 100 000 in the README) ...
     clean = evaluate_two_wavelength(dual, FringeEvalConfig(samples=2000, aberration_waves=0, seed=2026))
     assert clean["fringe_order_errors"] == 0 and clean["piston_rmse_waves"] <= 0.003
