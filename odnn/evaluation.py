@@ -213,7 +213,8 @@ def lock_bias_waves(realisations: SensorResponse, calibration: SensorResponse) -
 
     A loop that holds this readout at zero holds the true piston at minus this error: it is the
     floor of a closed loop's residual on a bench aberrated as the realisation and calibrated as
-    ``calibration`` (the design's), whatever its controller, until the bench is calibrated in place.
+    ``calibration`` (in :func:`evaluate`, the device's unaberrated response: the design's on the
+    design's bench), whatever its controller, until the bench is calibrated in place.
     """
     at_zero = realisations.a + realisations.b  # E(0) = a + b
     weights = 1.0 / calibration.a.clamp_min(1e-12).to(torch.float64)
@@ -311,7 +312,7 @@ def evaluate(sensor: PistonSensor, config: EvalConfig | None = None,
     cont_err = wrap_waves(phi / (2 * math.pi) - waves)
     metrics["continuous_rmse_waves"] = cont_err.pow(2).mean().sqrt().item()
     metrics["continuous_mae_waves"] = cont_err.abs().mean().item()
-    if realisations is not None:  # the closed loop's floor on these aberrated benches with the design calibration
+    if realisations is not None:  # a closed loop's floor on these benches, with the unaberrated calibration
         lock = lock_bias_waves(realisations, calibration)
         metrics["lock_bias_rms_waves"] = lock.pow(2).mean().sqrt().item()
         metrics["lock_bias_rms_ci_waves"] = bootstrap_rms_interval(lock, config.seed)
