@@ -214,6 +214,12 @@ def add_sensor_commands(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--seed", type=int, default=None,
                    help="evaluations on seeds SEED + 1 (clean) and SEED + 2 (aberrated), as train-odnn; default: "
                         "the sensor's training seed")
+    g.add_argument("--aberration-waves", type=float, default=0.0,
+                   help="also fit on --realisations aberration realisations of this RMS (waves), each row of the "
+                        "fit weighted as the design's (default 0: the design's response alone)")
+    g.add_argument("--realisations", type=int, default=32, help="aberration realisations of the fit (with "
+                   "--aberration-waves)")
+    g.add_argument("--aberration-seed", type=int, default=777, help="seed of those realisations")
     g.add_argument("--device", default="auto")
     g.set_defaults(func=run_fit_gains)
 
@@ -521,11 +527,30 @@ def run_fit_gains(args: argparse.Namespace) -> None:
     training = dict(payload.get("training") or {})
     seed = args.seed if args.seed is not None else int((training.get("train_config") or {}).get("seed", 0))
     check_seed("--seed", seed)
+    check_finite("--aberration-waves", args.aberration_waves, 0.0)
+    if args.aberration_waves > 0.5:
+        raise UserError(f"--aberration-waves must be at most 0.5 waves RMS, got {args.aberration_waves}")
+    if args.aberration_waves and args.realisations < 1:
+        raise UserError(f"--realisations must be at least 1 with --aberration-waves, got {args.realisations}")
+    check_seed("--aberration-seed", args.aberration_seed)
     device = parse_device(args.device)
     start = time.perf_counter()
     network = load_network(path, device=device)  # in the pixel model it was trained in
     design = PistonSensor(network).calibrate()
-    gains = fit_region_gains(design)
+    fitted_on = f"the design's noise-free response ({network.config.describe()}, no aberration)"
+    rows = design
+    if args.aberration_waves:
+        from .sensor import SensorResponse
+
+        piston = PistonSensor(network)
+        aberrations = piston.telescope.random_aberrations(args.realisations, args.aberration_waves,
+                                                          torch.Generator().manual_seed(args.aberration_seed))
+        parts = [design] + [piston.calibrate(aberrations[i:i + 4]) for i in range(0, args.realisations, 4)]
+        rows = SensorResponse(*(torch.cat([getattr(r, k).cpu().reshape(-1, r.a.shape[-1]) for r in parts])
+                                for k in ("a", "b", "c")))
+        fitted_on += (f" and {args.realisations} realisations of {args.aberration_waves:g} waves RMS aberration "
+                      f"(seed {args.aberration_seed}), rows equally weighted")
+    gains = fit_region_gains(rows)
     regions = replace(network.config.regions, gains=gains)
     network = network.clone(replace(network.config, regions=regions))
     sensor = PistonSensor(network)
@@ -539,16 +564,20 @@ def run_fit_gains(args: argparse.Namespace) -> None:
     training["region_gains"] = {
         "command": "piston " + shlex.join(args.argv),
         "source": {"path": str(path), "sha256": payload["sha256"]},
-        "fitted_on": f"the design's noise-free response ({network.config.describe()}, no aberration)",
-        "grid_accuracy_equal_gains": gain_accuracy(design),
+        "fitted_on": fitted_on,
+        "grid_accuracy_equal_gains": gain_accuracy(design),  # on the design's response
         "grid_accuracy": gain_accuracy(design, gains),
         "seconds": time.perf_counter() - start,
         "machine": machine_description(),
     }
+    if rows is not design:  # and on every row of the fit
+        training["region_gains"] |= {"fitted_rows_accuracy_equal_gains": gain_accuracy(rows),
+                                     "fitted_rows_accuracy": gain_accuracy(rows, gains)}
     digest = save_network(network, args.out, metrics=metrics, training=training)
     summary = {"out": str(args.out), "sha256": digest, "gains": [round(g, 4) for g in gains],
                "grid_accuracy_equal_gains": training["region_gains"]["grid_accuracy_equal_gains"],
                "grid_accuracy": training["region_gains"]["grid_accuracy"]}
+    summary |= {k: v for k, v in training["region_gains"].items() if k.startswith("fitted_rows")}
     if "evaluation" in metrics:
         summary |= {k: metrics["evaluation"][k] for k in ("accuracy", "accuracy_equal_gains")}
     print(json.dumps(summary))

@@ -41,6 +41,10 @@ def test_psf_writes_a_png(tmp_path: Path) -> None:
     (["fit-gains", "--out", "x.txt"], "--out must end in .pt"),
     (["fit-gains", "--out", "x.pt", "--eval-samples", "5"], "--eval-samples must be 0 (no evaluation) or at least 10"),
     (["fit-gains", "--sensor", "/nonexistent/s.pt", "--out", "x.pt"], "does not exist"),
+    (["fit-gains", "--out", "x.pt", "--aberration-waves", "0.7"], "--aberration-waves must be at most 0.5"),
+    (["fit-gains", "--out", "x.pt", "--aberration-waves", "-0.1"], "--aberration-waves"),
+    (["fit-gains", "--out", "x.pt", "--aberration-waves", "0.05", "--realisations", "0"],
+     "--realisations must be at least 1"),
     (["train-odnn", "--out", "x.pt", "--second-wavelength-m", "640e-9"], "needs the layers' material"),
     (["train-odnn", "--out", "x.pt", "--material", "glass"], "material 'glass' has no dispersion data"),
     (["train-odnn", "--out", "x.pt", "--material", "fused_silica", "--second-wavelength-m", "1500e-9"],
@@ -162,6 +166,30 @@ def test_fit_gains_writes_a_sensor_with_its_gains(tiny_sensor: Path, tmp_path: P
     assert "evaluation_aberrated_0.05" not in meta["metrics"]
     assert main(["fit-gains", "--sensor", str(out), "--out", str(out)]) == 2  # never overwrites its input
     assert "is the sensor being read" in capsys.readouterr().err
+
+
+def test_fit_gains_over_aberration_realisations_fits_the_design_and_each_row_alike(
+        tiny_sensor: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """With ``--aberration-waves`` the gains are those of :func:`fit_region_gains` on the design's row and the
+    realisations' rows, drawn on the recorded seed."""
+    from odnn.readout import fit_region_gains
+    from odnn.sensor import PistonSensor, SensorResponse
+    from odnn.sensor_io import load_network, sensor_metadata
+
+    out = tmp_path / "gains_aberrated.pt"
+    assert main(["fit-gains", "--sensor", str(tiny_sensor), "--out", str(out), "--eval-samples", "0",
+                 "--eval-aberrated-samples", "0", "--aberration-waves", "0.05", "--realisations", "6",
+                 "--aberration-seed", "5", "--device", "cpu"]) == 0
+    capsys.readouterr()
+    piston = PistonSensor(load_network(tiny_sensor))
+    aberrations = piston.telescope.random_aberrations(6, 0.05, torch.Generator().manual_seed(5))
+    parts = [piston.calibrate()] + [piston.calibrate(aberrations[i:i + 1]) for i in range(6)]
+    rows = SensorResponse(*(torch.cat([getattr(r, k).reshape(-1, 10) for r in parts]) for k in ("a", "b", "c")))
+    expected = fit_region_gains(rows)
+    assert load_network(out).config.regions.gains == pytest.approx(expected, rel=1e-6)
+    record = sensor_metadata(out)["training"]["region_gains"]
+    assert "6 realisations of 0.05 waves RMS aberration (seed 5)" in record["fitted_on"]
+    assert record["fitted_rows_accuracy"] >= record["fitted_rows_accuracy_equal_gains"]  # never worse on its rows
 
 
 def test_training_records_the_command_as_typed(tiny_sensor: Path) -> None:
