@@ -44,6 +44,7 @@ run calibration_time env PISTON_CACHE_DIR=off python -c "import time, gymnasium 
 if [ -n "$PREVIOUS_ROBUST" ]; then
   run previous_m1_aberrated piston evaluate-odnn --sensor "$PREVIOUS_ROBUST" --subpixels 1 --seed 12 --aberration-waves 0.05 --samples 2000 --pistons-per-aberration 8
   run previous_m2_aberrated piston evaluate-odnn --sensor "$PREVIOUS_ROBUST" --seed 12 --aberration-waves 0.05 --samples 2000 --pistons-per-aberration 8
+  run loop_floor python scripts/loop_floor.py --sensors "robust,$PREVIOUS_ROBUST" --controllers ekf,ekf-oracle --scenario vibration
 fi
 run reproduce piston reproduce --out docs/reproduction
 echo ALL DONE
