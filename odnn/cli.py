@@ -536,17 +536,17 @@ def run_fit_gains(args: argparse.Namespace) -> None:
     device = parse_device(args.device)
     start = time.perf_counter()
     network = load_network(path, device=device)  # in the pixel model it was trained in
-    design = PistonSensor(network).calibrate()
+    piston = PistonSensor(network)
+    design = piston.calibrate()
     fitted_on = f"the design's noise-free response ({network.config.describe()}, no aberration)"
     rows = design
     if args.aberration_waves:
         from .sensor import SensorResponse
 
-        piston = PistonSensor(network)
         aberrations = piston.telescope.random_aberrations(args.realisations, args.aberration_waves,
                                                           torch.Generator().manual_seed(args.aberration_seed))
-        parts = [design] + [piston.calibrate(aberrations[i:i + 4]) for i in range(0, args.realisations, 4)]
-        rows = SensorResponse(*(torch.cat([getattr(r, k).cpu().reshape(-1, r.a.shape[-1]) for r in parts])
+        realisations = piston.calibrate_realisations(aberrations)
+        rows = SensorResponse(*(torch.cat([getattr(design, k).cpu(), getattr(realisations, k)])
                                 for k in ("a", "b", "c")))
         fitted_on += (f" and {args.realisations} realisations of {args.aberration_waves:g} waves RMS aberration "
                       f"(seed {args.aberration_seed}), rows equally weighted")

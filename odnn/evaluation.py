@@ -184,8 +184,7 @@ def energies_and_realisations(sensor: PistonSensor, waves: torch.Tensor, aberrat
     if per_aberration > 1:
         owner = torch.randperm(waves.numel(), generator=generator) // per_aberration  # (S,) realisation of each
         aberr = sensor.telescope.random_aberrations(int(owner.max()) + 1, aberration_waves, generator)
-        parts = [sensor.calibrate(aberr[i:i + 4]) for i in range(0, aberr.shape[0], 4)]
-        realisations = SensorResponse(*(torch.cat([getattr(r, k) for r in parts]).cpu() for k in ("a", "b", "c")))
+        realisations = sensor.calibrate_realisations(aberr)
         a, b, c = realisations.a[owner], realisations.b[owner], realisations.c[owner]
         return a + b * torch.cos(phase)[:, None] + c * torch.sin(phase)[:, None], realisations
     out = []

@@ -315,6 +315,14 @@ class PistonSensor:
         realisation (or none)."""
         return self.response_from_outputs(self.subaperture_outputs(aberrations_m, perturbation))
 
+    def calibrate_realisations(self, aberrations_m: torch.Tensor, perturbation: Perturbation | None = None,
+                               chunk: int = 4) -> SensorResponse:
+        """:meth:`calibrate` of many aberration realisations ``(R, ...)``, ``chunk`` at a time (bounds
+        memory; the same rows as one call), as one ``(R, K)`` response on the CPU."""
+        parts = [self.calibrate(aberrations_m[i:i + chunk], perturbation)
+                 for i in range(0, aberrations_m.shape[0], chunk)]
+        return SensorResponse(*(torch.cat([getattr(r, k) for r in parts]).cpu() for k in ("a", "b", "c")))
+
     def output_field(self, differential_piston_m: torch.Tensor, aberrations_m: torch.Tensor | None = None,
                      perturbation: Perturbation | Sequence[Perturbation] | None = None) -> torch.Tensor:
         """Brute force: propagate the combined focal field, ``(batch, n, n)`` output field, with the

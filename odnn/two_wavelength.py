@@ -100,12 +100,8 @@ def evaluate_two_wavelength(sensor: PistonSensor, config: FringeEvalConfig | Non
     if config.aberration_waves:
         owner = torch.randperm(config.samples, generator=gen) // config.pistons_per_aberration
         aberr = sensor.telescope.random_aberrations(int(owner.max()) + 1, config.aberration_waves, gen)
-        responses = []
-        for band in range(2):
-            parts = [_cpu(sensor.calibrate(aberr[i:i + 4], sensor.band_perturbation(band)))
-                     for i in range(0, aberr.shape[0], 4)]
-            responses.append(SensorResponse(*(torch.cat([getattr(r, k) for r in parts]) for k in ("a", "b", "c")))
-                             .rows(owner))
+        responses = [sensor.calibrate_realisations(aberr, sensor.band_perturbation(band)).rows(owner)
+                     for band in range(2)]
     phases, per_band = [], []
     k = sensor.n_regions
     for band, (response, calibration) in enumerate(zip(responses, calibrations, strict=True)):
