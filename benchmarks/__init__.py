@@ -40,6 +40,7 @@ class Plan:
     controller_repeats: int
     compare_episodes: int  # 0: no piston compare timing
     compare_repeats: int
+    rl_envs: tuple[int, ...]
     rl_timesteps: int
     rl_repeats: int
     sweep_cells: int
@@ -50,12 +51,13 @@ class Plan:
 #: The full run (its duration is in the report's ``duration_s``; docs/PERFORMANCE.md for the last one).
 FULL = Plan(optics_grids=(200, 400, 800), optics_repeats=5, training_grids=(200, 400, 800), training_batch=64,
             training_repeats=3, env_counts=(1, 64, 1024, 8192), env_repeats=7, controller_steps=1000,
-            controller_repeats=3, compare_episodes=2, compare_repeats=2, rl_timesteps=20_480, rl_repeats=3,
+            controller_repeats=3, compare_episodes=2, compare_repeats=2, rl_envs=(8, 64),
+            rl_timesteps=20_480, rl_repeats=3,
             sweep_cells=4, sweep_episodes=8, sweep_repeats=2)
 #: ``--quick``: the same figures at the smallest sizes.
 QUICK = Plan(optics_grids=(200,), optics_repeats=3, training_grids=(200,), training_batch=64, training_repeats=2,
              env_counts=(1, 64, 1024), env_repeats=3, controller_steps=300, controller_repeats=1, compare_episodes=0,
-             compare_repeats=1, rl_timesteps=4096,
+             compare_repeats=1, rl_envs=(8,), rl_timesteps=4096,
              rl_repeats=1, sweep_cells=0, sweep_episodes=2, sweep_repeats=1)
 
 
@@ -100,7 +102,7 @@ def run(sections: Sequence[str] = SECTIONS, quick: bool = False, sensor: Path | 
             records += controllers.run(sensor, plan.controller_steps, plan.controller_repeats, log,
                                        plan.compare_episodes, plan.compare_repeats)
         elif section == "rl":
-            records += rl.run(sensor, plan.rl_timesteps, plan.rl_repeats, log)
+            records += rl.run(sensor, plan.rl_envs, plan.rl_timesteps, plan.rl_repeats, log)
         else:
             records += sweep.run(sensor, plan.sweep_cells, plan.sweep_episodes, plan.sweep_repeats, log)
     return {

@@ -206,6 +206,11 @@ def markdown(report: dict[str, Any]) -> str:
             out.append(f"| {r['name']} | {r['params']['envs']} | {r['params']['timesteps']} | {_value(r)} | "
                        f"{r['unit']} | {r['baseline']} | {_f(r['baseline_value'])} | {_ratio(r)} | "
                        f"{r['ratio_meaning']} |")
+        for r in by["rl"]:
+            if r.get("extra"):
+                out += ["", f"Where the time goes at {r['params']['envs']} environments (medians over the timed "
+                        "runs; shares of a run's wall time):", ""]
+                out += [f"- {key}: {_f(value)}" for key, value in r["extra"].items()]
     if by["sweep"]:
         out += ["", "## Studies on Ray: `piston sweep compare` against its serial run", "",
                 "The same sweep (`integrator,ekf` on `drift`, the cells and episodes below) as a user runs it, each "

@@ -52,6 +52,16 @@ def test_bench_writes_json_and_markdown_and_regenerates_the_markdown(tmp_path: P
     assert names == [f"{n} predict" for n in CONTROLLER_NAMES] + ["ukf filter frame, vectorised sigma points",
                                                                   "SB3 PPO training, phasing_env.sb3 adapter"]
     assert report["records"][-1]["ratio"] > 0 and report["records"][-1]["params"] == {"envs": 8, "timesteps": 4096}
+    # where each run's time goes: the clocks saw the envs step and PPO update on both sides
+    shares = report["records"][-1]["extra"]
+    dummy_env = shares["DummyVecEnv run: share in the envs' step_wait"]
+    dummy_train = shares["DummyVecEnv run: share in PPO's train()"]
+    for value in (dummy_env, dummy_train, shares["adapter run: share in step_wait"],
+                  shares["adapter run: share in train()"]):
+        assert 0 < value < 1
+    assert dummy_env + dummy_train < 1 and shares["adapter run: share in step_wait"] < dummy_env
+    bound = next(v for k, v in shares.items() if k.startswith("speed-up bound"))
+    assert bound == pytest.approx(1 / (1 - dummy_env))
     for r in report["records"][:-2]:
         assert r["value"] > 0 and r["spread"][0] <= r["value"] <= r["spread"][1]
         assert r["ratio"] > 0 and r["baseline"] == "Piston-v0 step"
@@ -61,6 +71,7 @@ def test_bench_writes_json_and_markdown_and_regenerates_the_markdown(tmp_path: P
     assert "## Controllers" in text and "## RL training" in text and report["machine"]["cpu"] in text
     assert all(f"| {n} |" in text for n in CONTROLLER_NAMES)
     assert "| ukf filter frame, vectorised sigma points |" in text
+    assert "Where the time goes" in text and "- speed-up bound of an environment that costs nothing" in text
     assert main(["bench", "--from-json", str(js), "--markdown", str(md2)]) == 0
     assert md2.read_text() == text
     assert not list(tmp_path.glob(".*.tmp"))  # atomic writes leave nothing behind
