@@ -14,7 +14,7 @@
   (:mod:`odnn.readout`), RMSE without noise and under Poisson photon noise at several photon
   counts, beside the Cramer-Rao bound. Under aberration shared by several pistons, also its
   zero-point error on each aberrated bench (:func:`lock_bias_waves`): the floor of a closed loop
-  calibrated on the design's bench.
+  on that readout, calibrated on the design's bench.
 
 The calibration used by the continuous readout is the evaluated device's own response
 without aberration (what a lab calibration of the built sensor would measure); aberrations
@@ -213,7 +213,11 @@ def lock_bias_waves(realisations: SensorResponse, calibration: SensorResponse) -
     A loop that holds this readout at zero holds the true piston at minus this error: it is the
     floor of a closed loop's residual on a bench aberrated as the realisation and calibrated as
     ``calibration`` (in :func:`evaluate`, the device's unaberrated response: the design's on the
-    design's bench), whatever its controller, until the bench is calibrated in place.
+    design's bench), until the bench is calibrated in place (tested against the environment's
+    integrator on the fitted phase: ``tests/agents/test_loop_floor.py``). A filter whose own model
+    reads the same energies differently has its own zero: the EKF, which ties the fringe amplitude
+    to the flux and weighs the readings at their current level, holds an aberrated bench a few
+    mwaves away from this one (docs/PHYSICS.md, "Whose zero").
     """
     at_zero = realisations.a + realisations.b  # E(0) = a + b
     weights = 1.0 / calibration.a.clamp_min(1e-12).to(torch.float64)

@@ -363,8 +363,8 @@ def _report_markdown(r: dict) -> str:
         "phase measurement with all the light, 1 / (2 pi sqrt(N)) waves; independent of N for Poisson light.",
         "- Zero-point error: the continuous readout, with the design's calibration, of each aberration "
         "realisation's noise-free energies at zero piston. A loop that holds that readout at zero holds the "
-        "piston at minus this error, whatever its controller: the floor of its residual until the bench is "
-        "calibrated in place.",
+        "piston at minus this error: the floor of its residual until the bench is calibrated in place (a filter "
+        "with a model of its own, as the environment's EKF, has a zero of its own, a few mwaves away).",
         "- A shifted layer is the plate moving in its opaque holder; shifts along x are along the baseline.",
         "- Photodiode gains: every accuracy reads the brightest of g_k E_k with the sensor file's gains (equal "
         "gains where it has none, as both shipped sensors). 'Calibrated in place' sets them on the misaligned "
