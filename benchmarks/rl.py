@@ -66,8 +66,9 @@ def _learn(model: Any, clocks: list[_Clock], timesteps: int, shares: list[dict[s
 
 def run(sensor: Path | None, env_counts: tuple[int, ...], timesteps: int, repeats: int,
         log: Callable[[Record], None]) -> list[Record]:
-    """Seconds of ``timesteps`` PPO steps on each side, in alternating blocks (torch on one thread), at
-    each number of environments (``piston train-rl``'s PPO settings otherwise)."""
+    """Seconds of ``timesteps`` PPO steps on each side (rounded up to whole rollouts, as SB3 runs them),
+    in alternating blocks (torch on one thread), at each number of environments (``piston train-rl``'s
+    PPO settings otherwise)."""
     import torch
 
     threads = torch.get_num_threads()
@@ -87,18 +88,21 @@ def _compare(sensor: Path | None, n: int, timesteps: int, repeats: int) -> Recor
 
     adapter = _ppo(make_vec_env(n, scenario="mixed", sensor=sensor))
     dummy = _ppo(DummyVecEnv([lambda: gym.make(phasing_env.ENV_ID, scenario="mixed", sensor=sensor)] * n))
+    # SB3's learn runs whole rollouts of n_steps per env: time (and count) exactly that many steps
+    per_rollout = adapter.n_steps * n
+    steps = -(-timesteps // per_rollout) * per_rollout
     sides = [(model, [_Clock(model.env, "step_wait"), _Clock(model, "train")], []) for model in (adapter, dummy)]
-    a, b, ratios = paired(*(lambda side=side: _learn(side[0], side[1], timesteps, side[2]) for side in sides),
+    a, b, ratios = paired(*(lambda side=side: _learn(side[0], side[1], steps, side[2]) for side in sides),
                           1, 1, repeats)
     # the timed blocks only (round_robin runs a warm-up block of each side first)
     adapter_share, dummy_share = (_median_shares(side[2][-repeats:]) for side in sides)
-    med, spread = median_spread([timesteps / t for t in a], 1e-3)
+    med, spread = median_spread([steps / t for t in a], 1e-3)
     rmed, rspread = median_spread([1 / r for r in ratios])
     return Record("rl", "SB3 PPO training, phasing_env.sb3 adapter", med, "k steps/s", spread,
                   baseline=f"DummyVecEnv over {n} Piston-v0",
-                  baseline_value=median_spread([timesteps / t for t in b], 1e-3)[0], ratio=rmed,
+                  baseline_value=median_spread([steps / t for t in b], 1e-3)[0], ratio=rmed,
                   ratio_spread=rspread, ratio_meaning="DummyVecEnv's time / the adapter's (speed-up)",
-                  params={"envs": n, "timesteps": timesteps},
+                  params={"envs": n, "timesteps": steps},
                   extra={"DummyVecEnv run: share in the envs' step_wait": dummy_share["step_wait"],
                          "DummyVecEnv run: share in PPO's train()": dummy_share["train"],
                          "adapter run: share in step_wait": adapter_share["step_wait"],
