@@ -84,6 +84,7 @@ def run(sensor: Path | None, env_counts: tuple[int, ...], timesteps: int, repeat
 
 
 def _compare(sensor: Path | None, n: int, timesteps: int, repeats: int) -> Record:
+    """The record of ``n`` environments: both sides' rates, their ratio and where their time goes."""
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     adapter = _ppo(make_vec_env(n, scenario="mixed", sensor=sensor))
