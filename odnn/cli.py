@@ -509,7 +509,7 @@ def run_fit_gains(args: argparse.Namespace) -> None:
 
     from .evaluation import EvalConfig, evaluate
     from .readout import fit_region_gains, gain_accuracy
-    from .sensor import PistonSensor
+    from .sensor import PistonSensor, SensorResponse
     from .sensor_io import load_network, read_sensor_file, resolve_sensor, save_network
     from .training import machine_description
 
@@ -541,8 +541,6 @@ def run_fit_gains(args: argparse.Namespace) -> None:
     fitted_on = f"the design's noise-free response ({network.config.describe()}, no aberration)"
     rows = design
     if args.aberration_waves:
-        from .sensor import SensorResponse
-
         aberrations = piston.telescope.random_aberrations(args.realisations, args.aberration_waves,
                                                           torch.Generator().manual_seed(args.aberration_seed))
         realisations = piston.calibrate_realisations(aberrations)
