@@ -471,6 +471,10 @@ def run_evaluate(args: argparse.Namespace) -> None:
         print(f"zero-point error on {m['lock_bias_realisations']} aberrated benches (design calibration, the loop's "
               f"floor): RMS {m['lock_bias_rms_waves']:.2e} waves [{low:.2e}, {high:.2e}], mean "
               f"{m['lock_bias_mean_waves']:+.2e}")
+        missing = f" ({m['edge_crossings_missing']} edges never cross)" if m["edge_crossings_missing"] else ""
+        print(f"decision edges moved by the aberrations: RMS {m['edge_shift_rms_waves']:.2e} waves, their common "
+              f"part {m['edge_shift_common_rms_waves']:.2e}; unaberrated edges off the design by "
+              f"{m['edge_misplacement_rms_waves']:.2e}{missing}")
     for row in m["photon_noise"]:
         print(f"  {row['photons']:>9.0f} photons: continuous RMSE {row['continuous_rmse_waves']:.2e}  "
               f"Cramer-Rao {row['cramer_rao_rms_waves']:.2e}  accuracy {row['accuracy']:.4f}")

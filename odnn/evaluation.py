@@ -14,7 +14,8 @@
   (:mod:`odnn.readout`), RMSE without noise and under Poisson photon noise at several photon
   counts, beside the Cramer-Rao bound. Under aberration shared by several pistons, also its
   zero-point error on each aberrated bench (:func:`lock_bias_waves`): the floor of a closed loop
-  on that readout, calibrated on the design's bench.
+  on that readout, calibrated on the design's bench; and how far the aberrations move each edge of
+  the brightest-region decision (:func:`edge_shift_metrics`), which is what the argmax accuracy loses.
 
 The calibration used by the continuous readout is the evaluated device's own response
 without aberration (what a lab calibration of the built sensor would measure); aberrations
@@ -26,12 +27,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
 import torch
 
 from .checks import require_in_range, require_int, require_non_negative, require_real
 from .data import bin_center_waves, label_of, wrap_waves
 from .perturbation import Perturbation
-from .readout import cramer_rao_rms_waves, fit_phase, fit_region_gains, poisson_weights
+from .readout import cramer_rao_rms_waves, edge_crossings_waves, fit_phase, fit_region_gains, poisson_weights
 from .sensor import PistonSensor, SensorResponse, brightest_region
 
 BIN_FLOOR_RMSE_WAVES = 0.1 / math.sqrt(12)
@@ -225,6 +227,31 @@ def lock_bias_waves(realisations: SensorResponse, calibration: SensorResponse) -
     return wrap_waves(phi / (2 * math.pi))
 
 
+def edge_shift_metrics(realisations: SensorResponse, calibration: SensorResponse, gains: np.ndarray) -> dict:
+    """How far the aberrations move the decision edges (:func:`odnn.readout.edge_crossings_waves`, with the
+    sensor's ``gains``) from where the unaberrated ``calibration`` has them, over the benches ``realisations``:
+    ``edge_shift_rms_waves`` (every edge of every bench), ``edge_shift_common_rms_waves`` (the mean shift of
+    a bench's edges, RMS over the benches: the part a re-zeroing would remove) and
+    ``edge_misplacement_rms_waves`` (the unaberrated crossings from the design edges, the clean bench's
+    misreadings). Every piston between an edge and its crossing is misread, so with ``K`` edges the argmax
+    loses about ``K`` times the mean absolute displacement. ``edge_crossings_missing`` counts the edges
+    whose two regions never cross (left out of the RMS)."""
+    design = edge_crossings_waves(calibration, gains)[0]
+    k = design.size
+    edges = bin_center_waves(np.arange(k), k) + 0.5 / k
+    shifted = edge_crossings_waves(realisations, gains)
+    shift = np.remainder(shifted - design + 0.5, 1.0) - 0.5
+    finite = np.isfinite(shift)
+    misplaced = np.remainder(design - edges + 0.5, 1.0) - 0.5
+    common = np.nanmean(np.where(finite, shift, np.nan), axis=1)
+    return {
+        "edge_shift_rms_waves": float(np.sqrt(np.mean(shift[finite] ** 2))) if finite.any() else math.nan,
+        "edge_shift_common_rms_waves": float(np.sqrt(np.nanmean(common**2))) if finite.any() else math.nan,
+        "edge_misplacement_rms_waves": float(np.sqrt(np.nanmean(misplaced**2))),
+        "edge_crossings_missing": int((~finite).sum()),
+    }
+
+
 def classification_metrics(true_waves: torch.Tensor, energies: torch.Tensor,
                            gains: torch.Tensor | None = None) -> dict:
     """Accuracy, confusion matrix and bin-centre errors (plain and wrapped), in waves, of the
@@ -279,7 +306,9 @@ def evaluate(sensor: PistonSensor, config: EvalConfig | None = None,
     ``accuracy_rezeroed`` (argmax accuracy against the piston plus that bias). With aberration shared
     by ``pistons_per_aberration`` > 1 pistons: ``lock_bias_rms_waves`` (with its 95 % bootstrap
     interval ``lock_bias_rms_ci_waves``), ``lock_bias_mean_waves`` and ``lock_bias_realisations``,
-    the zero-point errors of the realisations (:func:`lock_bias_waves`). Every accuracy uses
+    the zero-point errors of the realisations (:func:`lock_bias_waves`), and how far they move the
+    decision edges (:func:`edge_shift_metrics`: ``edge_shift_rms_waves``, ``edge_shift_common_rms_waves``,
+    ``edge_misplacement_rms_waves``, ``edge_crossings_missing``). Every accuracy uses
     the sensor's photodiode gains, except ``accuracy_equal_gains`` (the paper's plain argmax) and
     ``accuracy_in_place`` (gains refit on the device under test's noise-free response, as a piston
     scan on the bench would measure it, scored against the re-zeroed piston; the gains are
@@ -321,6 +350,7 @@ def evaluate(sensor: PistonSensor, config: EvalConfig | None = None,
         metrics["lock_bias_rms_ci_waves"] = bootstrap_rms_interval(lock, config.seed)
         metrics["lock_bias_mean_waves"] = lock.mean().item()
         metrics["lock_bias_realisations"] = int(lock.numel())
+        metrics.update(edge_shift_metrics(realisations, calibration, gains.cpu().numpy()))
     metrics["light_on_regions"] = energies.sum(-1).mean().item()
     metrics["modulation_mean"] = calibration.modulation.mean().item()
     # Poisson light: the bound scales as 1 / sqrt(N), so its ratio to 1 / (2 pi sqrt(N)) is read at N = 1.

@@ -173,6 +173,34 @@ def fit_region_gains(response: SensorResponse, bias_waves: float | np.ndarray = 
     return tuple(float(g) for g in np.exp(best))
 
 
+def edge_crossings_waves(response: SensorResponse, gains: np.ndarray | tuple[float, ...] | None = None
+                         ) -> np.ndarray:
+    """Where each subrange edge of the brightest-region decision falls: ``(R, K)`` piston (waves, in
+    [-0.5, 0.5)) at which the weighted energies of regions ``k`` and ``k + 1`` cross, region ``k``
+    giving way to ``k + 1`` (edge ``k``; the design puts it at ``-0.5 + (k + 1) / K``), for each row
+    of a noise-free response (``(K,)`` counts as one row); ``None``: equal gains.
+
+    ``g_k E_k - g_{k+1} E_{k+1} = da + R cos(phi - theta)`` falls through zero at exactly one phase,
+    ``phi = theta + arccos(-da / R)``; where the two regions never cross (``|da| > R``, one always the
+    brighter) the entry is NaN. This is the crossing that the training's edge term
+    (:func:`odnn.training.edge_offset_loss`) pulls onto the design edge; with a third region brighter
+    there it is not a decision edge, which on a working sensor it always is.
+    """
+    r = response.numpy()
+    a, b, c = (np.atleast_2d(x) for x in (r.a, r.b, r.c))
+    k = a.shape[-1]
+    g = np.ones(k) if gains is None else np.asarray(gains, dtype=np.float64)
+    if g.shape != (k,) or not np.all(np.isfinite(g) & (g > 0)):
+        raise ValueError(f"gains must be {k} positive finite numbers (one per region), got {g!r}")
+    nxt = (np.arange(k) + 1) % k
+    da, db, dc = (g * x - g[nxt] * x[:, nxt] for x in (a, b, c))
+    radius = np.hypot(db, dc)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = -da / radius
+    phi = np.arctan2(dc, db) + np.arccos(np.where(np.abs(ratio) <= 1, ratio, np.nan))
+    return np.remainder(phi / (2 * np.pi) + 0.5, 1.0) - 0.5
+
+
 def unwrap_two_wavelength(phi_first: torch.Tensor | np.ndarray, phi_second: torch.Tensor | np.ndarray,
                           first_m: float, second_m: float
                           ) -> tuple[torch.Tensor | np.ndarray, torch.Tensor | np.ndarray, torch.Tensor | np.ndarray]:

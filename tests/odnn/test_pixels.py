@@ -276,3 +276,4 @@ def test_evaluate_with_the_design_response_given_is_evaluate_without_it() -> Non
     assert plain["lock_bias_realisations"] == 10  # 80 pistons, 8 per realisation
     low, high = plain["lock_bias_rms_ci_waves"]
     assert 0 < low < plain["lock_bias_rms_waves"] < high
+    assert 0 < plain["edge_shift_common_rms_waves"] <= plain["edge_shift_rms_waves"]  # mean^2 <= mean square

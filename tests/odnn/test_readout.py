@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -164,3 +165,59 @@ def test_bootstrap_interval_of_an_rms_holds_it_and_repeats() -> None:
     rms = x.pow(2).mean().sqrt().item()
     assert low < rms < high and (high - low) < 0.4 * rms  # about +-9 % for 250 normal draws
     assert bootstrap_rms_interval(x, seed=3) == [low, high]
+
+
+def test_edge_crossings_of_the_ideal_sensor_are_the_design_edges() -> None:
+    from odnn.readout import edge_crossings_waves
+
+    edges = bin_center_waves(torch.arange(10)).numpy() + 0.05
+    crossings = edge_crossings_waves(symmetric_response(0.8))
+    assert crossings.shape == (1, 10)
+    assert np.allclose(np.remainder(crossings[0] - edges + 0.5, 1.0) - 0.5, 0.0, atol=1e-12)
+
+
+def test_edge_crossings_match_the_argmax_on_a_fine_grid_with_gains() -> None:
+    """Independent method: where ``argmax(g_k E_k, g_{k+1} E_{k+1})`` changes hands on a grid of 200 000
+    pistons, for an asymmetric sensor and uneven gains."""
+    from odnn.readout import edge_crossings_waves
+
+    gen = torch.Generator().manual_seed(7)
+    base = symmetric_response(0.7)
+    jitter = 1 + 0.2 * torch.rand(3, 1, 10, generator=gen, dtype=torch.float64)
+    r = SensorResponse(base.a * jitter[0], base.b * jitter[1], base.c * jitter[2])
+    gains = np.exp(0.1 * np.sin(np.arange(10.0)))
+    crossings = edge_crossings_waves(r, gains)[0]
+    waves = (np.arange(200_000) + 0.5) / 200_000 - 0.5
+    e = r.energies(torch.as_tensor(2 * math.pi * waves)).numpy() * gains  # (n, K)
+    for k in range(10):
+        upper = e[:, (k + 1) % 10] > e[:, k]
+        hands = np.flatnonzero(~upper & np.roll(upper, -1))  # k brighter here, k + 1 at the next piston
+        assert hands.size == 1
+        found = waves[hands[0]] + 0.5 / 200_000
+        assert abs(np.remainder(found - crossings[k] + 0.5, 1.0) - 0.5) < 1e-5
+
+
+def test_edge_crossings_follow_a_phase_advance_and_report_regions_that_never_cross() -> None:
+    from odnn.evaluation import edge_shift_metrics
+    from odnn.readout import edge_crossings_waves
+
+    cal = symmetric_response(0.8)
+    delta = np.array([0.01, -0.02, 0.03]) * 2 * math.pi  # advances of 10, -20 and 30 mwaves
+    cos, sin = torch.as_tensor(np.cos(delta))[:, None], torch.as_tensor(np.sin(delta))[:, None]
+    benches = SensorResponse(0.9 * cal.a.expand(3, 10), 0.9 * (cal.b * cos + cal.c * sin),
+                             0.9 * (cal.c * cos - cal.b * sin))
+    shift = np.remainder(edge_crossings_waves(benches) - edge_crossings_waves(cal) + 0.5, 1.0) - 0.5
+    assert np.allclose(shift, -delta[:, None] / (2 * math.pi), atol=1e-12)
+    m = edge_shift_metrics(benches, cal, np.ones(10))
+    rms = math.sqrt(np.mean(delta**2)) / (2 * math.pi)
+    assert m["edge_shift_rms_waves"] == pytest.approx(rms, abs=1e-12)
+    assert m["edge_shift_common_rms_waves"] == pytest.approx(rms, abs=1e-12)
+    assert m["edge_misplacement_rms_waves"] == pytest.approx(0.0, abs=1e-12)
+    assert m["edge_crossings_missing"] == 0
+    bright = SensorResponse(cal.a.clone(), cal.b, cal.c)
+    bright.a[0, 3] = 1.0  # region 3 always the brightest: edges 2 and 3 never cross
+    crossings = edge_crossings_waves(bright)[0]
+    assert np.isnan(crossings[[2, 3]]).all() and np.isfinite(np.delete(crossings, [2, 3])).all()
+    assert edge_shift_metrics(bright, cal, np.ones(10))["edge_crossings_missing"] == 2
+    with pytest.raises(ValueError, match="gains must be 10 positive"):
+        edge_crossings_waves(cal, np.r_[np.ones(9), 0.0])
