@@ -233,9 +233,11 @@ def edge_shift_metrics(realisations: SensorResponse, calibration: SensorResponse
     ``edge_shift_rms_waves`` (every edge of every bench), ``edge_shift_common_rms_waves`` (the mean shift of
     a bench's edges, RMS over the benches: the part a re-zeroing would remove) and
     ``edge_misplacement_rms_waves`` (the unaberrated crossings from the design edges, the clean bench's
-    misreadings). Every piston between an edge and its crossing is misread, so with ``K`` edges the argmax
-    loses about ``K`` times the mean absolute displacement. ``edge_crossings_missing`` counts the edges
-    whose two regions never cross (left out of the RMS)."""
+    misreadings). Every piston between an edge and its crossing is misread: a noise-free bench whose
+    neighbouring regions decide every edge misreads exactly the fraction ``sum_k |crossing_k - edge_k|`` of
+    the pistons (``tests/odnn/test_readout.py``), so these shifts are what the argmax accuracy loses to the
+    aberrations. ``edge_crossings_missing`` counts the edges whose two regions never cross (left out of the
+    RMS)."""
     design = edge_crossings_waves(calibration, gains)[0]
     k = design.size
     edges = bin_center_waves(np.arange(k), k) + 0.5 / k

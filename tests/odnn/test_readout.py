@@ -221,3 +221,21 @@ def test_edge_crossings_follow_a_phase_advance_and_report_regions_that_never_cro
     assert edge_shift_metrics(bright, cal, np.ones(10))["edge_crossings_missing"] == 2
     with pytest.raises(ValueError, match="gains must be 10 positive"):
         edge_crossings_waves(cal, np.r_[np.ones(9), 0.0])
+
+
+def test_a_bench_misreads_the_pistons_between_its_edges_and_their_crossings() -> None:
+    """On a noise-free bench whose neighbours decide every edge, the argmax misreads exactly the
+    fraction ``sum_k |crossing_k - edge_k|`` of the pistons (the grid accuracy, an independent count)."""
+    from odnn.readout import edge_crossings_waves
+
+    gen = torch.Generator().manual_seed(11)
+    base = symmetric_response(0.7)
+    jitter = 1 + 0.08 * torch.rand(3, 4, 10, generator=gen, dtype=torch.float64)
+    benches = SensorResponse(base.a * jitter[0], base.b * jitter[1], base.c * jitter[2])
+    gains = np.exp(0.05 * np.cos(np.arange(10.0)))
+    edges = bin_center_waves(torch.arange(10)).numpy() + 0.05
+    off = np.abs(np.remainder(edge_crossings_waves(benches, gains) - edges + 0.5, 1.0) - 0.5).sum(1)
+    assert off.min() > 0.02  # the jitter moves the edges
+    for i in range(4):
+        error = 1 - gain_accuracy(benches.rows(np.array([i])), gains, n=100_000)
+        assert error == pytest.approx(off[i], abs=1e-4)  # each of ten edges counted to a grid step, 1e-5
