@@ -244,12 +244,17 @@ def edge_shift_metrics(realisations: SensorResponse, calibration: SensorResponse
     shifted = edge_crossings_waves(realisations, gains)
     shift = np.remainder(shifted - design + 0.5, 1.0) - 0.5
     finite = np.isfinite(shift)
-    misplaced = np.remainder(design - edges + 0.5, 1.0) - 0.5
-    common = np.nanmean(np.where(finite, shift, np.nan), axis=1)
+    misplaced = (np.remainder(design - edges + 0.5, 1.0) - 0.5)[np.isfinite(design)]
+    per_bench = finite.sum(1)
+    common = np.where(finite, shift, 0.0).sum(1)[per_bench > 0] / per_bench[per_bench > 0]
+
+    def rms(x: np.ndarray) -> float:
+        return float(np.sqrt(np.mean(x**2))) if x.size else math.nan
+
     return {
-        "edge_shift_rms_waves": float(np.sqrt(np.mean(shift[finite] ** 2))) if finite.any() else math.nan,
-        "edge_shift_common_rms_waves": float(np.sqrt(np.nanmean(common**2))) if finite.any() else math.nan,
-        "edge_misplacement_rms_waves": float(np.sqrt(np.nanmean(misplaced**2))),
+        "edge_shift_rms_waves": rms(shift[finite]),
+        "edge_shift_common_rms_waves": rms(common),
+        "edge_misplacement_rms_waves": rms(misplaced),
         "edge_crossings_missing": int((~finite).sum()),
     }
 
