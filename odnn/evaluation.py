@@ -35,6 +35,7 @@ from .data import bin_center_waves, label_of, wrap_waves
 from .perturbation import Perturbation
 from .readout import cramer_rao_rms_waves, edge_crossings_waves, fit_phase, fit_region_gains, poisson_weights
 from .sensor import PistonSensor, SensorResponse, brightest_region
+from .training import subrange_edges_rad
 
 BIN_FLOOR_RMSE_WAVES = 0.1 / math.sqrt(12)
 
@@ -239,8 +240,7 @@ def edge_shift_metrics(realisations: SensorResponse, calibration: SensorResponse
     aberrations. ``edge_crossings_missing`` counts the edges whose two regions never cross (left out of the
     RMS)."""
     design = edge_crossings_waves(calibration, gains)[0]
-    k = design.size
-    edges = bin_center_waves(np.arange(k), k) + 0.5 / k
+    edges = subrange_edges_rad(design.size).numpy() / (2 * math.pi)
     shifted = edge_crossings_waves(realisations, gains)
     shift = np.remainder(shifted - design + 0.5, 1.0) - 0.5
     finite = np.isfinite(shift)
