@@ -475,6 +475,11 @@ def run_evaluate(args: argparse.Namespace) -> None:
         print(f"decision edges moved by the aberrations: RMS {m['edge_shift_rms_waves']:.2e} waves, their common "
               f"part {m['edge_shift_common_rms_waves']:.2e}; unaberrated edges off the design by "
               f"{m['edge_misplacement_rms_waves']:.2e}{missing}")
+        ci, ci0 = m["accuracy_in_place_per_bench_ci"], m["accuracy_in_place_per_bench_rezeroed_ci"]
+        print(f"gains calibrated in place on each aberrated bench: accuracy {m['accuracy_in_place_per_bench']:.4f} "
+              f"[{ci[0]:.4f}, {ci[1]:.4f}]; re-zeroed by the bench's common edge shift "
+              f"({m['edge_common_in_place_rms_waves']:.2e} waves RMS) {m['accuracy_in_place_per_bench_rezeroed']:.4f} "
+              f"[{ci0[0]:.4f}, {ci0[1]:.4f}]")
     for row in m["photon_noise"]:
         print(f"  {row['photons']:>9.0f} photons: continuous RMSE {row['continuous_rmse_waves']:.2e}  "
               f"Cramer-Rao {row['cramer_rao_rms_waves']:.2e}  accuracy {row['accuracy']:.4f}")

@@ -177,25 +177,26 @@ def region_energies_for(sensor: PistonSensor, waves: torch.Tensor, aberration_wa
 def energies_and_realisations(sensor: PistonSensor, waves: torch.Tensor, aberration_waves: float,
                               generator: torch.Generator, batch: int, per_aberration: int = 1,
                               response: SensorResponse | None = None
-                              ) -> tuple[torch.Tensor, SensorResponse | None]:
+                              ) -> tuple[torch.Tensor, SensorResponse | None, torch.Tensor | None]:
     """:func:`region_energies_for`'s energies and, where it calibrates the aberration realisations
-    (``per_aberration`` > 1, aberration > 0), their responses ``(R, K)`` on the CPU (else None)."""
+    (``per_aberration`` > 1, aberration > 0), their responses ``(R, K)`` on the CPU and the realisation
+    of each piston ``(S,)`` (else None, None)."""
     phase = sensor.phase_rad(waves * sensor.wavelength_m)
     if aberration_waves == 0:
         response = sensor.calibrate() if response is None else response
-        return response.energies(phase.to(sensor.device)).cpu(), None
+        return response.energies(phase.to(sensor.device)).cpu(), None, None
     if per_aberration > 1:
         owner = torch.randperm(waves.numel(), generator=generator) // per_aberration  # (S,) realisation of each
         aberr = sensor.telescope.random_aberrations(int(owner.max()) + 1, aberration_waves, generator)
         realisations = sensor.calibrate_realisations(aberr)
         a, b, c = realisations.a[owner], realisations.b[owner], realisations.c[owner]
-        return a + b * torch.cos(phase)[:, None] + c * torch.sin(phase)[:, None], realisations
+        return a + b * torch.cos(phase)[:, None] + c * torch.sin(phase)[:, None], realisations, owner
     out = []
     for start in range(0, waves.numel(), batch):
         chunk = waves[start:start + batch]
         aberr = sensor.telescope.random_aberrations(chunk.numel(), aberration_waves, generator)
         out.append(sensor.region_energies(chunk * sensor.wavelength_m, aberr).double().cpu())
-    return torch.cat(out), None
+    return torch.cat(out), None, None
 
 
 def bootstrap_rms_interval(x: torch.Tensor, seed: int, resamples: int = 2000, level: float = 0.95) -> list[float]:
@@ -259,6 +260,56 @@ def edge_shift_metrics(realisations: SensorResponse, calibration: SensorResponse
     }
 
 
+def in_place_per_bench_metrics(energies: torch.Tensor, waves: torch.Tensor, owner: torch.Tensor,
+                               realisations: SensorResponse, zero_points_waves: torch.Tensor, seed: int = 0) -> dict:
+    """Argmax accuracy with the gains calibrated in place on each bench.
+
+    For every realisation ``r``: the gains of :func:`odnn.readout.fit_region_gains` on its own
+    noise-free response (what a piston scan on that telescope measures, its aberrations in it), zeroed
+    where its readout reads ``zero_points_waves[r]`` (in :func:`evaluate`, the realisation's zero-point
+    error: the scan's zero set where the design calibration's continuous readout reads zero, nothing
+    else known), scored on its pistons ``owner == r`` (``waves``). Gains move an edge where the two
+    regions' ratio changes, and around the ring of ten edges the ratios multiply to one: they place
+    each edge against the others but cannot move every edge the same way, and the zero they are fitted
+    with hardly matters. What they leave is the common part of the bench's edge shifts (the mean over
+    its edges of where the regions cross with those gains, :func:`odnn.readout.edge_crossings_waves`,
+    against the design edges), which a scan that also knows the true zero (the science image's
+    fringe, say) measures and re-zeroes.
+
+    Returns:
+        ``accuracy_in_place_per_bench`` (against the true pistons), ``accuracy_in_place_per_bench_rezeroed``
+        (against each piston minus its bench's common edge shift), each with its 95 % interval
+        (``..._ci``: a percentile bootstrap over the benches, seeded by ``seed``, since pistons that share
+        a bench fail together), and ``edge_common_in_place_rms_waves`` (that shift, RMS over the benches).
+    """
+    k = energies.shape[-1]
+    edges = subrange_edges_rad(k).numpy() / (2 * math.pi)
+    labels = label_of(waves, k)
+    correct, correct_rezeroed, pistons, common = [], [], [], []
+    for r in range(realisations.a.shape[0]):
+        mine = owner == r
+        if not bool(mine.any()):
+            continue
+        row = realisations.rows(np.array([r]))
+        gains = np.asarray(fit_region_gains(row, float(zero_points_waves[r])))
+        predicted = brightest_region(energies[mine], torch.tensor(gains, dtype=torch.float64))
+        shift = np.remainder(edge_crossings_waves(row, gains)[0] - edges + 0.5, 1.0) - 0.5
+        shift = float(np.mean(shift[np.isfinite(shift)])) if np.isfinite(shift).any() else 0.0
+        common.append(shift)
+        correct.append(int((predicted == labels[mine]).sum()))
+        correct_rezeroed.append(int((predicted == label_of(waves[mine] - shift, k)).sum()))
+        pistons.append(int(mine.sum()))
+    resample = np.random.default_rng(seed).integers(0, len(pistons), (2000, len(pistons)))
+    total = np.asarray(pistons)[resample].sum(1)
+    out = {}
+    for key, hits in (("accuracy_in_place_per_bench", correct), ("accuracy_in_place_per_bench_rezeroed",
+                                                                 correct_rezeroed)):
+        out[key] = sum(hits) / sum(pistons)
+        out[key + "_ci"] = np.percentile(np.asarray(hits)[resample].sum(1) / total, [2.5, 97.5]).tolist()
+    out["edge_common_in_place_rms_waves"] = float(np.sqrt(np.mean(np.square(common))))
+    return out
+
+
 def classification_metrics(true_waves: torch.Tensor, energies: torch.Tensor,
                            gains: torch.Tensor | None = None) -> dict:
     """Accuracy, confusion matrix and bin-centre errors (plain and wrapped), in waves, of the
@@ -315,7 +366,9 @@ def evaluate(sensor: PistonSensor, config: EvalConfig | None = None,
     interval ``lock_bias_rms_ci_waves``), ``lock_bias_mean_waves`` and ``lock_bias_realisations``,
     the zero-point errors of the realisations (:func:`lock_bias_waves`), and how far they move the
     decision edges (:func:`edge_shift_metrics`: ``edge_shift_rms_waves``, ``edge_shift_common_rms_waves``,
-    ``edge_misplacement_rms_waves``, ``edge_crossings_missing``). Every accuracy uses
+    ``edge_misplacement_rms_waves``, ``edge_crossings_missing``) and ``accuracy_in_place_per_bench`` (gains
+    calibrated in place on each aberrated bench), ``accuracy_in_place_per_bench_rezeroed`` and
+    ``edge_common_in_place_rms_waves`` (:func:`in_place_per_bench_metrics`). Every accuracy uses
     the sensor's photodiode gains, except ``accuracy_equal_gains`` (the paper's plain argmax) and
     ``accuracy_in_place`` (gains refit on the device under test's noise-free response, as a piston
     scan on the bench would measure it, scored against the re-zeroed piston; the gains are
@@ -329,7 +382,7 @@ def evaluate(sensor: PistonSensor, config: EvalConfig | None = None,
     # its noise-free, unaberrated response (the design's on the design's bench), read three times below
     response = (design_response if device_under_test is sensor and design_response is not None
                 else device_under_test.calibrate())
-    energies, realisations = energies_and_realisations(device_under_test, waves, config.aberration_waves, gen,
+    energies, realisations, owner = energies_and_realisations(device_under_test, waves, config.aberration_waves, gen,
                                                        config.batch, config.pistons_per_aberration, response)
     bias = (0.0 if device_under_test is sensor
             else measured_piston_bias_waves(sensor, device_under_test, waves, response, design_response))
@@ -358,6 +411,7 @@ def evaluate(sensor: PistonSensor, config: EvalConfig | None = None,
         metrics["lock_bias_mean_waves"] = lock.mean().item()
         metrics["lock_bias_realisations"] = int(lock.numel())
         metrics.update(edge_shift_metrics(realisations, calibration, gains.cpu().numpy()))
+        metrics.update(in_place_per_bench_metrics(energies, waves, owner, realisations, lock, config.seed))
     metrics["light_on_regions"] = energies.sum(-1).mean().item()
     metrics["modulation_mean"] = calibration.modulation.mean().item()
     # Poisson light: the bound scales as 1 / sqrt(N), so its ratio to 1 / (2 pi sqrt(N)) is read at N = 1.

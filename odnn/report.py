@@ -264,6 +264,15 @@ def _rows(r: dict) -> list[dict]:
     add("zero-point error under 0.05 waves, RMS over the realisations [95 % interval]", "-",
         lambda c: "{:.2f} mwaves [{:.2f}, {:.2f}]".format(c["aberrated"]["lock_bias_rms_waves"] * 1e3,
                                                           *(x * 1e3 for x in c["aberrated"]["lock_bias_rms_ci_waves"])))
+    add("decision edges moved by 0.05 waves RMS aberration, RMS (their common part)", "-",
+        lambda c: "{:.1f} mwaves ({:.1f})".format(c["aberrated"]["edge_shift_rms_waves"] * 1e3,
+                                                 c["aberrated"]["edge_shift_common_rms_waves"] * 1e3))
+    add("accuracy, 0.05 waves RMS aberration, photodiode gains calibrated in place on each bench (re-zeroed)", "-",
+        lambda c: "{} [{:.2f}, {:.2f}] ({} [{:.2f}, {:.2f}])".format(
+            _pct(c["aberrated"]["accuracy_in_place_per_bench"]),
+            *(x * 100 for x in c["aberrated"]["accuracy_in_place_per_bench_ci"]),
+            _pct(c["aberrated"]["accuracy_in_place_per_bench_rezeroed"]),
+            *(x * 100 for x in c["aberrated"]["accuracy_in_place_per_bench_rezeroed_ci"])))
     add("bin-centre RMSE, wrapped (plain)", "0.024 waves ('RMSE')",
         lambda c: f"{c['clean']['rmse_wrapped_waves']:.4f} ({c['clean']['rmse_waves']:.4f})")
     add("bin-centre MAE, wrapped (plain)", "(not reported)",
@@ -369,6 +378,13 @@ def _report_markdown(r: dict) -> str:
         "- Photodiode gains: every accuracy reads the brightest of g_k E_k with the sensor file's gains (equal "
         "gains where it has none, as both shipped sensors). 'Calibrated in place' sets them on the misaligned "
         "device's own noise-free response, as a piston scan on that bench would measure it, and re-zeroes.",
+        "- Decision edges: where neighbouring regions k and k + 1 are equally bright (g_k E_k = g_{k+1} "
+        "E_{k+1}). A bench misreads the pistons between each edge and where it should be, so the edges' shifts "
+        "under aberration are what the aberrated accuracy loses; their common part (the mean over a bench's "
+        "edges) is the part no gains can move. 'Calibrated in place on each bench' fits the gains on each "
+        "aberrated realisation's own response, zeroed where the design calibration's readout reads zero, and "
+        "scores the true pistons; re-zeroed, it scores them against the piston less the bench's common edge "
+        "shift with those gains, which a scan that also knows the true zero measures.",
         "",
         "## Figures (robust sensor, physical pixels)",
         "",

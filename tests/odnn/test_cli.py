@@ -99,6 +99,7 @@ def test_train_then_evaluate_then_export(tiny_sensor: Path, tmp_path: Path, caps
                 "accuracy_rezeroed", "accuracy_raw", "accuracy_equal_gains", "accuracy_in_place",
                 "region_gains_in_place"):
         assert key in metrics
+    assert "accuracy_in_place_per_bench" not in metrics  # aberration drawn per piston: no benches to calibrate
     assert sum(map(sum, metrics["confusion_matrix"])) == 100
     assert metrics["config"]["pixels"] == "square" and metrics["config"]["subpixels"] == 2  # the file's model
     assert metrics["crb_ratio"] >= 1  # no sensor beats the ideal two-beam measurement
@@ -125,6 +126,7 @@ def test_reproduce_quick_writes_the_report(tmp_path: Path) -> None:
     report = (out / "README.md").read_text()
     assert "| accuracy, no aberration | 97 % |" in report
     assert "gaps +1.25 mm" in report and "Cramer-Rao" in report
+    assert "decision edges moved by 0.05 waves" in report and "calibrated in place on each bench" in report
     assert "Convergence in the pixel sampling m" in report and "robust sensor, physical pixels" in report
     results = json.loads((out / "results.json").read_text())
     assert results["quick"] is True and set(results["axial_point_model"]) == {"0.04", "0.08"}

@@ -277,3 +277,5 @@ def test_evaluate_with_the_design_response_given_is_evaluate_without_it() -> Non
     low, high = plain["lock_bias_rms_ci_waves"]
     assert 0 < low < plain["lock_bias_rms_waves"] < high
     assert 0 < plain["edge_shift_common_rms_waves"] <= plain["edge_shift_rms_waves"]  # mean^2 <= mean square
+    assert 0 < plain["accuracy_in_place_per_bench"] <= 1
+    assert 0 < plain["accuracy_in_place_per_bench_rezeroed"] <= 1 and plain["edge_common_in_place_rms_waves"] > 0

@@ -239,3 +239,39 @@ def test_a_bench_misreads_the_pistons_between_its_edges_and_their_crossings() ->
     for i in range(4):
         error = 1 - gain_accuracy(benches.rows(np.array([i])), gains, n=100_000)
         assert error == pytest.approx(off[i], abs=1e-4)  # each of ten edges counted to a grid step, 1e-5
+
+
+def test_gains_calibrated_on_each_bench_undo_its_channel_gains_and_leave_its_common_shift() -> None:
+    """Benches that differ from the design by channel gains (what a gain can undo) read every piston
+    again with gains calibrated on each. A bench advanced by ``delta`` misreads the ``10 |delta|`` of the
+    pistons that a common edge shift of ``delta`` misreads, whatever its zero (around the ring of ten
+    edges the gain ratios multiply to one: gains cannot move every edge the same way), and reads every
+    piston once re-zeroed by that shift."""
+    from odnn.evaluation import in_place_per_bench_metrics
+
+    gen = torch.Generator().manual_seed(5)
+    ideal = symmetric_response(0.9)
+    h = 1 + 0.06 * (torch.rand(3, 10, generator=gen, dtype=torch.float64) - 0.5)  # three benches
+    benches = SensorResponse(ideal.a * h, ideal.b * h, ideal.c * h)
+    waves = (torch.arange(3000, dtype=torch.float64) + 0.5) / 3000 - 0.5
+    owner = torch.arange(3000) % 3
+    phase = 2 * math.pi * waves[:, None]
+    energies = benches.a[owner] + benches.b[owner] * torch.cos(phase) + benches.c[owner] * torch.sin(phase)
+    assert (energies.argmax(-1) == label_of(waves)).double().mean().item() < 0.95  # the design's gains misread
+    m = in_place_per_bench_metrics(energies, waves, owner, benches, torch.zeros(3, dtype=torch.float64))
+    assert m["accuracy_in_place_per_bench"] >= 0.997 and m["accuracy_in_place_per_bench_rezeroed"] >= 0.997
+    assert m["edge_common_in_place_rms_waves"] < 2e-4
+    low, high = m["accuracy_in_place_per_bench_ci"]
+    assert low <= m["accuracy_in_place_per_bench"] <= high
+    # one bench, the ideal sensor advanced by delta: E'(phi) = E(phi + delta), every edge at -delta
+    delta = 0.2
+    advanced = SensorResponse(ideal.a, ideal.b * math.cos(delta) + ideal.c * math.sin(delta),
+                              ideal.c * math.cos(delta) - ideal.b * math.sin(delta))
+    e = advanced.energies(2 * math.pi * waves)
+    one = torch.zeros(3000, dtype=torch.long)
+    shift = delta / (2 * math.pi)
+    for zero_point in (0.0, shift):  # the true zero, or where the bench reads zero
+        m = in_place_per_bench_metrics(e, waves, one, advanced, torch.tensor([zero_point]))
+        assert m["accuracy_in_place_per_bench"] == pytest.approx(1 - 10 * shift, abs=2e-3), zero_point
+        assert m["accuracy_in_place_per_bench_rezeroed"] >= 0.997
+        assert m["edge_common_in_place_rms_waves"] == pytest.approx(shift, abs=2e-4)
