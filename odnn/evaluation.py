@@ -273,8 +273,8 @@ def in_place_per_bench_metrics(energies: torch.Tensor, waves: torch.Tensor, owne
     each edge against the others but cannot move every edge the same way, and the zero they are fitted
     with hardly matters. What they leave is the common part of the bench's edge shifts (the mean over
     its edges of where the regions cross with those gains, :func:`odnn.readout.edge_crossings_waves`,
-    against the design edges), which a scan that also knows the true zero (the science image's
-    fringe, say) measures and re-zeroes.
+    against the design edges; 0 on a bench where no two neighbours cross), which a scan that also knows
+    the true zero (the science image's fringe, say) measures and re-zeroes.
 
     Returns:
         ``accuracy_in_place_per_bench`` (against the true pistons), ``accuracy_in_place_per_bench_rezeroed``
@@ -382,8 +382,9 @@ def evaluate(sensor: PistonSensor, config: EvalConfig | None = None,
     # its noise-free, unaberrated response (the design's on the design's bench), read three times below
     response = (design_response if device_under_test is sensor and design_response is not None
                 else device_under_test.calibrate())
-    energies, realisations, owner = energies_and_realisations(device_under_test, waves, config.aberration_waves, gen,
-                                                       config.batch, config.pistons_per_aberration, response)
+    energies, realisations, owner = energies_and_realisations(device_under_test, waves, config.aberration_waves,
+                                                              gen, config.batch, config.pistons_per_aberration,
+                                                              response)
     bias = (0.0 if device_under_test is sensor
             else measured_piston_bias_waves(sensor, device_under_test, waves, response, design_response))
     truth = wrap_waves(waves + bias) if config.rezero else waves
