@@ -119,6 +119,23 @@ def test_train_then_evaluate_then_export(tiny_sensor: Path, tmp_path: Path, caps
     assert meta["depth_per_level_m"] == pytest.approx(600e-9 / (8 * 0.46))
 
 
+def test_evaluate_prints_what_the_aberrations_do_to_each_bench(tiny_sensor: Path, tmp_path: Path,
+                                                               capsys: pytest.CaptureFixture) -> None:
+    report = tmp_path / "aberrated.json"
+    assert main(["evaluate-odnn", "--sensor", str(tiny_sensor), "--samples", "100", "--aberration-waves", "0.05",
+                 "--pistons-per-aberration", "10", "--json", str(report)]) == 0
+    out = capsys.readouterr().out
+    metrics = json.loads(report.read_text())
+    assert metrics["lock_bias_realisations"] == 10
+    assert "decision edges moved by the aberrations" in out
+    line = next(x for x in out.splitlines() if x.startswith("gains calibrated in place on each aberrated bench"))
+    assert f"accuracy {metrics['accuracy_in_place_per_bench']:.4f}" in line
+    assert f"re-zeroed by the bench's common edge shift ({metrics['edge_common_in_place_rms_waves']:.2e}" in line
+    for key in ("accuracy_in_place_per_bench_ci", "accuracy_in_place_per_bench_rezeroed_ci"):
+        low, high = metrics[key]
+        assert 0 <= low <= metrics[key[:-3]] <= high <= 1
+
+
 @pytest.mark.slow
 def test_reproduce_quick_writes_the_report(tmp_path: Path) -> None:
     out = tmp_path / "repro"
