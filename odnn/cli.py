@@ -95,6 +95,9 @@ def add_sensor_commands(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--ce-temperature", type=float, default=d.ce_temperature)
     t.add_argument("--edge-weight", type=float, default=d.edge_weight,
                    help="weight of the subrange-edge placement term (0: off)")
+    t.add_argument("--edge-common-weight", type=float, default=d.edge_common_weight,
+                   help="weight of the term on the mean shift of each draw's edges, which gains cannot move "
+                        "(0: off, the default)")
     t.add_argument("--efficiency-weight", type=float, default=d.efficiency_weight,
                    help="weight of the light-on-photodiodes term")
     t.add_argument("--train-gains", action="store_true",
@@ -348,6 +351,7 @@ def run_train(args: argparse.Namespace) -> None:
     cfg = TrainConfig(
         epochs=args.epochs, batch_size=args.batch_size, learning_rate=args.lr, cosine_decay=not args.no_cosine,
         loss=args.loss, ce_temperature=args.ce_temperature, edge_weight=args.edge_weight,
+        edge_common_weight=args.edge_common_weight,
         efficiency_weight=args.efficiency_weight, init_phase_range=args.init_phase_range,
         init_sensor=init_sensor, aberration_waves=args.aberration_waves,
         aberration_groups=args.aberration_groups, aberration_rms_uniform=args.aberration_rms_uniform,

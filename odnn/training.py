@@ -24,7 +24,9 @@ on the step's aberrations and bench states, each band on its own piston phase (:
 
 Every loss adds ``efficiency_weight * -log(sum_k E_k)``, which keeps light on the photodiodes,
 and ``edge_weight * edge_offset_loss``, which places each subrange edge where its two regions'
-responses cross (it took a 3-epoch run from 98.6 % to 99.9 % here).
+responses cross (it took a 3-epoch run from 98.6 % to 99.9 % here); ``edge_common_weight *
+edge_common_loss`` weighs on its own the part of that shift common to a draw's ten edges, which no
+photodiode gains can move (off by default).
 
 With ``train_gains`` the photodiode gains of the brightest-region decision
 (:attr:`odnn.regions.RegionLayout.gains`) are trained with the layers: the ``"ce"`` logits and the edge
@@ -69,6 +71,8 @@ class TrainConfig:
         efficiency_weight: Weight of the light-on-detectors term.
         edge_weight: Weight of :func:`edge_offset_loss`, the squared distance of each subrange
             edge from the crossing of its two regions' responses.
+        edge_common_weight: Weight of :func:`edge_common_loss`, the squared mean of those distances over
+            the edges of each aberration draw (0: off).
         aberration_waves: RMS Zernike aberration per sub-aperture drawn during training.
         aberration_groups: Distinct aberration realisations per batch (each shared by
             ``batch_size / aberration_groups`` pistons; costs two passes each).
@@ -115,6 +119,7 @@ class TrainConfig:
     ce_temperature: float = 150.0
     efficiency_weight: float = 0.1
     edge_weight: float = 100.0
+    edge_common_weight: float = 0.0
     aberration_waves: float = 0.0
     aberration_groups: int = 4
     aberration_rms_uniform: bool = False
@@ -143,6 +148,7 @@ class TrainConfig:
         require_positive("ce_temperature", self.ce_temperature)
         require_non_negative("efficiency_weight", self.efficiency_weight)
         require_non_negative("edge_weight", self.edge_weight)
+        require_non_negative("edge_common_weight", self.edge_common_weight)
         require_in_range("aberration_waves", self.aberration_waves, 0.0, 0.5)
         require_int("aberration_groups", self.aberration_groups, minimum=1)
         if self.batch_size % self.aberration_groups:
@@ -245,6 +251,8 @@ def batch_loss(
         weighted, decided = energies * g, SensorResponse(response.a * g, response.b * g, response.c * g)
     if config.edge_weight:
         efficiency = efficiency + config.edge_weight * progress * edge_offset_loss(decided, edges_rad)
+    if config.edge_common_weight:
+        efficiency = efficiency + config.edge_common_weight * progress * edge_common_loss(decided, edges_rad)
     if config.loss == "ce":
         logits = region_logits(weighted, config.ce_temperature)
         loss = torch.nn.functional.cross_entropy(logits.float(), labels)
@@ -274,14 +282,12 @@ def subrange_edges_rad(k: int, device: torch.device | None = None, dtype: torch.
     return -math.pi + width * torch.arange(1, k + 1, device=device, dtype=dtype)
 
 
-def edge_offset_loss(response: SensorResponse, edges_rad: torch.Tensor | None = None) -> torch.Tensor:
-    """Mean squared distance, in bin widths, of each subrange edge from where its two regions cross.
+def edge_offsets(response: SensorResponse, edges_rad: torch.Tensor | None = None) -> torch.Tensor:
+    """Signed distance ``(G, K)``, in bin widths, of each subrange edge from where its two regions cross.
 
     With the exact response, the energies of regions ``k`` and ``k + 1`` differ by
     ``f(phi) = da + db cos(phi) + dc sin(phi)``; to first order they cross ``f(phi_e) / f'(phi_e)``
-    away from the edge ``phi_e`` between subranges ``k`` and ``k + 1``. Every piston between an
-    edge and its crossing is misclassified, so this is the loss that argmax accuracy feels
-    once the layout of the regions is right (the cross-entropy finds that layout).
+    away from the edge ``phi_e`` between subranges ``k`` and ``k + 1``.
     """
     k = response.a.shape[-1]
     width = 2 * math.pi / k
@@ -292,11 +298,30 @@ def edge_offset_loss(response: SensorResponse, edges_rad: torch.Tensor | None = 
     dc = response.c - response.c[:, nxt]
     f = da + db * torch.cos(edges) + dc * torch.sin(edges)
     df = -db * torch.sin(edges) + dc * torch.cos(edges)
-    offset = f / (df.abs() + 1e-3 * response.a.mean(-1, keepdim=True)) / width  # bin widths
-    # Cauchy-saturated at a tenth of a bin: a misplaced layout (offsets of bins, which the
-    # cross-entropy fixes) neither dominates nor sends huge gradients.
+    return f / (df.abs() + 1e-3 * response.a.mean(-1, keepdim=True)) / width
+
+
+def _saturated_square(offset: torch.Tensor) -> torch.Tensor:
+    """``offset^2``, Cauchy-saturated at a tenth of a bin: a misplaced layout (offsets of bins, which the
+    cross-entropy fixes) neither dominates nor sends huge gradients."""
     scale = 0.1
-    return (scale**2 * torch.log1p((offset / scale) ** 2)).mean()
+    return scale**2 * torch.log1p((offset / scale) ** 2)
+
+
+def edge_offset_loss(response: SensorResponse, edges_rad: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean squared distance, in bin widths, of each subrange edge from where its two regions cross
+    (:func:`edge_offsets`). Every piston between an edge and its crossing is misclassified, so this is
+    the loss that argmax accuracy feels once the layout of the regions is right (the cross-entropy
+    finds that layout)."""
+    return _saturated_square(edge_offsets(response, edges_rad)).mean()
+
+
+def edge_common_loss(response: SensorResponse, edges_rad: torch.Tensor | None = None) -> torch.Tensor:
+    """Squared mean over the ``K`` edges of each row's :func:`edge_offsets` (bin widths), averaged over
+    the rows (aberration draws). Photodiode gains calibrated in place on a bench place its edges against
+    each other, but their ratios multiply to one around the ring and cannot move every edge the same
+    way: this common part is what such a calibration leaves (:func:`odnn.evaluation.in_place_per_bench_metrics`)."""
+    return _saturated_square(edge_offsets(response, edges_rad).mean(-1)).mean()
 
 
 def shift_step(net_config: NetworkConfig) -> float:

@@ -96,6 +96,22 @@ def test_edge_offset_loss_vanishes_for_the_ideal_sensor_and_measures_a_shift() -
     assert edge_offset_loss(response(0.004)).item() == pytest.approx(expected, rel=0.02)
 
 
+def test_edge_common_loss_sees_a_common_shift_and_not_what_gains_undo() -> None:
+    from odnn.sensor import SensorResponse
+    from odnn.training import edge_common_loss, edge_offset_loss
+
+    theta = 2 * math.pi * (-0.45 + 0.1 * torch.arange(10, dtype=torch.float64))
+    a = torch.full((1, 10), 0.05, dtype=torch.float64)
+    shifted = SensorResponse(a, 0.8 * a * torch.cos(theta + 0.025), 0.8 * a * torch.sin(theta + 0.025))
+    # every edge moved the same way: the common part is the whole shift
+    assert edge_common_loss(shifted).item() == pytest.approx(edge_offset_loss(shifted).item(), rel=1e-9)
+    # channel gains move the edges against each other (their ratios multiply to one around the ring)
+    h = torch.tensor([1.04, 0.97, 1.0, 1.03, 0.95, 1.02, 0.99, 1.05, 0.98, 0.97], dtype=torch.float64)
+    skewed = SensorResponse(a * h, 0.8 * a * h * torch.cos(theta), 0.8 * a * h * torch.sin(theta))
+    assert edge_offset_loss(skewed).item() > 1e-3
+    assert edge_common_loss(skewed).item() < 1e-2 * edge_offset_loss(skewed).item()
+
+
 def test_same_seed_trains_bit_identical_sensors() -> None:
     cfg = TrainConfig(epochs=1, samples_per_subrange=30, batch_size=20, aberration_waves=0.05, aberration_groups=2)
     a = train(SMALL_TEL, SMALL_NET, cfg, device="cpu", progress=False)
@@ -130,6 +146,14 @@ def test_gains_weigh_the_cross_entropy_and_the_edge_term_only() -> None:
                 + cfg.edge_weight * edge_offset_loss(SensorResponse(r.a * gains, r.b * gains, r.c * gains)))
     assert weighted.item() == pytest.approx(expected.item(), rel=1e-6)
     assert abs(weighted.item() - plain.item()) > 1e-3
+    # the common-edge term adds its weight times edge_common_loss of the same weighted response
+    from odnn.training import edge_common_loss
+
+    common_cfg = TrainConfig(edge_common_weight=500.0)
+    with_common, _ = batch_loss(sensor, outputs, 2 * math.pi * waves, labels, group, common_cfg, gains=gains)
+    extra = 500.0 * edge_common_loss(SensorResponse(r.a * gains, r.b * gains, r.c * gains))
+    assert extra.item() > 0
+    assert with_common.item() == pytest.approx((expected + extra).item(), rel=1e-6)
     with pytest.raises(ValueError, match="train_gains needs loss='ce'"):
         TrainConfig(loss="mse", train_gains=True)
 
