@@ -28,9 +28,10 @@ def bin_center_waves(label: torch.Tensor | np.ndarray | int, n_subranges: int = 
     return -0.5 + (value + 0.5) / n_subranges
 
 
-def wrap_waves(x: torch.Tensor) -> torch.Tensor:
-    """Wrap waves into [-0.5, 0.5)."""
-    return torch.remainder(x + 0.5, 1.0) - 0.5
+def wrap_waves(x: torch.Tensor | np.ndarray) -> torch.Tensor | np.ndarray:
+    """Wrap waves into [-0.5, 0.5) (a tensor or a numpy array: ``%`` is each library's remainder,
+    with the sign of the divisor)."""
+    return (x + 0.5) % 1.0 - 0.5
 
 
 @dataclass(frozen=True)

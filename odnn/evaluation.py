@@ -229,6 +229,15 @@ def lock_bias_waves(realisations: SensorResponse, calibration: SensorResponse) -
     return wrap_waves(phi / (2 * math.pi))
 
 
+def common_edge_shift(shift: np.ndarray) -> np.ndarray:
+    """The mean ``(R,)`` over each row of edge shifts ``(R, K)`` of its finite entries (NaN where the
+    row has none: no two neighbours cross)."""
+    finite = np.isfinite(shift)
+    count = finite.sum(1)
+    with np.errstate(invalid="ignore"):
+        return np.where(count > 0, np.where(finite, shift, 0.0).sum(1) / count, np.nan)
+
+
 def edge_shift_metrics(realisations: SensorResponse, calibration: SensorResponse, gains: np.ndarray) -> dict:
     """How far the aberrations move the decision edges (:func:`odnn.readout.edge_crossings_waves`, with the
     sensor's ``gains``) from where the unaberrated ``calibration`` has them, over the benches ``realisations``:
@@ -243,11 +252,11 @@ def edge_shift_metrics(realisations: SensorResponse, calibration: SensorResponse
     design = edge_crossings_waves(calibration, gains)[0]
     edges = subrange_edges_rad(design.size).numpy() / (2 * math.pi)
     shifted = edge_crossings_waves(realisations, gains)
-    shift = np.remainder(shifted - design + 0.5, 1.0) - 0.5
+    shift = wrap_waves(shifted - design)
     finite = np.isfinite(shift)
-    misplaced = (np.remainder(design - edges + 0.5, 1.0) - 0.5)[np.isfinite(design)]
-    per_bench = finite.sum(1)
-    common = np.where(finite, shift, 0.0).sum(1)[per_bench > 0] / per_bench[per_bench > 0]
+    misplaced = wrap_waves(design - edges)[np.isfinite(design)]
+    common = common_edge_shift(shift)
+    common = common[np.isfinite(common)]
 
     def rms(x: np.ndarray) -> float:
         return float(np.sqrt(np.mean(x**2))) if x.size else math.nan
@@ -293,8 +302,7 @@ def in_place_per_bench_metrics(energies: torch.Tensor, waves: torch.Tensor, owne
         row = realisations.rows(np.array([r]))
         gains = np.asarray(fit_region_gains(row, float(zero_points_waves[r])))
         predicted = brightest_region(energies[mine], torch.tensor(gains, dtype=torch.float64))
-        shift = np.remainder(edge_crossings_waves(row, gains)[0] - edges + 0.5, 1.0) - 0.5
-        shift = float(np.mean(shift[np.isfinite(shift)])) if np.isfinite(shift).any() else 0.0
+        shift = float(np.nan_to_num(common_edge_shift(wrap_waves(edge_crossings_waves(row, gains) - edges))[0]))
         common.append(shift)
         correct.append(int((predicted == labels[mine]).sum()))
         correct_rezeroed.append(int((predicted == label_of(waves[mine] - shift, k)).sum()))

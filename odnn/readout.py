@@ -23,6 +23,7 @@ import torch
 from scipy.optimize import minimize
 
 from .checks import require_int
+from .data import wrap_waves
 from .dispersion import synthetic_wavelength_m
 from .sensor import SensorResponse
 
@@ -198,7 +199,7 @@ def edge_crossings_waves(response: SensorResponse, gains: np.ndarray | tuple[flo
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = -da / radius
     phi = np.arctan2(dc, db) + np.arccos(np.where(np.abs(ratio) <= 1, ratio, np.nan))
-    return np.remainder(phi / (2 * np.pi) + 0.5, 1.0) - 0.5
+    return wrap_waves(phi / (2 * np.pi))
 
 
 def unwrap_two_wavelength(phi_first: torch.Tensor | np.ndarray, phi_second: torch.Tensor | np.ndarray,
