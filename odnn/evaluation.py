@@ -269,6 +269,64 @@ def edge_shift_metrics(realisations: SensorResponse, calibration: SensorResponse
     }
 
 
+def edge_shift_parts(sensor: PistonSensor, aberrations_m: torch.Tensor) -> dict[str, np.ndarray]:
+    """The edge shifts ``(R, K)`` (waves; NaN where two regions never cross) of the benches
+    ``aberrations_m`` (``(R, n_apertures, n_modes)``, metres) against the sensor's unaberrated edges
+    (with its gains, as :func:`edge_shift_metrics`), split by order in the aberration and by term of
+    the response.
+
+    By order: each bench beside its mirror image ``-W`` (the same modes with opposite signs). An edge's
+    shift is a smooth function of ``W``: half the difference of the two shifts holds its odd orders (the
+    first, the third, ...), half their sum its even ones (the second, ...). A term on the first-order
+    change of the energies along the Zernike modes can remove at most the odd part. By term: the
+    bench's mean energies ``a`` with the design's fringe terms ``b, c``, and its fringe terms with the
+    design's ``a``; to first order in the response's change the two shifts add up to the bench's.
+
+    Returns:
+        ``""`` (the bench's shift), ``"_odd"``, ``"_even"``, ``"_mean_term"``, ``"_fringe_terms"``, and
+        ``"light"`` ``(R,)``: each bench's light on the regions (``"light_design"``: the design's).
+    """
+    gains = sensor.region_gains.cpu().numpy()
+    design = sensor.calibrate().numpy()
+    crossings = edge_crossings_waves(design, gains)[0]
+    plus = sensor.calibrate_realisations(aberrations_m).numpy()
+    minus = sensor.calibrate_realisations(-aberrations_m).numpy()
+    rows = plus.a.shape[0]
+
+    def shift(response: SensorResponse) -> np.ndarray:
+        return wrap_waves(edge_crossings_waves(response, gains) - crossings)
+
+    def fixed(x: np.ndarray) -> np.ndarray:
+        return np.broadcast_to(np.atleast_2d(x), (rows, x.shape[-1]))
+
+    s_plus, s_minus = shift(plus), shift(minus)
+    return {"": s_plus, "_odd": (s_plus - s_minus) / 2, "_even": (s_plus + s_minus) / 2,
+            "_mean_term": shift(SensorResponse(plus.a, fixed(design.b), fixed(design.c))),
+            "_fringe_terms": shift(SensorResponse(fixed(design.a), plus.b, plus.c)),
+            "light": plus.a.sum(1), "light_design": np.asarray(design.a.sum())}
+
+
+def edge_shift_orders(sensor: PistonSensor, aberrations_m: torch.Tensor) -> dict:
+    """:func:`edge_shift_parts` summarised: ``edge_shift_rms_waves``, ``edge_shift_odd_rms_waves``,
+    ``edge_shift_even_rms_waves``, ``edge_shift_mean_term_rms_waves``, ``edge_shift_fringe_terms_rms_waves``
+    (each RMS over every finite edge of every bench), each with its ``..._common_rms_waves`` (the mean
+    over a bench's edges, RMS over the benches), and ``light_on_regions`` (mean over the benches)
+    beside ``light_on_regions_design``."""
+    parts = edge_shift_parts(sensor, aberrations_m)
+
+    def rms(x: np.ndarray) -> float:
+        x = x[np.isfinite(x)]
+        return float(np.sqrt(np.mean(x**2))) if x.size else math.nan
+
+    out = {}
+    for name in ("", "_odd", "_even", "_mean_term", "_fringe_terms"):
+        out[f"edge_shift{name}_rms_waves"] = rms(parts[name])
+        out[f"edge_shift{name}_common_rms_waves"] = rms(common_edge_shift(parts[name]))
+    out["light_on_regions"] = float(parts["light"].mean())
+    out["light_on_regions_design"] = float(parts["light_design"])
+    return out
+
+
 def in_place_per_bench_metrics(energies: torch.Tensor, waves: torch.Tensor, owner: torch.Tensor,
                                realisations: SensorResponse, zero_points_waves: torch.Tensor, seed: int = 0) -> dict:
     """Argmax accuracy with the gains calibrated in place on each bench.

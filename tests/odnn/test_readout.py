@@ -275,3 +275,27 @@ def test_gains_calibrated_on_each_bench_undo_its_channel_gains_and_leave_its_com
         assert m["accuracy_in_place_per_bench"] == pytest.approx(1 - 10 * shift, abs=2e-3), zero_point
         assert m["accuracy_in_place_per_bench_rezeroed"] >= 0.997
         assert m["edge_common_in_place_rms_waves"] == pytest.approx(shift, abs=2e-4)
+
+
+def test_edge_shifts_split_into_odd_and_even_orders_and_into_the_two_terms() -> None:
+    """The field is analytic in the aberration: halving a small aberration halves the odd part of the
+    edge shifts and quarters the even part; the odd and even parts add up to the shift; and at small
+    aberration the shifts of the mean energies alone and of the fringe terms alone add up to it (first
+    order in the response's change)."""
+    from odnn.evaluation import edge_shift_orders, edge_shift_parts
+    from odnn.sensor import PistonSensor
+    from odnn.sensor_io import load_network
+
+    sensor = PistonSensor(load_network("paper-model"), dtype=torch.complex128)
+    aberr = sensor.telescope.random_aberrations(3, 0.01, torch.Generator().manual_seed(3)).double()
+    big, small = edge_shift_orders(sensor, aberr), edge_shift_orders(sensor, aberr / 2)
+    assert big["edge_shift_odd_rms_waves"] > 5e-5 and big["edge_shift_even_rms_waves"] > 5e-6
+    assert small["edge_shift_odd_rms_waves"] / big["edge_shift_odd_rms_waves"] == pytest.approx(0.5, rel=0.05)
+    assert small["edge_shift_even_rms_waves"] / big["edge_shift_even_rms_waves"] == pytest.approx(0.25, rel=0.05)
+    parts = edge_shift_parts(sensor, aberr / 2)
+    whole = parts[""]
+    assert np.isfinite(whole).all()
+    np.testing.assert_allclose(parts["_odd"] + parts["_even"], whole, rtol=0, atol=1e-15)
+    terms = parts["_mean_term"] + parts["_fringe_terms"]
+    assert np.sqrt(np.mean((terms - whole) ** 2)) < 0.02 * np.sqrt(np.mean(whole**2))
+    assert parts["light"].shape == (3,)
