@@ -229,6 +229,12 @@ def lock_bias_waves(realisations: SensorResponse, calibration: SensorResponse) -
     return wrap_waves(phi / (2 * math.pi))
 
 
+def _rms_finite(x: np.ndarray) -> float:
+    """RMS of the finite entries of ``x`` (NaN where there are none)."""
+    x = x[np.isfinite(x)]
+    return float(np.sqrt(np.mean(x**2))) if x.size else math.nan
+
+
 def common_edge_shift(shift: np.ndarray) -> np.ndarray:
     """The mean ``(R,)`` over each row of edge shifts ``(R, K)`` of its finite entries (NaN where the
     row has none: no two neighbours cross)."""
@@ -254,17 +260,12 @@ def edge_shift_metrics(realisations: SensorResponse, calibration: SensorResponse
     shifted = edge_crossings_waves(realisations, gains)
     shift = wrap_waves(shifted - design)
     finite = np.isfinite(shift)
-    misplaced = wrap_waves(design - edges)[np.isfinite(design)]
+    misplaced = wrap_waves(design - edges)
     common = common_edge_shift(shift)
-    common = common[np.isfinite(common)]
-
-    def rms(x: np.ndarray) -> float:
-        return float(np.sqrt(np.mean(x**2))) if x.size else math.nan
-
     return {
-        "edge_shift_rms_waves": rms(shift[finite]),
-        "edge_shift_common_rms_waves": rms(common),
-        "edge_misplacement_rms_waves": rms(misplaced),
+        "edge_shift_rms_waves": _rms_finite(shift),
+        "edge_shift_common_rms_waves": _rms_finite(common),
+        "edge_misplacement_rms_waves": _rms_finite(misplaced),
         "edge_crossings_missing": int((~finite).sum()),
     }
 
@@ -313,15 +314,10 @@ def edge_shift_orders(sensor: PistonSensor, aberrations_m: torch.Tensor) -> dict
     over a bench's edges, RMS over the benches), and ``light_on_regions`` (mean over the benches)
     beside ``light_on_regions_design``."""
     parts = edge_shift_parts(sensor, aberrations_m)
-
-    def rms(x: np.ndarray) -> float:
-        x = x[np.isfinite(x)]
-        return float(np.sqrt(np.mean(x**2))) if x.size else math.nan
-
     out = {}
     for name in ("", "_odd", "_even", "_mean_term", "_fringe_terms"):
-        out[f"edge_shift{name}_rms_waves"] = rms(parts[name])
-        out[f"edge_shift{name}_common_rms_waves"] = rms(common_edge_shift(parts[name]))
+        out[f"edge_shift{name}_rms_waves"] = _rms_finite(parts[name])
+        out[f"edge_shift{name}_common_rms_waves"] = _rms_finite(common_edge_shift(parts[name]))
     out["light_on_regions"] = float(parts["light"].mean())
     out["light_on_regions_design"] = float(parts["light_design"])
     return out

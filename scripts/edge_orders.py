@@ -37,7 +37,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.benches < 1 or not 0 < args.aberration_waves <= 0.5:
         parser.error("--benches must be >= 1 and --aberration-waves in (0, 0.5]")
     start = time.perf_counter()
-    sensor = load_sensor(args.sensor, pixels=args.pixels, subpixels=args.subpixels)
+    try:
+        sensor = load_sensor(args.sensor, pixels=args.pixels, subpixels=args.subpixels)
+    except (OSError, ValueError) as exc:  # a missing or corrupt file, a pixel model out of range
+        parser.error(str(exc))
     aberrations = sensor.telescope.random_aberrations(args.benches, args.aberration_waves,
                                                       torch.Generator().manual_seed(args.seed))
     m = edge_shift_orders(sensor, aberrations)

@@ -299,3 +299,23 @@ def test_edge_shifts_split_into_odd_and_even_orders_and_into_the_two_terms() -> 
     terms = parts["_mean_term"] + parts["_fringe_terms"]
     assert np.sqrt(np.mean((terms - whole) ** 2)) < 0.02 * np.sqrt(np.mean(whole**2))
     assert parts["light"].shape == (3,)
+
+
+def test_edge_orders_script_prints_and_writes_its_figures(tmp_path, capsys) -> None:
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "scripts" / "edge_orders.py"
+    spec = importlib.util.spec_from_file_location("edge_orders", path)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    out = tmp_path / "orders.json"
+    assert script.main(["--sensor", "paper-model", "--benches", "2", "--json", str(out)]) == 0
+    figures = json.loads(out.read_text())
+    assert figures["edge_shift_rms_waves"] > 0 and figures["light_on_regions_design"] > 0
+    assert "odd orders" in capsys.readouterr().out
+    for bad in (["--benches", "0"], ["--aberration-waves", "0"], ["--sensor", str(tmp_path / "none.pt")]):
+        with pytest.raises(SystemExit) as exc:
+            script.main(bad)
+        assert exc.value.code == 2
