@@ -156,7 +156,7 @@ def test_gymnasium_sync_vector_env_of_piston_v0_equals_the_native_vector_env() -
         ({"dac_bits": 4, "lag_time_constant_s": 0.0, "stroke_limit_m": 1e-6}, {}, {}),
         # Coarse DAC, long latency, gain and a small ADC that saturates.
         ({"dac_bits": 8, "latency_frames": 3, "lag_time_constant_s": 1e-3}, {"gain_e_per_dn": 2.5, "adc_bits": 9}, {}),
-        # The default gain with an ADC that saturates in some frames (the default photodiodes' clip).
+        # The default gain with an ADC small enough that the brightest photodiode saturates (the default clip).
         ({}, {"adc_bits": 11}, {}),
         # No photon noise, no read noise, dark current; no command in the observation.
         ({}, {"photon_noise": False, "read_noise_e": 0.0, "dark_current_e_per_s": 2e4}, {"observe_command": False}),
