@@ -100,6 +100,9 @@ def add_sensor_commands(sub: argparse._SubParsersAction) -> None:
                         "(0: off, the default)")
     t.add_argument("--efficiency-weight", type=float, default=d.efficiency_weight,
                    help="weight of the light-on-photodiodes term")
+    t.add_argument("--crb-weight", type=float, default=d.crb_weight,
+                   help="weight of the term on log crb_ratio, the continuous readout's Cramer-Rao bound over the "
+                        "ideal two-beam limit (0: off, the default)")
     t.add_argument("--train-gains", action="store_true",
                    help="train the photodiode gains of the brightest-region decision with the layers (ce loss, "
                         "one band); the file keeps them")
@@ -351,7 +354,7 @@ def run_train(args: argparse.Namespace) -> None:
     cfg = TrainConfig(
         epochs=args.epochs, batch_size=args.batch_size, learning_rate=args.lr, cosine_decay=not args.no_cosine,
         loss=args.loss, ce_temperature=args.ce_temperature, edge_weight=args.edge_weight,
-        edge_common_weight=args.edge_common_weight,
+        edge_common_weight=args.edge_common_weight, crb_weight=args.crb_weight,
         efficiency_weight=args.efficiency_weight, init_phase_range=args.init_phase_range,
         init_sensor=init_sensor, aberration_waves=args.aberration_waves,
         aberration_groups=args.aberration_groups, aberration_rms_uniform=args.aberration_rms_uniform,

@@ -26,7 +26,9 @@ Every loss adds ``efficiency_weight * -log(sum_k E_k)``, which keeps light on th
 and ``edge_weight * edge_offset_loss``, which places each subrange edge where its two regions'
 responses cross (it took a 3-epoch run from 98.6 % to 99.9 % here); ``edge_common_weight *
 edge_common_loss`` weighs on its own the part of that shift common to a draw's ten edges, which no
-photodiode gains can move (off by default).
+photodiode gains can move (off by default); ``crb_weight * crb_loss`` weighs the logarithm of each draw's
+Cramer-Rao ratio, the continuous readout's photon-noise bound over the ideal two-beam limit, which the light
+term sets only in part: the bound also falls with the modulation (off by default).
 
 With ``train_gains`` the photodiode gains of the brightest-region decision
 (:attr:`odnn.regions.RegionLayout.gains`) are trained with the layers: the ``"ce"`` logits and the edge
@@ -56,6 +58,11 @@ from .perturbation import Perturbation, PerturbationRanges, draw_perturbations, 
 from .sensor import PistonSensor, SensorResponse, brightest_region
 from .telescope import TelescopeConfig
 
+#: Piston phases of :func:`crb_loss`'s mean over a wave: the energies are first harmonics of the phase, so
+#: ``1 / I`` is smooth and the mean converges fast (on the shipped sensor 16 phases give the 720 of
+#: :func:`odnn.readout.cramer_rao_rms_waves` to 1e-5, 32 to 1e-9).
+CRB_LOSS_PHASES = 64
+
 
 @dataclass(frozen=True)
 class TrainConfig:
@@ -73,6 +80,9 @@ class TrainConfig:
             edge from the crossing of its two regions' responses.
         edge_common_weight: Weight of :func:`edge_common_loss`, the squared mean of those distances over
             the edges of each aberration draw (0: off).
+        crb_weight: Weight of :func:`crb_loss`, the mean over the aberration draws of the logarithm of
+            the continuous readout's Cramer-Rao ratio (``crb_ratio`` of :func:`odnn.evaluation.evaluate`;
+            0: off).
         aberration_waves: RMS Zernike aberration per sub-aperture drawn during training.
         aberration_groups: Distinct aberration realisations per batch (each shared by
             ``batch_size / aberration_groups`` pistons; costs two passes each).
@@ -120,6 +130,7 @@ class TrainConfig:
     efficiency_weight: float = 0.1
     edge_weight: float = 100.0
     edge_common_weight: float = 0.0
+    crb_weight: float = 0.0
     aberration_waves: float = 0.0
     aberration_groups: int = 4
     aberration_rms_uniform: bool = False
@@ -149,6 +160,7 @@ class TrainConfig:
         require_non_negative("efficiency_weight", self.efficiency_weight)
         require_non_negative("edge_weight", self.edge_weight)
         require_non_negative("edge_common_weight", self.edge_common_weight)
+        require_non_negative("crb_weight", self.crb_weight)
         require_in_range("aberration_waves", self.aberration_waves, 0.0, 0.5)
         require_int("aberration_groups", self.aberration_groups, minimum=1)
         if self.batch_size % self.aberration_groups:
@@ -253,6 +265,8 @@ def batch_loss(
         efficiency = efficiency + config.edge_weight * progress * edge_offset_loss(decided, edges_rad)
     if config.edge_common_weight:
         efficiency = efficiency + config.edge_common_weight * progress * edge_common_loss(decided, edges_rad)
+    if config.crb_weight:
+        efficiency = efficiency + config.crb_weight * crb_loss(response)
     if config.loss == "ce":
         logits = region_logits(weighted, config.ce_temperature)
         loss = torch.nn.functional.cross_entropy(logits.float(), labels)
@@ -322,6 +336,26 @@ def edge_common_loss(response: SensorResponse, edges_rad: torch.Tensor | None = 
     each other, but their ratios multiply to one around the ring and cannot move every edge the same
     way: this common part is what such a calibration leaves (:func:`odnn.evaluation.in_place_per_bench_metrics`)."""
     return _saturated_square(edge_offsets(response, edges_rad).mean(-1)).mean()
+
+
+def crb_loss(response: SensorResponse, n_phi: int = CRB_LOSS_PHASES) -> torch.Tensor:
+    """Mean over the rows (aberration draws) of ``log crb_ratio``: the RMS over a uniform piston of the
+    continuous readout's Cramer-Rao bound for Poisson counts, over the ideal two-beam limit
+    ``1 / (2 pi sqrt(N))``, from the exact response (energies as fractions of the entering light).
+
+    Per entering photon the Fisher information is ``I(phi) = sum_k E_k'(phi)^2 / E_k(phi)``
+    (:func:`odnn.readout.fisher_information`), 1 for the ideal two-beam measurement, so the ratio is
+    ``sqrt(mean_phi 1 / I(phi))``, on ``n_phi`` phases from ``-pi`` (the grid of
+    :func:`odnn.readout.cramer_rao_rms_waves`). Light lost off the regions and fringes of low modulation
+    both raise it; the light term sees only the first.
+    """
+    phi = torch.linspace(-math.pi, math.pi, n_phi + 1, device=response.a.device, dtype=response.a.dtype)[:-1]
+    cos, sin = torch.cos(phi)[:, None], torch.sin(phi)[:, None]
+    a, b, c = (x[:, None, :] for x in (response.a, response.b, response.c))  # (G, 1, K)
+    energies = a + b * cos + c * sin  # (G, T, K)
+    slopes = -b * sin + c * cos
+    fisher = (slopes**2 / energies.clamp_min(1e-12)).sum(-1)  # (G, T) per entering photon
+    return 0.5 * torch.log((1.0 / fisher.clamp_min(1e-12)).mean(-1)).mean()
 
 
 def shift_step(net_config: NetworkConfig) -> float:

@@ -10,7 +10,7 @@ import torch
 
 from odnn.network import DiffractiveNetwork, NetworkConfig
 from odnn.regions import RegionLayout
-from odnn.sensor import PistonSensor
+from odnn.sensor import PistonSensor, SensorResponse
 from odnn.telescope import TelescopeConfig
 from odnn.training import TrainConfig, batch_loss, load_checkpoint, train
 
@@ -227,3 +227,56 @@ def test_uniform_aberration_rms_needs_an_rms() -> None:
         TrainConfig(aberration_waves=0.05, aberration_rms_uniform_fraction=0.5)
     with pytest.raises(ValueError, match="aberration_rms_uniform_fraction"):
         TrainConfig(aberration_waves=0.05, aberration_rms_uniform=True, aberration_rms_uniform_fraction=0.0)
+
+
+def _interferometer(light: float, modulation: float, offset_rad: float = 0.01) -> SensorResponse:
+    """Ten regions ``E_k = light (1 + V cos(phi - theta_k)) / 10``, ``theta_k`` near the bin centres."""
+    theta = 2 * math.pi * (-0.45 + 0.1 * torch.arange(10, dtype=torch.float64)) + offset_rad
+    a = torch.full((1, 10), light / 10, dtype=torch.float64)
+    return SensorResponse(a, modulation * a * torch.cos(theta), modulation * a * torch.sin(theta))
+
+
+def test_crb_loss_is_the_log_of_the_evaluations_cramer_rao_ratio() -> None:
+    from odnn.readout import cramer_rao_rms_waves
+    from odnn.training import crb_loss
+
+    # Full modulation: I(phi) = sum_k (1 - cos(phi - theta_k)) / 10 = light exactly, so the ratio is 1 / sqrt(light)
+    for light in (1.0, 0.2):
+        assert crb_loss(_interferometer(light, 1.0)).item() == pytest.approx(-0.5 * math.log(light), abs=1e-12)
+    # Half the modulation raises the bound; the light term cannot see it
+    assert crb_loss(_interferometer(0.2, 0.5)).item() > crb_loss(_interferometer(0.2, 1.0)).item() + 0.5
+    # A random network's response: the bound that `piston evaluate-odnn` reports (crb_ratio), per draw and averaged
+    net = DiffractiveNetwork(SMALL_TEL, SMALL_NET, torch.Generator().manual_seed(0))
+    sensor = PistonSensor(net, dtype=torch.complex128)
+    aberr = sensor.telescope.random_aberrations(3, 0.05, torch.Generator().manual_seed(4))
+    r = sensor.calibrate(aberr)
+    ratios = [cramer_rao_rms_waves(SensorResponse(r.a[i:i + 1], r.b[i:i + 1], r.c[i:i + 1]), 1.0) * 2 * math.pi
+              for i in range(3)]
+    assert len({round(x, 3) for x in ratios}) == 3  # the draws differ
+    assert crb_loss(r).item() == pytest.approx(sum(math.log(x) for x in ratios) / 3, rel=1e-9)
+
+
+def test_crb_weight_adds_its_term_to_the_batch_loss_and_its_gradient_lowers_the_bound() -> None:
+    from odnn.training import crb_loss
+
+    net = DiffractiveNetwork(SMALL_TEL, SMALL_NET, torch.Generator().manual_seed(0))
+    sensor = PistonSensor(net, dtype=torch.complex128)
+    gen = torch.Generator().manual_seed(2)
+    waves = torch.rand(16, generator=gen, dtype=torch.float64) - 0.5
+    labels = torch.randint(0, 10, (16,), generator=gen)
+    group = torch.zeros(16, dtype=torch.long)
+    fields = sensor.subaperture_fields()
+    plain, _ = batch_loss(sensor, net(fields), 2 * math.pi * waves, labels, group, TrainConfig())
+    with_crb, _ = batch_loss(sensor, net(fields), 2 * math.pi * waves, labels, group, TrainConfig(crb_weight=2.0))
+    term = crb_loss(sensor.response_from_outputs(net(fields)))
+    assert with_crb.item() == pytest.approx(plain.item() + 2.0 * term.item(), rel=1e-9)
+    # A small step down the term's gradient lowers the bound (continuous phases: a small step moves no level)
+    net.quantized = False
+    term = crb_loss(sensor.response_from_outputs(net(fields)))
+    term.backward()
+    with torch.no_grad():
+        net.phase -= 1e-3 * net.phase.grad / net.phase.grad.abs().max()
+        after = crb_loss(sensor.response_from_outputs(net(fields))).item()
+    assert after < term.item() - 1e-4
+    with pytest.raises(ValueError, match="crb_weight"):
+        TrainConfig(crb_weight=-1.0)
