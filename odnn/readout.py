@@ -87,11 +87,15 @@ def fisher_information(response: SensorResponse, phi_rad: torch.Tensor, photons:
     """Fisher information on ``phi`` (1/rad^2) of Poisson counts with mean ``photons * E_k(phi)``.
 
     ``I(phi) = N sum_k E_k'(phi)^2 / E_k(phi)``, ``E_k' = -b_k sin(phi) + c_k cos(phi)``.
-    Shapes: response batch 1, ``phi_rad`` ``(T,)`` -> ``(T,)``.
+    Shapes: response batch 1, ``phi_rad`` ``(T,)`` -> ``(T,)``; response batch G, ``phi_rad`` ``(G, T)``
+    -> ``(G, T)`` (each row's phases on its own response; differentiable, on the response's device).
     """
-    phi = torch.as_tensor(phi_rad, dtype=torch.float64)
+    phi = torch.as_tensor(phi_rad, dtype=response.a.dtype, device=response.a.device)
     e = response.energies(phi)
-    de = -response.b * torch.sin(phi)[:, None] + response.c * torch.cos(phi)[:, None]
+    if phi.ndim == 2:
+        de = -response.b[:, None] * torch.sin(phi)[..., None] + response.c[:, None] * torch.cos(phi)[..., None]
+    else:
+        de = -response.b * torch.sin(phi)[:, None] + response.c * torch.cos(phi)[:, None]
     return photons * (de**2 / e.clamp_min(1e-300)).sum(-1)
 
 

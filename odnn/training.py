@@ -55,6 +55,7 @@ from .data import PistonDataset, label_of, make_dataset
 from .io import atomic_path
 from .network import DiffractiveNetwork, NetworkConfig
 from .perturbation import Perturbation, PerturbationRanges, draw_perturbations, predicted_piston_bias_waves
+from .readout import fisher_information
 from .sensor import PistonSensor, SensorResponse, brightest_region
 from .telescope import TelescopeConfig
 
@@ -350,11 +351,7 @@ def crb_loss(response: SensorResponse, n_phi: int = CRB_LOSS_PHASES) -> torch.Te
     both raise it; the light term sees only the first.
     """
     phi = torch.linspace(-math.pi, math.pi, n_phi + 1, device=response.a.device, dtype=response.a.dtype)[:-1]
-    cos, sin = torch.cos(phi)[:, None], torch.sin(phi)[:, None]
-    a, b, c = (x[:, None, :] for x in (response.a, response.b, response.c))  # (G, 1, K)
-    energies = a + b * cos + c * sin  # (G, T, K)
-    slopes = -b * sin + c * cos
-    fisher = (slopes**2 / energies.clamp_min(1e-12)).sum(-1)  # (G, T) per entering photon
+    fisher = fisher_information(response, phi.expand(response.a.shape[0], n_phi), 1.0)  # (G, T) per photon
     return 0.5 * torch.log((1.0 / fisher.clamp_min(1e-12)).mean(-1)).mean()
 
 
