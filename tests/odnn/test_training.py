@@ -122,17 +122,23 @@ def test_same_seed_trains_bit_identical_sensors() -> None:
     assert not torch.equal(a.network.phase, c.network.phase)
 
 
-def test_gains_weigh_the_cross_entropy_and_the_edge_term_only() -> None:
-    """batch_loss with gains is the loss of the weighted energies g_k E_k; the light term reads the light."""
-    from odnn.sensor import SensorResponse
-    from odnn.training import edge_offset_loss, region_logits
-
+def _one_draw_batch() -> tuple[DiffractiveNetwork, PistonSensor, torch.Generator, torch.Tensor, torch.Tensor,
+                               torch.Tensor]:
+    """A random small network, its sensor, and 16 pistons with labels sharing the unaberrated bench."""
     net = DiffractiveNetwork(SMALL_TEL, SMALL_NET, torch.Generator().manual_seed(0))
     sensor = PistonSensor(net, dtype=torch.complex128)
     gen = torch.Generator().manual_seed(2)
     waves = torch.rand(16, generator=gen, dtype=torch.float64) - 0.5
     labels = torch.randint(0, 10, (16,), generator=gen)
-    group = torch.zeros(16, dtype=torch.long)
+    return net, sensor, gen, waves, labels, torch.zeros(16, dtype=torch.long)
+
+
+def test_gains_weigh_the_cross_entropy_and_the_edge_term_only() -> None:
+    """batch_loss with gains is the loss of the weighted energies g_k E_k; the light term reads the light."""
+    from odnn.sensor import SensorResponse
+    from odnn.training import edge_offset_loss, region_logits
+
+    net, sensor, gen, waves, labels, group = _one_draw_batch()
     outputs = net(sensor.subaperture_fields())
     cfg = TrainConfig()
     gains = 1 + torch.rand(10, generator=gen, dtype=torch.float64)
@@ -259,12 +265,7 @@ def test_crb_loss_is_the_log_of_the_evaluations_cramer_rao_ratio() -> None:
 def test_crb_weight_adds_its_term_to_the_batch_loss_and_its_gradient_lowers_the_bound() -> None:
     from odnn.training import crb_loss
 
-    net = DiffractiveNetwork(SMALL_TEL, SMALL_NET, torch.Generator().manual_seed(0))
-    sensor = PistonSensor(net, dtype=torch.complex128)
-    gen = torch.Generator().manual_seed(2)
-    waves = torch.rand(16, generator=gen, dtype=torch.float64) - 0.5
-    labels = torch.randint(0, 10, (16,), generator=gen)
-    group = torch.zeros(16, dtype=torch.long)
+    net, sensor, _, waves, labels, group = _one_draw_batch()
     fields = sensor.subaperture_fields()
     plain, _ = batch_loss(sensor, net(fields), 2 * math.pi * waves, labels, group, TrainConfig())
     with_crb, _ = batch_loss(sensor, net(fields), 2 * math.pi * waves, labels, group, TrainConfig(crb_weight=2.0))
