@@ -92,10 +92,8 @@ def fisher_information(response: SensorResponse, phi_rad: torch.Tensor, photons:
     """
     phi = torch.as_tensor(phi_rad, dtype=response.a.dtype, device=response.a.device)
     e = response.energies(phi)
-    if phi.ndim == 2:
-        de = -response.b[:, None] * torch.sin(phi)[..., None] + response.c[:, None] * torch.cos(phi)[..., None]
-    else:
-        de = -response.b * torch.sin(phi)[:, None] + response.c * torch.cos(phi)[:, None]
+    # E_k' is itself a response (a, b, c) = (0, c, -b): its energies broadcast as the response's do
+    de = SensorResponse(torch.zeros_like(response.a), response.c, -response.b).energies(phi)
     return photons * (de**2 / e.clamp_min(1e-300)).sum(-1)
 
 

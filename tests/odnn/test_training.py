@@ -252,8 +252,7 @@ def test_crb_loss_is_the_log_of_the_evaluations_cramer_rao_ratio() -> None:
     # Half the modulation raises the bound; the light term cannot see it
     assert crb_loss(_interferometer(0.2, 0.5)).item() > crb_loss(_interferometer(0.2, 1.0)).item() + 0.5
     # A random network's response: the bound that `piston evaluate-odnn` reports (crb_ratio), per draw and averaged
-    net = DiffractiveNetwork(SMALL_TEL, SMALL_NET, torch.Generator().manual_seed(0))
-    sensor = PistonSensor(net, dtype=torch.complex128)
+    _, sensor, *_ = _one_draw_batch()
     aberr = sensor.telescope.random_aberrations(3, 0.05, torch.Generator().manual_seed(4))
     r = sensor.calibrate(aberr)
     ratios = [cramer_rao_rms_waves(SensorResponse(r.a[i:i + 1], r.b[i:i + 1], r.c[i:i + 1]), 1.0) * 2 * math.pi
