@@ -103,6 +103,10 @@ def add_sensor_commands(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--crb-weight", type=float, default=d.crb_weight,
                    help="weight of the term on log crb_ratio, the continuous readout's Cramer-Rao bound over the "
                         "ideal two-beam limit (0: off, the default)")
+    t.add_argument("--zero-point-weight", type=float, default=d.zero_point_weight,
+                   help="weight of the term on each draw's zero-point error, where the continuous readout with "
+                        "the design calibration reads zero piston (0: off, the default; on, each step also runs "
+                        "the design bench)")
     t.add_argument("--train-gains", action="store_true",
                    help="train the photodiode gains of the brightest-region decision with the layers (ce loss, "
                         "one band); the file keeps them")
@@ -355,6 +359,7 @@ def run_train(args: argparse.Namespace) -> None:
         epochs=args.epochs, batch_size=args.batch_size, learning_rate=args.lr, cosine_decay=not args.no_cosine,
         loss=args.loss, ce_temperature=args.ce_temperature, edge_weight=args.edge_weight,
         edge_common_weight=args.edge_common_weight, crb_weight=args.crb_weight,
+        zero_point_weight=args.zero_point_weight,
         efficiency_weight=args.efficiency_weight, init_phase_range=args.init_phase_range,
         init_sensor=init_sensor, aberration_waves=args.aberration_waves,
         aberration_groups=args.aberration_groups, aberration_rms_uniform=args.aberration_rms_uniform,

@@ -13,7 +13,7 @@
 * Continuous readout: the ten energies fitted with the calibrated sinusoid model
   (:mod:`odnn.readout`), RMSE without noise and under Poisson photon noise at several photon
   counts, beside the Cramer-Rao bound. Under aberration shared by several pistons, also its
-  zero-point error on each aberrated bench (:func:`lock_bias_waves`): the floor of a closed loop
+  zero-point error on each aberrated bench (:func:`odnn.readout.lock_bias_waves`): the floor of a closed loop
   on that readout, calibrated on the design's bench; and how far the aberrations move each edge of
   the brightest-region decision (:func:`edge_shift_metrics`), which is what the argmax accuracy loses.
 
@@ -33,7 +33,14 @@ import torch
 from .checks import require_in_range, require_int, require_non_negative, require_real
 from .data import bin_center_waves, label_of, wrap_waves
 from .perturbation import Perturbation
-from .readout import cramer_rao_rms_waves, edge_crossings_waves, fit_phase, fit_region_gains, poisson_weights
+from .readout import (
+    cramer_rao_rms_waves,
+    edge_crossings_waves,
+    fit_phase,
+    fit_region_gains,
+    lock_bias_waves,
+    poisson_weights,
+)
 from .sensor import PistonSensor, SensorResponse, brightest_region
 from .training import subrange_edges_rad
 
@@ -207,26 +214,6 @@ def bootstrap_rms_interval(x: torch.Tensor, seed: int, resamples: int = 2000, le
     rms = x.to(torch.float64)[idx].pow(2).mean(-1).sqrt()
     tail = (1 - level) / 2
     return [torch.quantile(rms, tail).item(), torch.quantile(rms, 1 - tail).item()]
-
-
-def lock_bias_waves(realisations: SensorResponse, calibration: SensorResponse) -> torch.Tensor:
-    """The zero-point error ``(R,)`` (waves) of each realisation: the continuous readout with
-    ``calibration`` of its noise-free energies at zero piston, weighted by the inverse shot-noise
-    variances of the calibration's mean levels (as the environment's readout, photon-limited).
-
-    A loop that holds this readout at zero holds the true piston at minus this error: it is the
-    floor of a closed loop's residual on a bench aberrated as the realisation and calibrated as
-    ``calibration`` (in :func:`evaluate`, the device's unaberrated response: the design's on the
-    design's bench), until the bench is calibrated in place (tested against the environment's
-    integrator on the fitted phase: ``tests/agents/test_loop_floor.py``). A filter whose own model
-    reads the same energies differently has its own zero: the EKF, which ties the fringe amplitude
-    to the flux and weighs the readings at their current level, holds an aberrated bench a few
-    mwaves away from this one (docs/PHYSICS.md, "Whose zero").
-    """
-    at_zero = realisations.a + realisations.b  # E(0) = a + b
-    weights = 1.0 / calibration.a.clamp_min(1e-12).to(torch.float64)
-    phi = fit_phase(at_zero, calibration, weights.expand_as(at_zero))
-    return wrap_waves(phi / (2 * math.pi))
 
 
 def _rms_finite(x: np.ndarray) -> float:
@@ -426,7 +413,7 @@ def evaluate(sensor: PistonSensor, config: EvalConfig | None = None,
     ``accuracy_rezeroed`` (argmax accuracy against the piston plus that bias). With aberration shared
     by ``pistons_per_aberration`` > 1 pistons: ``lock_bias_rms_waves`` (with its 95 % bootstrap
     interval ``lock_bias_rms_ci_waves``), ``lock_bias_mean_waves`` and ``lock_bias_realisations``,
-    the zero-point errors of the realisations (:func:`lock_bias_waves`), and how far they move the
+    the zero-point errors of the realisations (:func:`odnn.readout.lock_bias_waves`), and how far they move the
     decision edges (:func:`edge_shift_metrics`: ``edge_shift_rms_waves``, ``edge_shift_common_rms_waves``,
     ``edge_misplacement_rms_waves``, ``edge_crossings_missing``) and ``accuracy_in_place_per_bench`` (gains
     calibrated in place on each aberrated bench), ``accuracy_in_place_per_bench_rezeroed`` and

@@ -78,6 +78,26 @@ def fit_phase(
     return torch.atan2(sol[:, 2], sol[:, 1])
 
 
+def lock_bias_waves(realisations: SensorResponse, calibration: SensorResponse) -> torch.Tensor:
+    """The zero-point error ``(R,)`` (waves) of each realisation: the continuous readout with
+    ``calibration`` of its noise-free energies at zero piston, weighted by the inverse shot-noise
+    variances of the calibration's mean levels (as the environment's readout, photon-limited).
+
+    A loop that holds this readout at zero holds the true piston at minus this error: it is the
+    floor of a closed loop's residual on a bench aberrated as the realisation and calibrated as
+    ``calibration`` (in :func:`odnn.evaluation.evaluate`, the device's unaberrated response: the design's on the
+    design's bench), until the bench is calibrated in place (tested against the environment's
+    integrator on the fitted phase: ``tests/agents/test_loop_floor.py``). A filter whose own model
+    reads the same energies differently has its own zero: the EKF, which ties the fringe amplitude
+    to the flux and weighs the readings at their current level, holds an aberrated bench a few
+    mwaves away from this one (docs/PHYSICS.md, "Whose zero").
+    """
+    at_zero = realisations.a + realisations.b  # E(0) = a + b
+    weights = 1.0 / calibration.a.clamp_min(1e-12).to(torch.float64)
+    phi = fit_phase(at_zero, calibration, weights.expand_as(at_zero))
+    return wrap_waves(phi / (2 * math.pi))
+
+
 def poisson_weights(counts: torch.Tensor) -> torch.Tensor:
     """Inverse-variance weights ``1 / max(counts, 1)`` for Poisson counts."""
     return 1.0 / counts.to(torch.float64).clamp_min(1.0)

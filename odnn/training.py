@@ -51,11 +51,11 @@ import torch
 from tqdm.auto import tqdm
 
 from .checks import require_in_range, require_int, require_non_negative, require_positive
-from .data import PistonDataset, label_of, make_dataset
+from .data import PistonDataset, label_of, make_dataset, wrap_waves
 from .io import atomic_path
 from .network import DiffractiveNetwork, NetworkConfig
 from .perturbation import Perturbation, PerturbationRanges, draw_perturbations, predicted_piston_bias_waves
-from .readout import fisher_information
+from .readout import fisher_information, lock_bias_waves
 from .sensor import PistonSensor, SensorResponse, brightest_region
 from .telescope import TelescopeConfig
 
@@ -84,6 +84,9 @@ class TrainConfig:
         crb_weight: Weight of :func:`crb_loss`, the mean over the aberration draws of the logarithm of
             the continuous readout's Cramer-Rao ratio (``crb_ratio`` of :func:`odnn.evaluation.evaluate`;
             0: off).
+        zero_point_weight: Weight of :func:`zero_point_loss`, the squared zero-point error of each draw's
+            continuous readout with the design calibration, which a loop on that readout holds (0: off;
+            on, every step also runs the design bench, two more passes).
         aberration_waves: RMS Zernike aberration per sub-aperture drawn during training.
         aberration_groups: Distinct aberration realisations per batch (each shared by
             ``batch_size / aberration_groups`` pistons; costs two passes each).
@@ -132,6 +135,7 @@ class TrainConfig:
     edge_weight: float = 100.0
     edge_common_weight: float = 0.0
     crb_weight: float = 0.0
+    zero_point_weight: float = 0.0
     aberration_waves: float = 0.0
     aberration_groups: int = 4
     aberration_rms_uniform: bool = False
@@ -162,6 +166,7 @@ class TrainConfig:
         require_non_negative("edge_weight", self.edge_weight)
         require_non_negative("edge_common_weight", self.edge_common_weight)
         require_non_negative("crb_weight", self.crb_weight)
+        require_non_negative("zero_point_weight", self.zero_point_weight)
         require_in_range("aberration_waves", self.aberration_waves, 0.0, 0.5)
         require_int("aberration_groups", self.aberration_groups, minimum=1)
         if self.batch_size % self.aberration_groups:
@@ -235,6 +240,8 @@ def batch_loss(
     progress: float = 1.0,
     edges_rad: torch.Tensor | None = None,
     gains: torch.Tensor | None = None,
+    calibration: SensorResponse | None = None,
+    bias_waves: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Loss and region energies of a batch from the sub-aperture outputs (linearity theorem).
 
@@ -250,6 +257,9 @@ def batch_loss(
             bench state (default: the design's, :func:`subrange_edges_rad`).
         gains: ``(K,)`` photodiode gains that weigh the energies of the ``"ce"`` logits and of the edge
             term (None: equal gains); the returned energies are the light's.
+        calibration: The design bench's response (batch 1), needed by the zero-point term.
+        bias_waves: ``(G,)`` piston bias each group's bench state predicts (None: none), which the
+            zero-point term expects its readout to read at zero piston.
     """
     response = sensor.response_from_outputs(outputs)
     a, b, c = response.a[group], response.b[group], response.c[group]  # (B, K)
@@ -268,6 +278,12 @@ def batch_loss(
         efficiency = efficiency + config.edge_common_weight * progress * edge_common_loss(decided, edges_rad)
     if config.crb_weight:
         efficiency = efficiency + config.crb_weight * crb_loss(response)
+    if config.zero_point_weight:
+        if calibration is None:
+            raise ValueError("zero_point_weight needs the design bench's response: pass calibration= (the "
+                             "response of the unperturbed, unaberrated network)")
+        efficiency = efficiency + config.zero_point_weight * progress * zero_point_loss(response, calibration,
+                                                                                        bias_waves)
     if config.loss == "ce":
         logits = region_logits(weighted, config.ce_temperature)
         loss = torch.nn.functional.cross_entropy(logits.float(), labels)
@@ -355,6 +371,22 @@ def crb_loss(response: SensorResponse, n_phi: int = CRB_LOSS_PHASES) -> torch.Te
     return 0.5 * torch.log((1.0 / fisher.clamp_min(1e-12)).mean(-1)).mean()
 
 
+def zero_point_loss(response: SensorResponse, calibration: SensorResponse,
+                    bias_waves: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean over the rows (aberration draws) of the squared zero-point error, in bin widths and
+    Cauchy-saturated as the edge terms are: where each draw's continuous readout with the design
+    ``calibration`` reads zero piston (:func:`odnn.readout.lock_bias_waves`, the floor of a loop on
+    that readout), less the piston bias ``bias_waves`` ``(G,)`` its bench state predicts (None: none).
+
+    The edge terms place the decisions of the brightest region; this one places the phase that the
+    least-squares readout, and every controller built on it, holds.
+    """
+    error = lock_bias_waves(response, calibration)
+    if bias_waves is not None:
+        error = wrap_waves(error - bias_waves.to(error))
+    return _saturated_square(error * response.a.shape[-1]).mean()
+
+
 def shift_step(net_config: NetworkConfig) -> float:
     """The lateral-shift resolution of a pixel model, in neurons (0: any shift is exact)."""
     if net_config.pixels == "square":
@@ -362,15 +394,21 @@ def shift_step(net_config: NetworkConfig) -> float:
     return 1.0 / net_config.subpixels
 
 
+def predicted_biases_waves(draws: list[Perturbation], telescope: TelescopeConfig) -> torch.Tensor:
+    """``(G,)`` float64 piston bias (waves) that each bench state of ``draws`` predicts
+    (:func:`odnn.perturbation.predicted_piston_bias_waves`)."""
+    (x0, y0), (x1, y1) = telescope.aperture_centers_m[:2]
+    return torch.tensor([predicted_piston_bias_waves(d, (x1 - x0, y1 - y0), telescope.focal_pitch_m,
+                                                     telescope.wavelength_m, telescope.focal_length_m)
+                         for d in draws], dtype=torch.float64)
+
+
 def vaccinated_targets(draws: list[Perturbation], telescope: TelescopeConfig, waves: torch.Tensor,
                        group: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Labels, light phases ``(B,)`` and subrange-edge phases ``(G, K)`` of a batch whose groups see
     the bench states ``draws``: the target of a piston ``p`` is the subrange of ``p`` plus the
     piston bias its bench state predicts, and the light's phase is ``2 pi p / lambda``."""
-    (x0, y0), (x1, y1) = telescope.aperture_centers_m[:2]
-    bias = torch.tensor([predicted_piston_bias_waves(d, (x1 - x0, y1 - y0), telescope.focal_pitch_m,
-                                                     telescope.wavelength_m, telescope.focal_length_m)
-                         for d in draws], dtype=torch.float64)  # (G,) waves
+    bias = predicted_biases_waves(draws, telescope)
     ratio = torch.tensor([telescope.wavelength_m / (d.wavelength_m or telescope.wavelength_m) for d in draws],
                          dtype=torch.float64)  # (G,) lambda_design / lambda
     labels = label_of(waves + bias[group], k)
@@ -605,13 +643,18 @@ def train(
                     labels, phi, edges = vaccinated_targets(draws, telescope, waves, group, k)
                     labels = labels.to(dev)
                 outputs = network(sensor.subaperture_fields(aberr, draws), draws)
+                calibration = (sensor.response_from_outputs(network(sensor.subaperture_fields()))
+                               if config.zero_point_weight else None)  # the design bench: two more passes
             else:
                 aberr, draws = None, None
                 outputs = network(fixed_fields)
                 group = torch.zeros(idx.numel(), dtype=torch.long)
+                calibration = sensor.response_from_outputs(outputs) if config.zero_point_weight else None
             gains = None if log_gains is None else _gains(log_gains)
+            bias = None if draws is None or calibration is None else predicted_biases_waves(draws, telescope).to(dev)
             loss, energies = batch_loss(sensor, outputs, phi.to(dev), labels, group.to(dev), config,
-                                        progress_fraction, None if edges is None else edges.to(dev), gains)
+                                        progress_fraction, None if edges is None else edges.to(dev), gains,
+                                        calibration, bias)
             for band in range(1, len(bands)):
                 loss = loss + band_loss(sensor, band, aberr, draws, waves, group, config, progress_fraction)
             optimizer.zero_grad(set_to_none=True)

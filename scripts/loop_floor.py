@@ -25,12 +25,12 @@ import torch
 import phasing_env  # noqa: F401  (registers Piston-v0)
 from agents import registry
 from agents.evaluation import rollout
-from odnn.evaluation import lock_bias_waves
+from odnn.readout import lock_bias_waves
 from odnn.sensor import SensorResponse
 
 
 def zero_point_errors(env: gym.Env) -> np.ndarray:
-    """``(P,)`` waves: :func:`odnn.evaluation.lock_bias_waves` of each realisation of the env's pool,
+    """``(P,)`` waves: :func:`odnn.readout.lock_bias_waves` of each realisation of the env's pool,
     with the design's calibration (what the controllers read with)."""
     kernel = env.unwrapped.kernel
 

@@ -65,6 +65,7 @@ CLI_CASES: list[tuple[list[str], str]] = [
     (["train-odnn", "--out", "s.pt", "--edge-weight", "-1"], "edge_weight"),
     (["train-odnn", "--out", "s.pt", "--edge-common-weight", "-1"], "edge_common_weight"),
     (["train-odnn", "--out", "s.pt", "--crb-weight", "-1"], "crb_weight"),
+    (["train-odnn", "--out", "s.pt", "--zero-point-weight", "-1"], "zero_point_weight"),
     (["train-odnn", "--out", "s.pt", "--init-phase-range", "2"], "init_phase_range"),
     (["train-odnn", "--out", "s.pt", "--layers", "0"], "n_layers"),
     (["train-odnn", "--out", "s.pt", "--layer-spacing-m", "-0.1"], "--layer-spacing-m must be > 0"),

@@ -1,5 +1,5 @@
 """Where a closed loop holds the piston on an aberrated bench: a loop on the calibrated least-squares
-phase holds it at minus the bench's zero-point error (:func:`odnn.evaluation.lock_bias_waves`), and
+phase holds it at minus the bench's zero-point error (:func:`odnn.readout.lock_bias_waves`), and
 ``scripts/loop_floor.py`` reports each episode's offset as the loop makes it, beside that floor."""
 
 from __future__ import annotations

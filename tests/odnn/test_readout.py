@@ -144,7 +144,7 @@ def test_region_layout_checks_its_gains() -> None:
 def test_lock_bias_is_the_phase_offset_of_each_bench_whatever_its_throughput() -> None:
     """A bench whose response is the calibration's advanced by ``delta`` (``E'(phi) = s E(phi + delta)``)
     reads ``delta`` at zero piston: its zero-point error is ``delta / 2 pi`` waves for any throughput ``s``."""
-    from odnn.evaluation import lock_bias_waves
+    from odnn.readout import lock_bias_waves
 
     gen = torch.Generator().manual_seed(4)
     base = symmetric_response(0.8)

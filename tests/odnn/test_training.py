@@ -280,3 +280,84 @@ def test_crb_weight_adds_its_term_to_the_batch_loss_and_its_gradient_lowers_the_
     assert after < term.item() - 1e-4
     with pytest.raises(ValueError, match="crb_weight"):
         TrainConfig(crb_weight=-1.0)
+
+
+def _advanced(calibration: SensorResponse, delta: torch.Tensor) -> SensorResponse:
+    """Benches ``(len(delta), K)`` whose response is ``calibration``'s advanced by each ``delta``:
+    ``E'(phi) = E(phi + delta)``, so the continuous readout reads ``delta`` at zero piston."""
+    cos, sin = torch.cos(delta)[:, None], torch.sin(delta)[:, None]
+    a, b, c = calibration.a, calibration.b, calibration.c
+    return SensorResponse(a.expand(len(delta), -1), b * cos + c * sin, c * cos - b * sin)
+
+
+def test_zero_point_loss_is_the_readouts_zero_less_the_predicted_bias() -> None:
+    from odnn.training import zero_point_loss
+
+    cal = _interferometer(0.2, 0.8)
+    delta = torch.tensor([0.0, 0.02, -0.05, 0.3], dtype=torch.float64)  # radians: 0 to 48 mwaves
+    benches = _advanced(cal, delta)
+    error_bins = delta / (2 * math.pi) * 10
+    expected = (0.01 * torch.log1p((error_bins / 0.1) ** 2)).mean()  # saturated as the edge terms
+    assert zero_point_loss(benches, cal).item() == pytest.approx(expected.item(), rel=1e-9)
+    assert zero_point_loss(_advanced(cal, delta[:1]), cal).item() == pytest.approx(0.0, abs=1e-20)
+    # a bench state that predicts the piston bias it reads costs nothing, across the wrap too
+    assert zero_point_loss(benches, cal, delta / (2 * math.pi)).item() == pytest.approx(0.0, abs=1e-18)
+    wrapped = _advanced(cal, torch.tensor([2 * math.pi * 0.48], dtype=torch.float64))
+    bias = torch.tensor([-0.52], dtype=torch.float64)
+    assert zero_point_loss(wrapped, cal, bias).item() == pytest.approx(0.0, abs=1e-18)
+
+
+def test_zero_point_weight_adds_its_term_and_its_gradient_lowers_the_zero_point() -> None:
+    from odnn.readout import lock_bias_waves
+    from odnn.training import zero_point_loss
+
+    net, sensor, gen, waves, labels, _ = _one_draw_batch()
+    aberr = sensor.telescope.random_aberrations(3, 0.05, gen)
+    fields, design = sensor.subaperture_fields(aberr), sensor.subaperture_fields()
+    group = torch.arange(16) % 3
+    cfg = TrainConfig(zero_point_weight=500.0)
+    plain, _ = batch_loss(sensor, net(fields), 2 * math.pi * waves, labels, group, TrainConfig(), 0.5)
+    cal = sensor.response_from_outputs(net(design))
+    with_term, _ = batch_loss(sensor, net(fields), 2 * math.pi * waves, labels, group, cfg, 0.5, calibration=cal)
+    term = zero_point_loss(sensor.response_from_outputs(net(fields)), cal)
+    assert term.item() > 0
+    assert with_term.item() == pytest.approx(plain.item() + 500.0 * 0.5 * term.item(), rel=1e-9)
+    with pytest.raises(ValueError, match="zero_point_weight needs the design bench's response"):
+        batch_loss(sensor, net(fields), 2 * math.pi * waves, labels, group, cfg)
+    # A step down the term's gradient (through the draws and the calibration) moves the zero points in
+    net.quantized = False
+
+    def zero_points() -> torch.Tensor:
+        return lock_bias_waves(sensor.response_from_outputs(net(fields)), sensor.response_from_outputs(net(design)))
+
+    before = zero_points().detach()
+    zero_point_loss(sensor.response_from_outputs(net(fields)), sensor.response_from_outputs(net(design))).backward()
+    with torch.no_grad():
+        net.phase -= 1e-2 * net.phase.grad / net.phase.grad.abs().max()
+        after = zero_points()
+    assert after.pow(2).mean() < 0.9 * before.pow(2).mean()
+    with pytest.raises(ValueError, match="zero_point_weight"):
+        TrainConfig(zero_point_weight=-1.0)
+
+
+def test_training_hands_the_zero_point_term_the_design_and_each_draws_predicted_bias(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    import odnn.training as training
+
+    seen = []
+
+    def spy(response: SensorResponse, calibration: SensorResponse, bias_waves: torch.Tensor | None = None
+            ) -> torch.Tensor:
+        seen.append((response.a.shape, calibration.a.shape, bias_waves))
+        return real(response, calibration, bias_waves)
+
+    real = training.zero_point_loss
+    monkeypatch.setattr(training, "zero_point_loss", spy)
+    cfg = TrainConfig(epochs=1, samples_per_subrange=8, batch_size=16, aberration_waves=0.05, aberration_groups=2,
+                      shift_neurons=1.0, perturbation_probability=1.0, zero_point_weight=100.0, seed=3)
+    train(SMALL_TEL, SMALL_NET, cfg, device="cpu", progress=False)
+    assert len(seen) == 4  # 64 training pistons, 16 a step
+    for shape, cal_shape, bias in seen:
+        assert shape == (2, 10) and cal_shape == (1, 10) and bias.shape == (2,)
+    # every draw shifts layer 1 (probability 1), along the baseline too: the biases it predicts, not zero
+    assert any(bias.abs().max() > 0.01 for *_, bias in seen)
