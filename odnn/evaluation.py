@@ -13,8 +13,8 @@
 * Continuous readout: the ten energies fitted with the calibrated sinusoid model
   (:mod:`odnn.readout`), RMSE without noise and under Poisson photon noise at several photon
   counts, beside the Cramer-Rao bound. Under aberration shared by several pistons, also its
-  zero-point error on each aberrated bench (:func:`odnn.readout.lock_bias_waves`): the floor of a closed loop
-  on that readout, calibrated on the design's bench; and how far the aberrations move each edge of
+  zero-point error on each aberrated bench (:func:`odnn.readout.lock_bias_waves`): the floor of a
+  closed loop on that readout, calibrated on the design's bench; and how far the aberrations move each edge of
   the brightest-region decision (:func:`edge_shift_metrics`), which is what the argmax accuracy loses.
 
 The calibration used by the continuous readout is the evaluated device's own response

@@ -28,7 +28,10 @@ responses cross (it took a 3-epoch run from 98.6 % to 99.9 % here); ``edge_commo
 edge_common_loss`` weighs on its own the part of that shift common to a draw's ten edges, which no
 photodiode gains can move (off by default); ``crb_weight * crb_loss`` weighs the logarithm of each draw's
 Cramer-Rao ratio, the continuous readout's photon-noise bound over the ideal two-beam limit, which the light
-term sets only in part: the bound also falls with the modulation (off by default).
+term sets only in part: the bound also falls with the modulation (off by default); ``zero_point_weight *
+zero_point_loss`` weighs each draw's zero-point error, where its continuous readout with the design
+calibration reads zero piston: the floor of a loop on that readout (off by default; each step then also runs
+the design bench).
 
 With ``train_gains`` the photodiode gains of the brightest-region decision
 (:attr:`odnn.regions.RegionLayout.gains`) are trained with the layers: the ``"ce"`` logits and the edge
