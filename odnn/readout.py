@@ -88,10 +88,10 @@ def lock_bias_waves(realisations: SensorResponse, calibration: SensorResponse) -
     ``calibration`` (in :func:`odnn.evaluation.evaluate`, the device's unaberrated response: the
     design's on the design's bench), until the bench is calibrated in place (tested against the
     environment's integrator on the fitted phase: ``tests/agents/test_loop_floor.py``; training
-    weighs it with :func:`odnn.training.zero_point_loss`). A filter whose own model
-    reads the same energies differently has its own zero: the EKF, which ties the fringe amplitude
-    to the flux and weighs the readings at their current level, holds an aberrated bench a few
-    mwaves away from this one (docs/PHYSICS.md, "Whose zero").
+    weighs it with :func:`odnn.training.zero_point_loss`). A filter whose own model reads the same
+    energies differently has its own zero: the EKF, which ties the fringe amplitude to the flux and
+    weighs the readings at their current level, holds an aberrated bench a few mwaves away from this
+    one (docs/PHYSICS.md, "Whose zero").
     """
     at_zero = realisations.a + realisations.b  # E(0) = a + b
     weights = 1.0 / calibration.a.clamp_min(1e-12).to(torch.float64)

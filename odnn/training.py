@@ -397,27 +397,23 @@ def shift_step(net_config: NetworkConfig) -> float:
     return 1.0 / net_config.subpixels
 
 
-def predicted_biases_waves(draws: list[Perturbation], telescope: TelescopeConfig) -> torch.Tensor:
-    """``(G,)`` float64 piston bias (waves) that each bench state of ``draws`` predicts
-    (:func:`odnn.perturbation.predicted_piston_bias_waves`)."""
-    (x0, y0), (x1, y1) = telescope.aperture_centers_m[:2]
-    return torch.tensor([predicted_piston_bias_waves(d, (x1 - x0, y1 - y0), telescope.focal_pitch_m,
-                                                     telescope.wavelength_m, telescope.focal_length_m)
-                         for d in draws], dtype=torch.float64)
-
-
 def vaccinated_targets(draws: list[Perturbation], telescope: TelescopeConfig, waves: torch.Tensor,
-                       group: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Labels, light phases ``(B,)`` and subrange-edge phases ``(G, K)`` of a batch whose groups see
-    the bench states ``draws``: the target of a piston ``p`` is the subrange of ``p`` plus the
-    piston bias its bench state predicts, and the light's phase is ``2 pi p / lambda``."""
-    bias = predicted_biases_waves(draws, telescope)
+                       group: torch.Tensor, k: int
+                       ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Labels, light phases ``(B,)``, subrange-edge phases ``(G, K)`` and predicted piston biases
+    ``(G,)`` (waves) of a batch whose groups see the bench states ``draws``: the target of a piston
+    ``p`` is the subrange of ``p`` plus the piston bias its bench state predicts, and the light's
+    phase is ``2 pi p / lambda``."""
+    (x0, y0), (x1, y1) = telescope.aperture_centers_m[:2]
+    bias = torch.tensor([predicted_piston_bias_waves(d, (x1 - x0, y1 - y0), telescope.focal_pitch_m,
+                                                     telescope.wavelength_m, telescope.focal_length_m)
+                         for d in draws], dtype=torch.float64)  # (G,) waves
     ratio = torch.tensor([telescope.wavelength_m / (d.wavelength_m or telescope.wavelength_m) for d in draws],
                          dtype=torch.float64)  # (G,) lambda_design / lambda
     labels = label_of(waves + bias[group], k)
     phi = 2 * math.pi * waves * ratio[group]
     edges = (subrange_edges_rad(k)[None, :] - 2 * math.pi * bias[:, None]) * ratio[:, None]
-    return labels, phi, edges
+    return labels, phi, edges, bias
 
 
 def band_loss(sensor: PistonSensor, band: int, aberrations_m: torch.Tensor | None, draws: list[Perturbation] | None,
@@ -432,7 +428,7 @@ def band_loss(sensor: PistonSensor, band: int, aberrations_m: torch.Tensor | Non
     wavelength = sensor.wavelengths_m[band]
     count = 1 if aberrations_m is None and draws is None else int(group.max()) + 1
     benches = sensor.band_perturbation(band, list(draws) if draws is not None else [network.perturbation] * count)
-    labels, phi, edges = vaccinated_targets(benches, replace(telescope, wavelength_m=wavelength), waves, group,
+    labels, phi, edges, _ = vaccinated_targets(benches, replace(telescope, wavelength_m=wavelength), waves, group,
                                             network.config.regions.n_regions)
     outputs = network(sensor.subaperture_fields(aberrations_m, benches), benches)
     dev = outputs.device
@@ -627,7 +623,7 @@ def train(
             waves = data.train_waves[idx]
             labels = data.train_labels[idx].to(dev)
             phi = 2 * math.pi * waves
-            edges = None
+            edges = bias = None
             progress_fraction = (epoch * steps_per_epoch + step) / total_steps
             if fixed_fields is None:
                 groups = min(config.aberration_groups, idx.numel())
@@ -643,7 +639,7 @@ def train(
                 draws = draw_perturbations(ranges, groups, net_config.n_layers, telescope.wavelength_m, gen,
                                            step_size) if vaccinated else None
                 if draws is not None:
-                    labels, phi, edges = vaccinated_targets(draws, telescope, waves, group, k)
+                    labels, phi, edges, bias = vaccinated_targets(draws, telescope, waves, group, k)
                     labels = labels.to(dev)
                 outputs = network(sensor.subaperture_fields(aberr, draws), draws)
                 calibration = (sensor.response_from_outputs(network(sensor.subaperture_fields()))
@@ -654,10 +650,9 @@ def train(
                 group = torch.zeros(idx.numel(), dtype=torch.long)
                 calibration = sensor.response_from_outputs(outputs) if config.zero_point_weight else None
             gains = None if log_gains is None else _gains(log_gains)
-            bias = None if draws is None or calibration is None else predicted_biases_waves(draws, telescope).to(dev)
             loss, energies = batch_loss(sensor, outputs, phi.to(dev), labels, group.to(dev), config,
                                         progress_fraction, None if edges is None else edges.to(dev), gains,
-                                        calibration, bias)
+                                        calibration, None if bias is None else bias.to(dev))
             for band in range(1, len(bands)):
                 loss = loss + band_loss(sensor, band, aberr, draws, waves, group, config, progress_fraction)
             optimizer.zero_grad(set_to_none=True)
