@@ -429,7 +429,7 @@ def band_loss(sensor: PistonSensor, band: int, aberrations_m: torch.Tensor | Non
     count = 1 if aberrations_m is None and draws is None else int(group.max()) + 1
     benches = sensor.band_perturbation(band, list(draws) if draws is not None else [network.perturbation] * count)
     labels, phi, edges, _ = vaccinated_targets(benches, replace(telescope, wavelength_m=wavelength), waves, group,
-                                            network.config.regions.n_regions)
+                                               network.config.regions.n_regions)
     outputs = network(sensor.subaperture_fields(aberrations_m, benches), benches)
     dev = outputs.device
     loss, _ = batch_loss(sensor, outputs, phi.to(dev), labels.to(dev), group.to(dev), config, progress, edges.to(dev))
