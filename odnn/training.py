@@ -220,12 +220,28 @@ def pick_device(device: str | torch.device | None = "auto") -> torch.device:
     return torch.device(device)
 
 
+def cpu_model() -> str:
+    """The processor's model name (``/proc/cpuinfo`` where there is one), else what :mod:`platform` says."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name") and ":" in line:
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def machine_description() -> str:
-    """One line naming the machine a result came from."""
-    cpu = platform.processor() or platform.machine()
+    """One line naming the machine a result came from, with the vector kernels torch runs on it.
+
+    Training is deterministic on one machine, but torch picks its CPU kernels by instruction set
+    (``torch.backends.cpu.get_cpu_capability()``: AVX2, AVX512, ...; ``ATEN_CPU_CAPABILITY`` forces one), and
+    kernels of another width round differently: a long run on another machine ends in another sensor of
+    the same recipe (docs/PHYSICS.md, "That chain end to end"). The line names both."""
     gpu = f", CUDA {torch.cuda.get_device_name(0)}" if torch.cuda.is_available() else ""
-    return (f"{platform.system()} {platform.machine()} ({cpu}), {os.cpu_count()} CPUs, torch "
-            f"{torch.__version__}, {torch.get_num_threads()} threads{gpu}")
+    return (f"{platform.system()} {platform.machine()} ({cpu_model()}), {os.cpu_count()} CPUs, torch "
+            f"{torch.__version__} ({torch.backends.cpu.get_cpu_capability()} kernels), "
+            f"{torch.get_num_threads()} threads{gpu}")
 
 
 def region_logits(energies: torch.Tensor, temperature: float) -> torch.Tensor:

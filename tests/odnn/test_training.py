@@ -12,7 +12,7 @@ from odnn.network import DiffractiveNetwork, NetworkConfig
 from odnn.regions import RegionLayout
 from odnn.sensor import PistonSensor, SensorResponse
 from odnn.telescope import TelescopeConfig
-from odnn.training import TrainConfig, batch_loss, load_checkpoint, train
+from odnn.training import TrainConfig, batch_loss, cpu_model, load_checkpoint, machine_description, train
 
 SMALL_TEL = TelescopeConfig(grid_n=100)
 SMALL_NET = NetworkConfig(pad_factor=4.0, regions=RegionLayout(size_px=6, radius_px=20), pixels="point", subpixels=1)
@@ -120,6 +120,14 @@ def test_same_seed_trains_bit_identical_sensors() -> None:
     assert torch.equal(a.network.phase, b.network.phase)
     assert torch.equal(a.network.level_maps(), b.network.level_maps())
     assert not torch.equal(a.network.phase, c.network.phase)
+
+
+def test_machine_line_names_the_processor_and_the_kernels_that_decide_the_last_bits() -> None:
+    # a run is bit-identical on one machine (above) but not across instruction sets, so a file says which it had
+    line = machine_description()
+    assert f"({cpu_model()})" in line and cpu_model()
+    assert f"({torch.backends.cpu.get_cpu_capability()} kernels)" in line
+    assert f"{torch.get_num_threads()} threads" in line
 
 
 def _one_draw_batch() -> tuple[DiffractiveNetwork, PistonSensor, torch.Generator, torch.Tensor, torch.Tensor,
