@@ -236,8 +236,8 @@ def machine_description() -> str:
 
     Training is deterministic on one machine, but torch picks its CPU kernels by instruction set
     (``torch.backends.cpu.get_cpu_capability()``: AVX2, AVX512, ...; ``ATEN_CPU_CAPABILITY`` forces one), and
-    kernels of another width round differently: a long run on another machine ends in another sensor of
-    the same recipe (docs/PHYSICS.md, "That chain end to end"). The line names both."""
+    kernels of another width round differently: a long run on another machine ends in another sensor of the
+    same recipe (docs/PHYSICS.md, "That chain end to end, on two machines"). The line names both."""
     gpu = f", CUDA {torch.cuda.get_device_name(0)}" if torch.cuda.is_available() else ""
     return (f"{platform.system()} {platform.machine()} ({cpu_model()}), {os.cpu_count()} CPUs, torch "
             f"{torch.__version__} ({torch.backends.cpu.get_cpu_capability()} kernels), "
