@@ -12,22 +12,13 @@ from typing import Any
 import torch
 
 from odnn.io import atomic_write_text
+from odnn.training import cpu_model
 
 from . import SECTIONS
 
 FORMAT = "piston-bench/1"
 #: Keys every report has (see :func:`benchmarks.run`).
 REPORT_KEYS = ("command", "quick", "sections", "plan", "machine", "started_utc", "duration_s", "records")
-
-
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def _version(dist: str) -> str:
@@ -46,7 +37,7 @@ def machine(device: torch.device, load_before: float, load_after: float) -> dict
         pass
     return {
         "system": f"{platform.system()} {platform.machine()}",
-        "cpu": _cpu_model(),
+        "cpu": cpu_model(),
         "cpus": os.cpu_count(),
         "memory_gib": memory_gib,
         "device": str(device) + (f" ({torch.cuda.get_device_name(device)})" if device.type == "cuda" else ""),
